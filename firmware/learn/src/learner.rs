@@ -573,16 +573,19 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             arith,
         );
 
-        // One pass over e_t: θ += α_θ δ_t e_t (Figure 3.1, first term of θ); for GQ also
-        // wᵀe_t (each w_j read before it moves, so with w_t) and w += α_w δ_t e_t.
+        // One pass over e_t: θ += α_θ δ_t e_t (Figure 3.1, first term of θ); for GQ also wᵀe_t
+        // (each w_j read before it moves, so with w_t) and w += α_w δ_t e_t.
         let alpha_delta = N::wide_mul(c.alpha_theta, delta_t, &mut arith.saturations);
         let s_theta = N::scale_from_wide(alpha_delta);
         let mut w_dot_e = N::WIDE_ZERO;
         if gradient_correction {
             let aw_delta = N::wide_mul(c.alpha_w, delta_t, &mut arith.saturations);
-            let s_w = N::scale_from_wide(aw_delta);
-            let move_w = aw_delta != N::WIDE_ZERO;
-            w_dot_e = N::gq_trace_pass(theta, w, trace.entries(), s_theta, s_w, move_w, arith);
+            let pass = N::gq_pass(
+                s_theta,
+                N::scale_from_wide(aw_delta),
+                aw_delta != N::WIDE_ZERO,
+            );
+            w_dot_e = N::gq_trace_pass(theta, w, trace.entries(), &pass, arith);
         } else if alpha_delta != N::WIDE_ZERO {
             for e in trace.entries() {
                 N::theta_add_scaled(&mut theta[e.index as usize], s_theta, e.value, arith);
@@ -737,6 +740,7 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
     }
 }
 
+#[inline(always)]
 fn target_from<N: Numerics>(
     c: &Coefficients<N>,
     kind: LearnerKind,
@@ -747,24 +751,25 @@ fn target_from<N: Numerics>(
     if !(matches!(kind, LearnerKind::GreedyGq) || matches!(target, TargetPolicy::Greedy)) {
         return c.target;
     }
+    // One scalar pass keeps the greedy set as a bit mask (loops over the at most 8 actions that
+    // the compiler would vectorize reload q through the stack, which stalls).
     let mut best = q[0];
-    for &qa in &q[1..n_actions] {
+    // (A NaN in f64 is greedy nowhere, so π is all zero, as a NaN compares unequal.)
+    let mut greedy = u32::from(best.partial_cmp(&best).is_some());
+    for a in 1..n_actions {
+        let qa = q[a];
         if qa > best {
             best = qa;
+            greedy = 1 << a;
+        } else if qa == best {
+            greedy |= 1 << a;
         }
     }
-    let mut tied = 0;
-    for &qa in &q[..n_actions] {
-        if qa == best {
-            tied += 1;
-        }
-    }
-    let share = c.tie_share[tied];
+    let share = c.tie_share[greedy.count_ones() as usize];
     let mut pi = [N::WIDE_ZERO; MAX_ACTIONS];
-    for a in 0..n_actions {
-        if q[a] == best {
-            pi[a] = share;
-        }
+    while greedy != 0 {
+        pi[greedy.trailing_zeros() as usize] = share;
+        greedy &= greedy - 1;
     }
     pi
 }

@@ -186,7 +186,7 @@ impl Dither {
     /// instead of independently, and the next update draws a fresh r.
     #[inline(always)]
     pub(crate) fn rounding_bits(&mut self) -> u32 {
-        self.weyl = self.weyl.wrapping_add(0x9E37_79B9);
+        self.weyl = self.weyl.wrapping_add(WEYL_STEP);
         self.weyl >> 16
     }
 
@@ -195,6 +195,9 @@ impl Dither {
         self.s
     }
 }
+
+/// φ₃₂ = ⌊2³²/golden ratio⌋, odd: the step of the rounding sequence ([`Dither::rounding_bits`]).
+const WEYL_STEP: u32 = 0x9E37_79B9;
 
 /// A learner's arithmetic context: its rounding bits and its saturation counters.
 #[derive(Clone, Copy, Debug)]
@@ -248,6 +251,8 @@ pub trait Numerics: Copy + Debug + Default + 'static {
     type Wide: Copy + Debug + PartialEq + PartialOrd + Send + Sync + 'static;
     /// A factor applied to every entry of an array.
     type Scale: Copy + Debug;
+    /// The factors of one GQ(λ) trace pass, prepared by [`Numerics::gq_pass`].
+    type GqPass: Copy + Debug;
 
     /// A short name: "f64" or "fixed".
     const NAME: &'static str;
@@ -373,28 +378,38 @@ pub trait Numerics: Copy + Debug + Default + 'static {
     fn trace_scale(e: &mut Self::Trace, s: Self::Scale, arith: &mut Arith);
     /// e ← e + v, saturating.
     fn trace_add(e: &mut Self::Trace, v: Self::Trace, sat: &mut Saturations);
-    /// The pass of GQ(λ) over e_t (Figure 3.1): returns wᵀe_t, each w_j read before it moves
-    /// (so with w_t), and does θ += s_θ·e_t and, if `move_w`, w += s_w·e_t. A number system
-    /// may override it with a tighter loop; the result must equal this one bit for bit.
+    /// The factors of one pass of GQ(λ) over e_t (Figure 3.1), prepared once per update for
+    /// [`Numerics::gq_entry`].
+    fn gq_pass(s_theta: Self::Scale, s_w: Self::Scale, move_w: bool) -> Self::GqPass;
+    /// One entry of the pass of GQ(λ) over e_t: returns w_j·e_j with w_j before it moves, and
+    /// does θ_j += s_θ·e_j and, if the pass moves w, w_j += s_w·e_j, each exactly as
+    /// [`Numerics::theta_add_scaled`] and [`Numerics::w_add_scaled`] do it (a number system may
+    /// hoist work into [`Numerics::GqPass`]; the words, counters and generator state must stay
+    /// those of the primitives).
+    fn gq_entry(
+        pass: &Self::GqPass,
+        theta: &mut Self::Theta,
+        w: &mut Self::W,
+        e: Self::Trace,
+        arith: &mut Arith,
+    ) -> Self::Wide;
+
+    /// The pass of GQ(λ) over e_t (Figure 3.1): [`Numerics::gq_entry`] on every entry in
+    /// order, returning wᵀe_t. A number system may override it with a tighter loop; the result
+    /// must equal this one bit for bit.
     #[inline(always)]
     fn gq_trace_pass(
         theta: &mut [Self::Theta],
         w: &mut [Self::W],
         trace: &[crate::trace::TraceEntry<Self>],
-        s_theta: Self::Scale,
-        s_w: Self::Scale,
-        move_w: bool,
+        pass: &Self::GqPass,
         arith: &mut Arith,
     ) -> Self::Wide {
         let mut w_dot_e = Self::WIDE_ZERO;
         for e in trace {
             let j = e.index as usize;
-            let term = Self::w_times_trace(w[j], e.value);
+            let term = Self::gq_entry(pass, &mut theta[j], &mut w[j], e.value, arith);
             w_dot_e = Self::wide_add(w_dot_e, term, &mut arith.saturations);
-            Self::theta_add_scaled(&mut theta[j], s_theta, e.value, arith);
-            if move_w {
-                Self::w_add_scaled(&mut w[j], s_w, e.value, arith);
-            }
         }
         w_dot_e
     }
@@ -419,6 +434,7 @@ impl Numerics for F64 {
     type Trace = f64;
     type Wide = f64;
     type Scale = f64;
+    type GqPass = (f64, f64, bool);
 
     const NAME: &'static str = "f64";
     const THETA_ZERO: f64 = 0.0;
@@ -581,6 +597,25 @@ impl Numerics for F64 {
         e.abs() < threshold.abs()
     }
     #[inline(always)]
+    fn gq_pass(s_theta: f64, s_w: f64, move_w: bool) -> (f64, f64, bool) {
+        (s_theta, s_w, move_w)
+    }
+    #[inline(always)]
+    fn gq_entry(
+        pass: &(f64, f64, bool),
+        theta: &mut f64,
+        w: &mut f64,
+        e: f64,
+        _: &mut Arith,
+    ) -> f64 {
+        let term = *w * e;
+        *theta += pass.0 * e;
+        if pass.2 {
+            *w += pass.1 * e;
+        }
+        term
+    }
+    #[inline(always)]
     fn trace_max(a: f64, b: f64) -> f64 {
         if b > a {
             b
@@ -637,6 +672,20 @@ pub struct BlockScale {
     pub mantissa: i32,
     /// Binary exponent, as a count of fractional bits (7..=40 for values from a `Wide`).
     pub frac: u32,
+}
+
+/// The factors of one GQ(λ) trace pass in fixed point ([`Numerics::gq_pass`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FixedGqPass {
+    s_theta: BlockScale,
+    s_w: BlockScale,
+    move_w: bool,
+    /// Both updates drop 30 bits or more (α_θ·δ below 1 and α_w·δ below 1/16: every update of
+    /// the thesis configuration), so the shifts are hoisted out of the loop and no product can
+    /// leave i32; otherwise each entry goes through the primitives.
+    hoisted: bool,
+    pre_theta: u32,
+    pre_w: u32,
 }
 
 /// The robot's fixed point (formats in the module documentation).
@@ -748,6 +797,7 @@ impl Numerics for Fixed {
     type Trace = i32;
     type Wide = i64;
     type Scale = BlockScale;
+    type GqPass = FixedGqPass;
 
     const NAME: &'static str = "fixed";
     const THETA_ZERO: i32 = 0;
@@ -800,6 +850,9 @@ impl Numerics for Fixed {
         // skip the 128-bit product, which is a library call on the Cortex-M4.
         if b == Fixed::WIDE_ONE {
             return a;
+        }
+        if a == Fixed::WIDE_ONE {
+            return b;
         }
         if a == 0 || b == 0 {
             return 0;
@@ -1014,65 +1067,91 @@ impl Numerics for Fixed {
         *e = sat_add_i32(*e, v, &mut sat.trace);
     }
     #[inline(always)]
+    fn gq_pass(s_theta: BlockScale, s_w: BlockScale, move_w: bool) -> FixedGqPass {
+        let drop_theta = (s_theta.frac + TRACE_FRAC) as i32 - THETA_FRAC as i32;
+        let drop_w = (s_w.frac + TRACE_FRAC) as i32 - W_FRAC as i32;
+        FixedGqPass {
+            s_theta,
+            s_w,
+            move_w,
+            // See `FixedGqPass::hoisted`.
+            hoisted: move_w && drop_theta >= 30 && drop_w >= 30,
+            pre_theta: (drop_theta - 16).max(0) as u32,
+            pre_w: (drop_w - 16).max(0) as u32,
+        }
+    }
+    #[inline(always)]
+    fn gq_entry(
+        pass: &FixedGqPass,
+        theta: &mut i32,
+        w: &mut i32,
+        e: i32,
+        arith: &mut Arith,
+    ) -> i64 {
+        let term = Fixed::w_times_trace(*w, e);
+        if !pass.hoisted {
+            Fixed::theta_add_scaled(theta, pass.s_theta, e, arith);
+            if pass.move_w {
+                Fixed::w_add_scaled(w, pass.s_w, e, arith);
+            }
+            return term;
+        }
+        // What `stochastic_shift` does for a drop of 30 or more: floor to 16 extra bits, add 16
+        // rounding bits (θ's first, then w's), shift. |mantissa·e| < 2⁶¹ and the total shift is
+        // at least 30 bits, so the result is below 2³¹ and needs no narrowing check.
+        let v = e as i64;
+        let u_theta = arith.dither.rounding_bits() as i64;
+        let u_w = arith.dither.rounding_bits() as i64;
+        let d_theta =
+            ((((pass.s_theta.mantissa as i64 * v) >> pass.pre_theta) + u_theta) >> 16) as i32;
+        let d_w = ((((pass.s_w.mantissa as i64 * v) >> pass.pre_w) + u_w) >> 16) as i32;
+        *theta = sat_add_i32(*theta, d_theta, &mut arith.saturations.theta);
+        *w = sat_add_i32(*w, d_w, &mut arith.saturations.w);
+        term
+    }
+    #[inline(always)]
     fn gq_trace_pass(
         theta: &mut [i32],
         w: &mut [i32],
         trace: &[crate::trace::TraceEntry<Fixed>],
-        s_theta: BlockScale,
-        s_w: BlockScale,
-        move_w: bool,
+        pass: &FixedGqPass,
         arith: &mut Arith,
     ) -> i64 {
-        let drop_theta = (s_theta.frac + TRACE_FRAC) as i32 - THETA_FRAC as i32;
-        let drop_w = (s_w.frac + TRACE_FRAC) as i32 - W_FRAC as i32;
-        if !(move_w && drop_theta > 16 && drop_w > 16) {
-            // Large factors (or w frozen): the general path, entry by entry.
-            let mut w_dot_e = 0i64;
+        let mut w_dot_e = 0i64;
+        if !pass.hoisted {
             for e in trace {
                 let j = e.index as usize;
-                let term = Fixed::w_times_trace(w[j], e.value);
+                let term = Fixed::gq_entry(pass, &mut theta[j], &mut w[j], e.value, arith);
                 w_dot_e = Fixed::wide_add(w_dot_e, term, &mut arith.saturations);
-                Fixed::theta_add_scaled(&mut theta[j], s_theta, e.value, arith);
-                if move_w {
-                    Fixed::w_add_scaled(&mut w[j], s_w, e.value, arith);
-                }
             }
             return w_dot_e;
         }
-        // The common case, with the shifts hoisted out of the loop: exactly what
-        // `stochastic_shift` does for drops above 16 (floor to 16 extra bits, then add 16
-        // rounding bits, θ's first, then w's).
-        let pre_theta = (drop_theta - 16) as u32;
-        let pre_w = (drop_w - 16) as u32;
-        let (m_theta, m_w) = (s_theta.mantissa as i64, s_w.mantissa as i64);
-        let mut w_dot_e = 0i64;
-        let sat = &mut arith.saturations;
-        let dither = &mut arith.dither;
+        // `gq_entry`'s hoisted branch, with the rounding sequence and the counters in locals for
+        // the length of the loop.
+        let (m_theta, m_w) = (pass.s_theta.mantissa as i64, pass.s_w.mantissa as i64);
+        let (pre_theta, pre_w) = (pass.pre_theta, pass.pre_w);
+        let mut weyl = arith.dither.weyl;
+        let mut sat = arith.saturations;
+        // θ and w cut to one length: one bound check per entry covers both.
+        let n = theta.len().min(w.len());
+        let (theta, w) = (&mut theta[..n], &mut w[..n]);
         for e in trace {
             let j = e.index as usize;
             let v = e.value as i64;
-            let term = (w[j] as i64 * v) >> (W_FRAC + TRACE_FRAC - WIDE_FRAC);
-            w_dot_e = match w_dot_e.checked_add(term) {
-                Some(x) => x,
-                None => {
-                    sat.wide = sat.wide.saturating_add(1);
-                    if term > 0 {
-                        i64::MAX
-                    } else {
-                        i64::MIN
-                    }
-                }
-            };
-            let u_theta = dither.rounding_bits() as i64;
-            let u_w = dither.rounding_bits() as i64;
-            let d_theta = saturate_i64_to_i32(
-                (((m_theta * v) >> pre_theta) + u_theta) >> 16,
-                &mut sat.theta,
-            );
-            let d_w = saturate_i64_to_i32((((m_w * v) >> pre_w) + u_w) >> 16, &mut sat.w);
-            theta[j] = sat_add_i32(theta[j], d_theta, &mut sat.theta);
-            w[j] = sat_add_i32(w[j], d_w, &mut sat.w);
+            let (t, wj) = (&mut theta[j], &mut w[j]);
+            let term = Fixed::w_times_trace(*wj, e.value);
+            w_dot_e = Fixed::wide_add(w_dot_e, term, &mut sat);
+            weyl = weyl.wrapping_add(WEYL_STEP);
+            let u_theta = (weyl >> 16) as i64;
+            weyl = weyl.wrapping_add(WEYL_STEP);
+            let u_w = (weyl >> 16) as i64;
+            let d_theta = ((((m_theta * v) >> pre_theta) + u_theta) >> 16) as i32;
+            let d_w = ((((m_w * v) >> pre_w) + u_w) >> 16) as i32;
+            *t = sat_add_i32(*t, d_theta, &mut sat.theta);
+            *wj = sat_add_i32(*wj, d_w, &mut sat.w);
         }
+        arith.dither.weyl = weyl;
+        arith.saturations = sat;
         w_dot_e
     }
     fn theta_bits(x: i32) -> u64 {
@@ -1104,12 +1183,18 @@ fn add_binary_dithered(
     counter: impl Fn(&mut Saturations) -> &mut u32,
 ) {
     let floor = (s.mantissa as i64 * Fixed::TRACE_ONE as i64) >> (drop - 16) as u32;
+    // The rounding sequence and the counter in locals for the length of the loop.
+    let mut weyl = arith.dither.weyl;
+    let mut count = *counter(&mut arith.saturations);
     for &i in index {
-        let u = arith.dither.rounding_bits() as i64;
-        let delta = saturate_i64_to_i32((floor + u) >> 16, counter(&mut arith.saturations));
+        weyl = weyl.wrapping_add(WEYL_STEP);
+        let u = (weyl >> 16) as i64;
+        let delta = saturate_i64_to_i32((floor + u) >> 16, &mut count);
         let d = &mut dst[i as usize];
-        *d = sat_add_i32(*d, delta, counter(&mut arith.saturations));
+        *d = sat_add_i32(*d, delta, &mut count);
     }
+    arith.dither.weyl = weyl;
+    *counter(&mut arith.saturations) = count;
 }
 
 #[inline(always)]
@@ -1225,10 +1310,11 @@ mod tests {
         assert_eq!(sat.theta, 1);
     }
 
-    /// The hoisted loop of `Fixed::gq_trace_pass` gives the same words, counters and generator
-    /// state as the entry-by-entry primitives it replaces.
+    /// `Fixed::gq_trace_pass` and `Fixed::gq_entry`, with their hoisted shifts, give the same
+    /// words, counters and generator state as the primitives they replace, for factors on both
+    /// sides of the hoisting bound, with w moving or frozen.
     #[test]
-    fn fixed_gq_trace_pass_equals_the_primitives() {
+    fn fixed_gq_entry_equals_the_primitives() {
         let mut rng = Dither::from_seed(11);
         for round in 0..200 {
             let n = 64;
@@ -1242,13 +1328,26 @@ mod tests {
                     value: (rng.next_u32() >> 6) as i32 - (1 << 25),
                 })
                 .collect();
-            let magnitude = [1e-9, 1e-6, 1e-3, 0.1, 3.0][round % 5];
+            let magnitude = [1e-9, 1e-6, 1e-3, 0.1, 3.0, 40.0][round % 6];
+            let move_w = round % 7 != 3;
             let s_theta = Fixed::scale_from_wide(Fixed::wide_from_f64(magnitude, &mut sat));
             let s_w = Fixed::scale_from_wide(Fixed::wide_from_f64(-magnitude * 0.01, &mut sat));
             let seed = round as u64;
             let (mut t1, mut w1, mut a1) = (theta0.clone(), w0.clone(), Arith::new(seed));
             a1.dither.start_update();
-            let r1 = Fixed::gq_trace_pass(&mut t1, &mut w1, &trace, s_theta, s_w, true, &mut a1);
+            let pass = Fixed::gq_pass(s_theta, s_w, move_w);
+            let r1 = Fixed::gq_trace_pass(&mut t1, &mut w1, &trace, &pass, &mut a1);
+            let (mut t3, mut w3, mut a3) = (theta0.clone(), w0.clone(), Arith::new(seed));
+            a3.dither.start_update();
+            let mut r3 = 0i64;
+            for e in &trace {
+                let j = e.index as usize;
+                let term = Fixed::gq_entry(&pass, &mut t3[j], &mut w3[j], e.value, &mut a3);
+                r3 = Fixed::wide_add(r3, term, &mut a3.saturations);
+            }
+            assert_eq!((r1, &t1, &w1), (r3, &t3, &w3), "round {round}");
+            assert_eq!(a1.saturations, a3.saturations);
+            assert_eq!(a1.dither, a3.dither);
             let (mut t2, mut w2, mut a2) = (theta0.clone(), w0.clone(), Arith::new(seed));
             a2.dither.start_update();
             let mut r2 = 0i64;
@@ -1260,7 +1359,9 @@ mod tests {
                     &mut a2.saturations,
                 );
                 Fixed::theta_add_scaled(&mut t2[j], s_theta, e.value, &mut a2);
-                Fixed::w_add_scaled(&mut w2[j], s_w, e.value, &mut a2);
+                if move_w {
+                    Fixed::w_add_scaled(&mut w2[j], s_w, e.value, &mut a2);
+                }
             }
             assert_eq!((r1, &t1, &w1), (r2, &t2, &w2), "round {round}");
             assert_eq!(a1.saturations, a2.saturations);

@@ -45,12 +45,115 @@ impl<N: Numerics> TraceView<'_, N> {
     /// e_t = decay·e_{t−1} + φ_t: decays every entry (dropping those below `threshold`, or all
     /// of them when `zero`), then adds φ_t, entry `block + index[i]` getting `value(i)` added
     /// (accumulating) or set (replacing). The trace is kept sorted by index and `x.index` is
-    /// strictly ascending, so this is two passes, O(len + k): a forward one that decays,
-    /// compacts and counts the new indices, and a backward merge in place. Returns the number
-    /// of entries evicted because the trace was full.
+    /// strictly ascending, so this is a merge, O(len + k): one forward pass while the old
+    /// trace and φ_t fit in the slots together, [`TraceView::decay_and_add_full`] otherwise.
+    /// Returns the number of entries evicted because the trace was full.
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     pub fn decay_and_add(
+        &mut self,
+        decay: N::Scale,
+        zero: bool,
+        threshold: N::Trace,
+        block: u32,
+        x: &FeatureView<'_, N>,
+        weight: Option<N::Scale>,
+        kind: TraceKind,
+        arith: &mut Arith,
+    ) -> u32 {
+        let n = if zero { 0 } else { *self.len };
+        if n + x.index.len() <= self.slots.len() {
+            self.merge_forward(n, decay, threshold, block, x, weight, kind, arith);
+            0
+        } else {
+            self.decay_and_add_full(decay, zero, threshold, block, x, weight, kind, arith)
+        }
+    }
+
+    /// [`TraceView::decay_and_add`] when the old trace and φ_t fit in the slots together, in
+    /// one forward pass: the n old entries are first moved to the end of the slots, then
+    /// merged with φ_t from the front. The write position stays below the read position
+    /// because n + k ≤ capacity. The entries and counters are those of
+    /// [`TraceView::decay_and_add_full`] (a test checks it).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn merge_forward(
+        &mut self,
+        n: usize,
+        decay: N::Scale,
+        threshold: N::Trace,
+        block: u32,
+        x: &FeatureView<'_, N>,
+        weight: Option<N::Scale>,
+        kind: TraceKind,
+        arith: &mut Arith,
+    ) {
+        let index = x.index;
+        let k = index.len();
+        let value = |j: usize, arith: &mut Arith| -> N::Trace {
+            let v = x.value_at(j);
+            match weight {
+                None => v,
+                Some(s) => {
+                    let mut scaled = v;
+                    N::trace_scale(&mut scaled, s, arith);
+                    scaled
+                }
+            }
+        };
+        let capacity = self.slots.len();
+        let base = capacity - n;
+        self.slots.copy_within(0..n, base);
+        let (mut r, mut j, mut out) = (base, 0, 0);
+        // Old entries (decayed, dropped below the threshold) and φ_t's, in index order.
+        while r < capacity {
+            let mut e = self.slots[r];
+            if j < k && block + index[j] < e.index {
+                self.slots[out] = TraceEntry {
+                    index: block + index[j],
+                    value: value(j, arith),
+                };
+                out += 1;
+                j += 1;
+                continue;
+            }
+            r += 1;
+            N::trace_scale(&mut e.value, decay, arith);
+            let dropped = e.value == N::TRACE_ZERO || N::trace_below(e.value, threshold);
+            if j < k && block + index[j] == e.index {
+                // Held by φ_t too; a dropped entry is entered afresh.
+                let v = value(j, arith);
+                j += 1;
+                match kind {
+                    TraceKind::Accumulating if !dropped => {
+                        N::trace_add(&mut e.value, v, &mut arith.saturations)
+                    }
+                    _ => e.value = v,
+                }
+            } else if dropped {
+                continue;
+            }
+            self.slots[out] = e;
+            out += 1;
+        }
+        while j < k {
+            self.slots[out] = TraceEntry {
+                index: block + index[j],
+                value: value(j, arith),
+            };
+            out += 1;
+            j += 1;
+        }
+        *self.len = out;
+    }
+
+    /// [`TraceView::decay_and_add`] for any trace length: a forward pass that decays, drops
+    /// and compacts and counts the new indices, then a backward merge in place, or, when the
+    /// trace would overflow, the evicting path.
+    #[allow(clippy::too_many_arguments)]
+    #[cold]
+    #[inline(never)]
+    pub(crate) fn decay_and_add_full(
         &mut self,
         decay: N::Scale,
         zero: bool,
@@ -151,6 +254,12 @@ impl<N: Numerics> TraceView<'_, N> {
         0
     }
 
+    /// The active entries.
+    #[inline(always)]
+    pub fn entries(&self) -> &[TraceEntry<N>] {
+        &self.slots[..*self.len]
+    }
+
     /// The slow path of [`TraceView::decay_and_add`] for a full trace: one feature at a time, the
     /// entry of smallest magnitude (the new one included) giving way.
     #[cold]
@@ -211,10 +320,93 @@ impl<N: Numerics> TraceView<'_, N> {
         }
         evicted
     }
+}
 
-    /// The active entries.
-    #[inline(always)]
-    pub fn entries(&self) -> &[TraceEntry<N>] {
-        &self.slots[..*self.len]
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::numerics::{Dither, Fixed, Numerics, Saturations};
+    use std::vec::Vec;
+
+    /// The one-pass merge gives the entries, length and counters of the two-pass path it
+    /// replaces, for traces that share some, all or none of φ_t's indices, entries that decay
+    /// below the threshold, both trace kinds, binary and valued features, and TD(λ)-IS weights.
+    #[test]
+    fn forward_merge_equals_the_two_pass_path() {
+        let mut rng = Dither::from_seed(3);
+        let mut below = 0;
+        for round in 0..2000 {
+            let capacity = 48;
+            let n = (rng.next_u32() % 30) as usize;
+            let mut keys: Vec<u32> = (0..n).map(|_| rng.next_u32() % 96).collect();
+            keys.sort_unstable();
+            keys.dedup();
+            let mut slots = [TraceEntry::<Fixed>::EMPTY; 48];
+            for (slot, &index) in slots.iter_mut().zip(&keys) {
+                // Some entries land below the threshold after decay.
+                let value = (rng.next_u32() >> 7) as i32 - (1 << 24);
+                *slot = TraceEntry { index, value };
+            }
+            let len = keys.len();
+            let block = [0u32, 32][round % 2];
+            let k = 1 + (rng.next_u32() % 12) as usize;
+            let mut index: Vec<u32> = (0..k).map(|_| rng.next_u32() % 64).collect();
+            index.sort_unstable();
+            index.dedup();
+            let values: Vec<i32> = index.iter().map(|_| (rng.next_u32() >> 6) as i32).collect();
+            let x = if round % 3 == 0 {
+                FeatureView::<Fixed>::binary(&index)
+            } else {
+                FeatureView::valued(&index, &values).unwrap()
+            };
+            let mut sat = Saturations::default();
+            let decay = Fixed::scale_from_wide(Fixed::wide_from_f64(
+                [0.392, 0.196, 0.9, 1.7][round % 4],
+                &mut sat,
+            ));
+            let weight = (round % 5 == 0)
+                .then(|| Fixed::scale_from_wide(Fixed::wide_from_f64(2.5, &mut sat)));
+            let kind = [TraceKind::Accumulating, TraceKind::Replacing][(round / 2) % 2];
+            let zero = round % 11 == 0;
+            let threshold = Fixed::trace_from_f64(1.0 / 64.0, &mut sat);
+
+            let (mut a, mut len_a, mut arith_a) = (slots, len, Arith::new(1));
+            let mut view = TraceView {
+                slots: &mut a[..capacity],
+                len: &mut len_a,
+            };
+            let evicted = view.decay_and_add(
+                decay,
+                zero,
+                threshold,
+                block,
+                &x,
+                weight,
+                kind,
+                &mut arith_a,
+            );
+            let (mut b, mut len_b, mut arith_b) = (slots, len, Arith::new(1));
+            let mut view = TraceView {
+                slots: &mut b[..capacity],
+                len: &mut len_b,
+            };
+            let evicted_b = view.decay_and_add_full(
+                decay,
+                zero,
+                threshold,
+                block,
+                &x,
+                weight,
+                kind,
+                &mut arith_b,
+            );
+            assert!((if zero { 0 } else { len }) + index.len() <= capacity);
+            assert_eq!((evicted, len_a), (evicted_b, len_b), "round {round}");
+            assert_eq!(a[..len_a], b[..len_b], "round {round}");
+            assert_eq!(arith_a.saturations, arith_b.saturations, "round {round}");
+            below += usize::from(len_b < len + index.len());
+        }
+        // The cases above include dropped and shared entries.
+        assert!(below > 1000, "{below}");
     }
 }
