@@ -346,3 +346,172 @@ fn thesis_stream_fixed_vs_f64() {
         println!("fixed bank digest {:016x}", fixed.digest());
     });
 }
+
+/// Streams and rounding seeds of the sweep below.
+const SWEEP_STREAMS: [u64; 5] = [1, 2, 3, 4, 5];
+const SWEEP_SEEDS: [u64; 6] = [2026, 7, 99, 1, 2, 3];
+/// Relative changes of α_θ that measure how sensitive the f64 solution itself is.
+const SWEEP_PERTURBATIONS: [f64; 4] = [1e-5, -1e-5, 1e-4, -1e-4];
+
+/// One run's Q over the visited states (in first-visit order), per learner.
+type FinalQ = Vec<Vec<[f64; 3]>>;
+/// The visited states in first-visit order: their features, and the actions taken there.
+type Visited = Vec<(Vec<u32>, [bool; 3])>;
+
+/// Runs a bank of `N` over `stream`'s thesis trajectory with `configs`; returns the visited
+/// states (their features, and which actions were taken in them) and the final Q there.
+fn sweep_run<N: Numerics>(
+    stream: u64,
+    configs: &[critter_learn::BankLearnerConfig; 8],
+) -> (Visited, FinalQ) {
+    let mut bank: Box<ArrayBank<N, THESIS_LEARNERS, THESIS_FEATURES, THESIS_TRACE_CAPACITY>> =
+        Box::new(ArrayBank::UNCONFIGURED);
+    bank.configure(&SyntheticThesisStream::tile_coder_config(), configs)
+        .unwrap();
+    let trajectory = SyntheticThesisStream::new(stream);
+    bank.start(&trajectory.initial_sensors(), 0).unwrap();
+    let mut order: HashMap<Vec<u32>, usize> = HashMap::new();
+    let mut visited: Visited = Vec::new();
+    for s in trajectory.take(THESIS_STEPS) {
+        let x = bank.features().to_vec();
+        let next = visited.len();
+        let i = *order.entry(x.clone()).or_insert(next);
+        if i == visited.len() {
+            visited.push((x, [false; 3]));
+        }
+        visited[i].1[s.action] = true;
+        let b = Behaviour::from_f64(s.behaviour_prob).unwrap();
+        bank.step(&s.sensors, s.action, b, false).unwrap();
+    }
+    let q = (0..THESIS_LEARNERS)
+        .map(|k| {
+            let learner = &bank.slots()[k].learner;
+            visited
+                .iter()
+                .map(|(x, _)| q_f64::<N>(learner.q_values(&FeatureView::binary(x)).unwrap()))
+                .collect()
+        })
+        .collect();
+    (visited, q)
+}
+
+/// Per learner: RMS difference of Q over the visited state-actions as a percentage of the
+/// reference's Q range there, and the greedy agreement over the visited states (%).
+fn sweep_compare(visited: &Visited, q: &FinalQ, reference: &FinalQ) -> Vec<(f64, f64)> {
+    (0..THESIS_LEARNERS)
+        .map(|k| {
+            let (mut lo, mut hi, mut sq, mut n, mut agree) = (f64::MAX, f64::MIN, 0.0, 0, 0);
+            for (i, (_, taken)) in visited.iter().enumerate() {
+                let (a, b) = (q[k][i], reference[k][i]);
+                for act in 0..3 {
+                    if taken[act] {
+                        lo = lo.min(b[act]);
+                        hi = hi.max(b[act]);
+                        sq += (a[act] - b[act]).powi(2);
+                        n += 1;
+                    }
+                }
+                agree += usize::from(argmax(&a) == argmax(&b));
+            }
+            let rms = (sq / n as f64).sqrt();
+            (
+                100.0 * rms / (hi - lo),
+                100.0 * agree as f64 / visited.len() as f64,
+            )
+        })
+        .collect()
+}
+
+/// Fixed point against f64 over 30 (stream, rounding seed) pairs of the thesis stream.
+///
+/// Greedy-GQ(λ) has near-ties, where the greedy action, hence ρ and the trace cut, turns on
+/// differences of 10⁻⁶ in Q, and a learner whose Q is nearly flat (learner 0, the wheel
+/// velocity: a range of 1.5 on a level of 34) can settle on either of two nearby solutions
+/// depending on which side of such ties a run falls. Which one a run reaches is not a property
+/// of the number system: the f64 learner itself lands on the other one when α_θ changes by
+/// 10⁻⁵ of itself. So for every learner of every pair this checks that the RMS difference of
+/// Q is within 1% of the f64 Q range, or else no more than 1.25 times the largest difference
+/// between the f64 run and f64 runs with α_θ·(1 ± 10⁻⁵) and α_θ·(1 ± 10⁻⁴): the fixed-point
+/// run is no further from f64 than f64 is from itself under those changes. Greedy agreement
+/// must be at least 99% everywhere. A fixed-point defect (a bias, a wrong rounding) shows as
+/// a learner outside both bounds; the sweep prints every figure.
+#[test]
+fn thesis_stream_fixed_vs_f64_sweep() {
+    let results: Vec<_> = std::thread::scope(|scope| {
+        let handles: Vec<_> = SWEEP_STREAMS
+            .iter()
+            .map(|&stream| {
+                std::thread::Builder::new()
+                    .stack_size(64 << 20)
+                    .spawn_scoped(scope, move || {
+                        let base = SyntheticThesisStream::bank_config(2026);
+                        let (visited, reference) = sweep_run::<F64>(stream, &base);
+                        let mut sensitivity = [0.0f64; THESIS_LEARNERS];
+                        for eps in SWEEP_PERTURBATIONS {
+                            let mut changed = base;
+                            for c in changed.iter_mut() {
+                                c.learner.alpha_theta *= 1.0 + eps;
+                            }
+                            let (_, q) = sweep_run::<F64>(stream, &changed);
+                            for (k, (pct, _)) in
+                                sweep_compare(&visited, &q, &reference).iter().enumerate()
+                            {
+                                sensitivity[k] = sensitivity[k].max(*pct);
+                            }
+                        }
+                        let pairs: Vec<_> = SWEEP_SEEDS
+                            .iter()
+                            .map(|&seed| {
+                                let configs = SyntheticThesisStream::bank_config(seed);
+                                let (_, q) = sweep_run::<Fixed>(stream, &configs);
+                                (seed, sweep_compare(&visited, &q, &reference))
+                            })
+                            .collect();
+                        (stream, sensitivity, pairs)
+                    })
+                    .unwrap()
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap()).collect()
+    });
+
+    let mut failures = Vec::new();
+    let (mut within_one_percent, mut all) = (0, 0);
+    println!("stream seed  RMS ΔQ as % of the f64 Q range, learners 0-7 (f64 sensitivity below)");
+    for (stream, sensitivity, pairs) in &results {
+        for (seed, per_learner) in pairs {
+            let cells: Vec<String> = per_learner
+                .iter()
+                .map(|(p, _)| format!("{p:6.3}"))
+                .collect();
+            let worst_agree = per_learner.iter().map(|x| x.1).fold(100.0, f64::min);
+            println!(
+                "{stream:>6} {seed:>5}  {}  greedy ≥ {worst_agree:.2}%",
+                cells.join(" ")
+            );
+            for (k, &(pct, agree)) in per_learner.iter().enumerate() {
+                all += 1;
+                within_one_percent += usize::from(pct <= 1.0);
+                if pct > 1.0 && pct > 1.25 * sensitivity[k] {
+                    failures.push(format!(
+                        "stream {stream} seed {seed} learner {k}: {pct:.3}% > 1% and > 1.25 × \
+                         {:.3}% (f64 against itself)",
+                        sensitivity[k]
+                    ));
+                }
+                if agree < 99.0 {
+                    failures.push(format!(
+                        "stream {stream} seed {seed} learner {k}: greedy agreement {agree:.2}%"
+                    ));
+                }
+            }
+        }
+        let cells: Vec<String> = sensitivity.iter().map(|p| format!("{p:6.3}")).collect();
+        println!("{stream:>6}   f64  {}", cells.join(" "));
+    }
+    println!(
+        "{within_one_percent} of {all} (pair, learner) cases within 1% of the Q range; the \
+         others within 1.25 × the f64 sensitivity"
+    );
+    assert!(failures.is_empty(), "{failures:#?}");
+}
