@@ -63,7 +63,38 @@ impl<N: Numerics> TraceView<'_, N> {
     ) -> u32 {
         let n = if zero { 0 } else { *self.len };
         if n + x.index.len() <= self.slots.len() {
-            self.merge_forward(n, decay, threshold, block, x, weight, kind, arith);
+            match (weight, x.value) {
+                // Binary features entering unweighted, the common case: φ_i = 1.
+                (None, None) => self.merge_forward(
+                    n,
+                    decay,
+                    threshold,
+                    block,
+                    x.index,
+                    kind,
+                    arith,
+                    #[inline(always)]
+                    |_, _| N::TRACE_ONE,
+                ),
+                _ => self.merge_forward(
+                    n,
+                    decay,
+                    threshold,
+                    block,
+                    x.index,
+                    kind,
+                    arith,
+                    #[inline(always)]
+                    |j, arith| {
+                        // φ_i, or c_t φ_i for TD(λ)-IS, rounded like every other stored product.
+                        let mut v = x.value_at(j);
+                        if let Some(s) = weight {
+                            N::trace_scale(&mut v, s, arith);
+                        }
+                        v
+                    },
+                ),
+            }
             0
         } else {
             self.decay_and_add_full(decay, zero, threshold, block, x, weight, kind, arith)
@@ -83,47 +114,41 @@ impl<N: Numerics> TraceView<'_, N> {
         decay: N::Scale,
         threshold: N::Trace,
         block: u32,
-        x: &FeatureView<'_, N>,
-        weight: Option<N::Scale>,
+        index: &[u32],
         kind: TraceKind,
         arith: &mut Arith,
+        value: impl Fn(usize, &mut Arith) -> N::Trace,
     ) {
-        let index = x.index;
         let k = index.len();
-        let value = |j: usize, arith: &mut Arith| -> N::Trace {
-            let v = x.value_at(j);
-            match weight {
-                None => v,
-                Some(s) => {
-                    let mut scaled = v;
-                    N::trace_scale(&mut scaled, s, arith);
-                    scaled
-                }
-            }
-        };
         let capacity = self.slots.len();
         let base = capacity - n;
         self.slots.copy_within(0..n, base);
         let (mut r, mut j, mut out) = (base, 0, 0);
+        // φ_t's next state-action index; u32::MAX once all are in (no index reaches it: a
+        // learner has at most u32::MAX state-action features).
+        let key_at = |j: usize| if j < k { block + index[j] } else { u32::MAX };
+        let mut key = key_at(0);
         // Old entries (decayed, dropped below the threshold) and φ_t's, in index order.
         while r < capacity {
             let mut e = self.slots[r];
-            if j < k && block + index[j] < e.index {
+            if key < e.index {
                 self.slots[out] = TraceEntry {
-                    index: block + index[j],
+                    index: key,
                     value: value(j, arith),
                 };
                 out += 1;
                 j += 1;
+                key = key_at(j);
                 continue;
             }
             r += 1;
             N::trace_scale(&mut e.value, decay, arith);
             let dropped = e.value == N::TRACE_ZERO || N::trace_below(e.value, threshold);
-            if j < k && block + index[j] == e.index {
+            if key == e.index {
                 // Held by φ_t too; a dropped entry is entered afresh.
                 let v = value(j, arith);
                 j += 1;
+                key = key_at(j);
                 match kind {
                     TraceKind::Accumulating if !dropped => {
                         N::trace_add(&mut e.value, v, &mut arith.saturations)
