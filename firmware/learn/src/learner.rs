@@ -754,7 +754,7 @@ fn target_from<N: Numerics>(
     // One scalar pass keeps the greedy set as a bit mask (loops over the at most 8 actions that
     // the compiler would vectorize reload q through the stack, which stalls).
     let mut best = q[0];
-    // (A NaN in f64 is greedy nowhere, so π is all zero, as a NaN compares unequal.)
+    // (A NaN in f64 compares unequal, so it is never greedy; a NaN in q[0] leaves π all zero.)
     let mut greedy = u32::from(best.partial_cmp(&best).is_some());
     for a in 1..n_actions {
         let qa = q[a];

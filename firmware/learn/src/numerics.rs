@@ -664,11 +664,11 @@ pub const TRACE_FRAC: u32 = 24;
 /// Fractional bits of per-step scalars (i64 Q23.40).
 pub const WIDE_FRAC: u32 = 40;
 
-/// A factor `mantissa · 2^−frac` with |mantissa| < 2³⁰: block floating point for the factors
+/// A factor `mantissa · 2^−frac` with |mantissa| ≤ 2³⁰: block floating point for the factors
 /// that multiply whole arrays (see the module documentation).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct BlockScale {
-    /// Signed mantissa, |m| < 2³⁰.
+    /// Signed mantissa, |m| ≤ 2³⁰ (rounding a wide value to 30 bits can reach 2³⁰ itself).
     pub mantissa: i32,
     /// Binary exponent, as a count of fractional bits (7..=40 for values from a `Wide`).
     pub frac: u32,
@@ -680,9 +680,9 @@ pub struct FixedGqPass {
     s_theta: BlockScale,
     s_w: BlockScale,
     move_w: bool,
-    /// Both updates drop 30 bits or more (α_θ·δ below 1 and α_w·δ below 1/16: every update of
-    /// the thesis configuration), so the shifts are hoisted out of the loop and no product can
-    /// leave i32; otherwise each entry goes through the primitives.
+    /// Both updates drop 31 bits or more (α_θ·δ below 1/2 and α_w·δ below 1/32: every update
+    /// of the thesis configuration), so the shifts are hoisted out of the loop and no product
+    /// can leave i32; otherwise each entry goes through the primitives.
     hoisted: bool,
     pre_theta: u32,
     pre_w: u32,
@@ -1075,7 +1075,7 @@ impl Numerics for Fixed {
             s_w,
             move_w,
             // See `FixedGqPass::hoisted`.
-            hoisted: move_w && drop_theta >= 30 && drop_w >= 30,
+            hoisted: move_w && drop_theta >= 31 && drop_w >= 31,
             pre_theta: (drop_theta - 16).max(0) as u32,
             pre_w: (drop_w - 16).max(0) as u32,
         }
@@ -1096,9 +1096,10 @@ impl Numerics for Fixed {
             }
             return term;
         }
-        // What `stochastic_shift` does for a drop of 30 or more: floor to 16 extra bits, add 16
-        // rounding bits (θ's first, then w's), shift. |mantissa·e| < 2⁶¹ and the total shift is
-        // at least 30 bits, so the result is below 2³¹ and needs no narrowing check.
+        // What `stochastic_shift` does for a drop of 31 or more: floor to 16 extra bits, add 16
+        // rounding bits (θ's first, then w's), shift. |mantissa·e| ≤ 2³⁰·2³¹ = 2⁶¹ and the
+        // total shift is at least 31 bits, so |result| ≤ 2³⁰ and needs no narrowing check (at
+        // 30 bits, −2³⁰ · i32::MIN would round to 2³¹, which does not fit).
         let v = e as i64;
         let u_theta = arith.dither.rounding_bits() as i64;
         let u_w = arith.dither.rounding_bits() as i64;
@@ -1366,6 +1367,65 @@ mod tests {
             assert_eq!((r1, &t1, &w1), (r2, &t2, &w2), "round {round}");
             assert_eq!(a1.saturations, a2.saturations);
             assert_eq!(a1.dither, a2.dither);
+        }
+    }
+
+    /// At the edge of the hoisting bound: mantissas of ±2³⁰ (which `scale_from_wide` can
+    /// return) times traces of i32::MIN and i32::MAX, for drops of 29 to 33 bits, with θ and w
+    /// next to their limits. `gq_trace_pass` saturates and counts exactly as the primitives do.
+    #[test]
+    fn fixed_gq_pass_at_the_hoisting_bound() {
+        assert_eq!(
+            Fixed::scale_from_wide(-(1i64 << 40) + 1),
+            BlockScale {
+                mantissa: -(1 << 30),
+                frac: 30
+            }
+        );
+        let values = [i32::MIN, i32::MIN + 1, -1, 1, i32::MAX];
+        let trace: std::vec::Vec<crate::trace::TraceEntry<Fixed>> = values
+            .iter()
+            .enumerate()
+            .map(|(index, &value)| crate::trace::TraceEntry {
+                index: index as u32,
+                value,
+            })
+            .collect();
+        let mantissas = [-(1 << 30), -(1 << 30) + 1, -1, 1, (1 << 30) - 1, 1 << 30];
+        for drop in 29..=33u32 {
+            for &m_theta in &mantissas {
+                for &m_w in &mantissas {
+                    for start in [i32::MIN, 0, i32::MAX] {
+                        // θ's drop is its frac; w's is its frac − 4 (Q3.28 against Q7.24).
+                        let s_theta = BlockScale {
+                            mantissa: m_theta,
+                            frac: drop,
+                        };
+                        let s_w = BlockScale {
+                            mantissa: m_w,
+                            frac: drop + 4,
+                        };
+                        let theta0 = std::vec![start; values.len()];
+                        let w0 = std::vec![start; values.len()];
+                        let (mut t1, mut w1, mut a1) = (theta0.clone(), w0.clone(), Arith::new(9));
+                        let pass = Fixed::gq_pass(s_theta, s_w, true);
+                        let r1 = Fixed::gq_trace_pass(&mut t1, &mut w1, &trace, &pass, &mut a1);
+                        let (mut t2, mut w2, mut a2) = (theta0, w0, Arith::new(9));
+                        let mut r2 = 0i64;
+                        for e in &trace {
+                            let j = e.index as usize;
+                            let term = Fixed::w_times_trace(w2[j], e.value);
+                            r2 = Fixed::wide_add(r2, term, &mut a2.saturations);
+                            Fixed::theta_add_scaled(&mut t2[j], s_theta, e.value, &mut a2);
+                            Fixed::w_add_scaled(&mut w2[j], s_w, e.value, &mut a2);
+                        }
+                        let case = (drop, m_theta, m_w, start);
+                        assert_eq!((r1, &t1, &w1), (r2, &t2, &w2), "{case:?}");
+                        assert_eq!(a1.saturations, a2.saturations, "{case:?}");
+                        assert_eq!(a1.dither, a2.dither, "{case:?}");
+                    }
+                }
+            }
         }
     }
 

@@ -429,12 +429,14 @@ fn sweep_compare(visited: &Visited, q: &FinalQ, reference: &FinalQ) -> Vec<(f64,
 /// velocity: a range of 1.5 on a level of 34) can settle on either of two nearby solutions
 /// depending on which side of such ties a run falls. Which one a run reaches is not a property
 /// of the number system: the f64 learner itself lands on the other one when α_θ changes by
-/// 10⁻⁵ of itself. So for every learner of every pair this checks that the RMS difference of
+/// 10⁻⁵ to 10⁻⁴ of itself. So for every learner of every pair this checks that the RMS difference of
 /// Q is within 1% of the f64 Q range, or else no more than 1.25 times the largest difference
 /// between the f64 run and f64 runs with α_θ·(1 ± 10⁻⁵) and α_θ·(1 ± 10⁻⁴): the fixed-point
 /// run is no further from f64 than f64 is from itself under those changes. Greedy agreement
-/// must be at least 99% everywhere. A fixed-point defect (a bias, a wrong rounding) shows as
-/// a learner outside both bounds; the sweep prints every figure.
+/// must be at least 99% everywhere. A gross defect shows as a learner outside both bounds or
+/// below 99% agreement (a θ rounding that always rounds down fails on the agreement of learner
+/// 2); a bias of a fraction of a unit is `numerics::tests::tiny_updates_are_unbiased`'s to find.
+/// The sweep prints every figure.
 #[test]
 fn thesis_stream_fixed_vs_f64_sweep() {
     let results: Vec<_> = std::thread::scope(|scope| {
