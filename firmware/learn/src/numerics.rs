@@ -186,8 +186,7 @@ impl Dither {
     /// instead of independently, and the next update draws a fresh r.
     #[inline(always)]
     pub(crate) fn rounding_bits(&mut self) -> u32 {
-        self.weyl = self.weyl.wrapping_add(WEYL_STEP);
-        self.weyl >> 16
+        weyl_step(&mut self.weyl)
     }
 
     /// The raw state, for checkpoints.
@@ -196,8 +195,14 @@ impl Dither {
     }
 }
 
-/// φ₃₂ = ⌊2³²/golden ratio⌋, odd: the step of the rounding sequence ([`Dither::rounding_bits`]).
-const WEYL_STEP: u32 = 0x9E37_79B9;
+/// One step of the rounding sequence ([`Dither::rounding_bits`]) on its state: adds
+/// φ₃₂ = ⌊2³²/golden ratio⌋ (odd) and returns the top 16 bits. Loops that keep the state in a
+/// local for their length step it with this too.
+#[inline(always)]
+fn weyl_step(weyl: &mut u32) -> u32 {
+    *weyl = weyl.wrapping_add(0x9E37_79B9);
+    *weyl >> 16
+}
 
 /// A learner's arithmetic context: its rounding bits and its saturation counters.
 #[derive(Clone, Copy, Debug)]
@@ -688,6 +693,31 @@ pub struct FixedGqPass {
     pre_w: u32,
 }
 
+impl FixedGqPass {
+    /// One entry of the hoisted pass, given its two 16-bit rounding values: what
+    /// `stochastic_shift` does for a drop of 31 or more (floor to 16 extra bits, add the
+    /// rounding bits, shift), then the saturating adds. |mantissa·e| ≤ 2³⁰·2³¹ = 2⁶¹ and the
+    /// total shift is at least 31 bits, so |result| ≤ 2³⁰ and needs no narrowing check (at 30
+    /// bits, −2³⁰ · i32::MIN would round to 2³¹, which does not fit).
+    #[inline(always)]
+    fn hoisted_update(
+        &self,
+        theta: &mut i32,
+        w: &mut i32,
+        e: i32,
+        u_theta: u32,
+        u_w: u32,
+        sat: &mut Saturations,
+    ) {
+        let v = e as i64;
+        let d_theta = ((((self.s_theta.mantissa as i64 * v) >> self.pre_theta) + u_theta as i64)
+            >> 16) as i32;
+        let d_w = ((((self.s_w.mantissa as i64 * v) >> self.pre_w) + u_w as i64) >> 16) as i32;
+        *theta = sat_add_i32(*theta, d_theta, &mut sat.theta);
+        *w = sat_add_i32(*w, d_w, &mut sat.w);
+    }
+}
+
 /// The robot's fixed point (formats in the module documentation).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Fixed;
@@ -1096,18 +1126,10 @@ impl Numerics for Fixed {
             }
             return term;
         }
-        // What `stochastic_shift` does for a drop of 31 or more: floor to 16 extra bits, add 16
-        // rounding bits (θ's first, then w's), shift. |mantissa·e| ≤ 2³⁰·2³¹ = 2⁶¹ and the
-        // total shift is at least 31 bits, so |result| ≤ 2³⁰ and needs no narrowing check (at
-        // 30 bits, −2³⁰ · i32::MIN would round to 2³¹, which does not fit).
-        let v = e as i64;
-        let u_theta = arith.dither.rounding_bits() as i64;
-        let u_w = arith.dither.rounding_bits() as i64;
-        let d_theta =
-            ((((pass.s_theta.mantissa as i64 * v) >> pass.pre_theta) + u_theta) >> 16) as i32;
-        let d_w = ((((pass.s_w.mantissa as i64 * v) >> pass.pre_w) + u_w) >> 16) as i32;
-        *theta = sat_add_i32(*theta, d_theta, &mut arith.saturations.theta);
-        *w = sat_add_i32(*w, d_w, &mut arith.saturations.w);
+        // θ's rounding bits first, then w's.
+        let u_theta = arith.dither.rounding_bits();
+        let u_w = arith.dither.rounding_bits();
+        pass.hoisted_update(theta, w, e, u_theta, u_w, &mut arith.saturations);
         term
     }
     #[inline(always)]
@@ -1129,8 +1151,6 @@ impl Numerics for Fixed {
         }
         // `gq_entry`'s hoisted branch, with the rounding sequence and the counters in locals for
         // the length of the loop.
-        let (m_theta, m_w) = (pass.s_theta.mantissa as i64, pass.s_w.mantissa as i64);
-        let (pre_theta, pre_w) = (pass.pre_theta, pass.pre_w);
         let mut weyl = arith.dither.weyl;
         let mut sat = arith.saturations;
         // θ and w cut to one length: one bound check per entry covers both.
@@ -1138,18 +1158,12 @@ impl Numerics for Fixed {
         let (theta, w) = (&mut theta[..n], &mut w[..n]);
         for e in trace {
             let j = e.index as usize;
-            let v = e.value as i64;
             let (t, wj) = (&mut theta[j], &mut w[j]);
             let term = Fixed::w_times_trace(*wj, e.value);
             w_dot_e = Fixed::wide_add(w_dot_e, term, &mut sat);
-            weyl = weyl.wrapping_add(WEYL_STEP);
-            let u_theta = (weyl >> 16) as i64;
-            weyl = weyl.wrapping_add(WEYL_STEP);
-            let u_w = (weyl >> 16) as i64;
-            let d_theta = ((((m_theta * v) >> pre_theta) + u_theta) >> 16) as i32;
-            let d_w = ((((m_w * v) >> pre_w) + u_w) >> 16) as i32;
-            *t = sat_add_i32(*t, d_theta, &mut sat.theta);
-            *wj = sat_add_i32(*wj, d_w, &mut sat.w);
+            let u_theta = weyl_step(&mut weyl);
+            let u_w = weyl_step(&mut weyl);
+            pass.hoisted_update(t, wj, e.value, u_theta, u_w, &mut sat);
         }
         arith.dither.weyl = weyl;
         arith.saturations = sat;
@@ -1188,8 +1202,7 @@ fn add_binary_dithered(
     let mut weyl = arith.dither.weyl;
     let mut count = *counter(&mut arith.saturations);
     for &i in index {
-        weyl = weyl.wrapping_add(WEYL_STEP);
-        let u = (weyl >> 16) as i64;
+        let u = weyl_step(&mut weyl) as i64;
         let delta = saturate_i64_to_i32((floor + u) >> 16, &mut count);
         let d = &mut dst[i as usize];
         *d = sat_add_i32(*d, delta, &mut count);

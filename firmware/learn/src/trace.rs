@@ -85,14 +85,7 @@ impl<N: Numerics> TraceView<'_, N> {
                     kind,
                     arith,
                     #[inline(always)]
-                    |j, arith| {
-                        // φ_i, or c_t φ_i for TD(λ)-IS, rounded like every other stored product.
-                        let mut v = x.value_at(j);
-                        if let Some(s) = weight {
-                            N::trace_scale(&mut v, s, arith);
-                        }
-                        v
-                    },
+                    |j, arith| entering(x, weight, j, arith),
                 ),
             }
             0
@@ -190,18 +183,7 @@ impl<N: Numerics> TraceView<'_, N> {
         arith: &mut Arith,
     ) -> u32 {
         let index = x.index;
-        // φ_i, or c_t φ_i for TD(λ)-IS, rounded like every other stored product.
-        let value = |j: usize, arith: &mut Arith| -> N::Trace {
-            let v = x.value_at(j);
-            match weight {
-                None => v,
-                Some(s) => {
-                    let mut scaled = v;
-                    N::trace_scale(&mut scaled, s, arith);
-                    scaled
-                }
-            }
-        };
+        let value = |j: usize, arith: &mut Arith| entering(x, weight, j, arith);
         let k = index.len();
         // Pass 1: decay, drop and compact; count φ's indices that the trace does not hold.
         let n = if zero { 0 } else { *self.len };
@@ -345,6 +327,22 @@ impl<N: Numerics> TraceView<'_, N> {
         }
         evicted
     }
+}
+
+/// The value the j-th feature of φ_t enters the trace with: φ_j, or c_t φ_j for TD(λ)-IS,
+/// rounded like every other stored product.
+#[inline(always)]
+fn entering<N: Numerics>(
+    x: &FeatureView<'_, N>,
+    weight: Option<N::Scale>,
+    j: usize,
+    arith: &mut Arith,
+) -> N::Trace {
+    let mut v = x.value_at(j);
+    if let Some(s) = weight {
+        N::trace_scale(&mut v, s, arith);
+    }
+    v
 }
 
 #[cfg(test)]
