@@ -12,7 +12,6 @@ use critter_learn::{
     TileCoder, TileCoderConfig, TileInput, Transition, F64, MAX_ACTIONS,
 };
 
-type F64Bank = ArrayBank<F64, THESIS_LEARNERS, THESIS_FEATURES, THESIS_TRACE_CAPACITY>;
 type FixedBank = critter_learn::ThesisBank;
 
 /// Runs `f` on a thread with a large stack: the banks are built in place but debug builds may
@@ -244,38 +243,10 @@ fn argmax(q: &[f64; 3]) -> usize {
 #[test]
 fn thesis_stream_fixed_vs_f64() {
     with_big_stack(|| {
-        let coder_config = SyntheticThesisStream::tile_coder_config();
         let configs = SyntheticThesisStream::bank_config(2026);
-        let mut fixed: Box<FixedBank> = Box::new(FixedBank::UNCONFIGURED);
-        let mut reference: Box<F64Bank> = Box::new(F64Bank::UNCONFIGURED);
-        fixed.configure(&coder_config, &configs).unwrap();
-        reference.configure(&coder_config, &configs).unwrap();
-        let stream = SyntheticThesisStream::new(1);
-        fixed.start(&stream.initial_sensors(), 0).unwrap();
-        reference.start(&stream.initial_sensors(), 0).unwrap();
-
-        // Visited states (their active features) and the actions taken in them.
-        let mut visited: HashMap<Vec<u32>, [bool; 3]> = HashMap::new();
         let start = std::time::Instant::now();
-        for s in stream.take(THESIS_STEPS) {
-            visited.entry(fixed.features().to_vec()).or_default()[s.action] = true;
-            fixed
-                .step(
-                    &s.sensors,
-                    s.action,
-                    Behaviour::from_f64(s.behaviour_prob).unwrap(),
-                    false,
-                )
-                .unwrap();
-            reference
-                .step(
-                    &s.sensors,
-                    s.action,
-                    Behaviour::from_f64(s.behaviour_prob).unwrap(),
-                    false,
-                )
-                .unwrap();
-        }
+        let (visited, q_fixed, fixed) = thesis_run::<Fixed>(1, &configs);
+        let (_, q_reference, reference) = thesis_run::<F64>(1, &configs);
         println!(
             "{THESIS_STEPS} steps × 8 learners, fixed and f64 (test profile): {:.2} s; \
              {} visited states",
@@ -287,30 +258,11 @@ fn thesis_stream_fixed_vs_f64() {
         println!(
             "learner  Q range   RMS ΔQ   ratio   greedy agree  saturations  max trace  evictions  max|θ|  max|w|"
         );
-        for k in 0..THESIS_LEARNERS {
+        let compared = compare(&visited, &q_fixed, &q_reference);
+        for (k, c) in compared.iter().enumerate() {
+            let (range, rms, agreement) = (c.range, c.rms, c.agreement);
             let lf = &fixed.slots()[k].learner;
             let lr = &reference.slots()[k].learner;
-            let (mut q_min, mut q_max) = (f64::MAX, f64::MIN);
-            let (mut sq, mut count) = (0.0, 0usize);
-            let mut agree = 0usize;
-            for (x, taken) in &visited {
-                let qf = q_f64::<Fixed>(lf.q_values(&FeatureView::binary(x)).unwrap());
-                let qr = q_f64::<F64>(lr.q_values(&FeatureView::binary(x)).unwrap());
-                for a in 0..3 {
-                    if taken[a] {
-                        q_min = q_min.min(qr[a]);
-                        q_max = q_max.max(qr[a]);
-                        sq += (qf[a] - qr[a]).powi(2);
-                        count += 1;
-                    }
-                }
-                if argmax(&qf) == argmax(&qr) {
-                    agree += 1;
-                }
-            }
-            let range = q_max - q_min;
-            let rms = (sq / count as f64).sqrt();
-            let agreement = agree as f64 / visited.len() as f64;
             let sat = lf.saturations();
             println!(
                 "{k:>7} {range:>8.4} {rms:>9.2e} {:>6.3}% {:>12.2}% {:>12} {:>10} {:>10} {:>7.2} {:>7.4}",
@@ -347,7 +299,7 @@ fn thesis_stream_fixed_vs_f64() {
     });
 }
 
-/// Streams and rounding seeds of the sweep below.
+/// Streams and rounding seeds of the sweep.
 const SWEEP_STREAMS: [u64; 5] = [1, 2, 3, 4, 5];
 const SWEEP_SEEDS: [u64; 6] = [2026, 7, 99, 1, 2, 3];
 /// Relative changes of α_θ that measure how sensitive the f64 solution itself is.
@@ -358,14 +310,17 @@ type FinalQ = Vec<Vec<[f64; 3]>>;
 /// The visited states in first-visit order: their features, and the actions taken there.
 type Visited = Vec<(Vec<u32>, [bool; 3])>;
 
+/// A bank of `N` with the thesis arrays.
+type Bank<N> = ArrayBank<N, THESIS_LEARNERS, THESIS_FEATURES, THESIS_TRACE_CAPACITY>;
+
 /// Runs a bank of `N` over `stream`'s thesis trajectory with `configs`; returns the visited
-/// states (their features, and which actions were taken in them) and the final Q there.
-fn sweep_run<N: Numerics>(
+/// states (their features, and which actions were taken in them), the final Q there, and the
+/// bank.
+fn thesis_run<N: Numerics>(
     stream: u64,
     configs: &[critter_learn::BankLearnerConfig; 8],
-) -> (Visited, FinalQ) {
-    let mut bank: Box<ArrayBank<N, THESIS_LEARNERS, THESIS_FEATURES, THESIS_TRACE_CAPACITY>> =
-        Box::new(ArrayBank::UNCONFIGURED);
+) -> (Visited, FinalQ, Box<Bank<N>>) {
+    let mut bank: Box<Bank<N>> = Box::new(Bank::UNCONFIGURED);
     bank.configure(&SyntheticThesisStream::tile_coder_config(), configs)
         .unwrap();
     let trajectory = SyntheticThesisStream::new(stream);
@@ -392,12 +347,21 @@ fn sweep_run<N: Numerics>(
                 .collect()
         })
         .collect();
-    (visited, q)
+    (visited, q, bank)
 }
 
-/// Per learner: RMS difference of Q over the visited state-actions as a percentage of the
-/// reference's Q range there, and the greedy agreement over the visited states (%).
-fn sweep_compare(visited: &Visited, q: &FinalQ, reference: &FinalQ) -> Vec<(f64, f64)> {
+/// One learner's Q against the reference's.
+struct Comparison {
+    /// The reference's Q range over the visited state-actions.
+    range: f64,
+    /// RMS difference of Q over the visited state-actions.
+    rms: f64,
+    /// Fraction of the visited states where the greedy actions agree.
+    agreement: f64,
+}
+
+/// Per learner: Q of `q` against `reference` over the visited states.
+fn compare(visited: &Visited, q: &FinalQ, reference: &FinalQ) -> Vec<Comparison> {
     (0..THESIS_LEARNERS)
         .map(|k| {
             let (mut lo, mut hi, mut sq, mut n, mut agree) = (f64::MAX, f64::MIN, 0.0, 0, 0);
@@ -413,12 +377,21 @@ fn sweep_compare(visited: &Visited, q: &FinalQ, reference: &FinalQ) -> Vec<(f64,
                 }
                 agree += usize::from(argmax(&a) == argmax(&b));
             }
-            let rms = (sq / n as f64).sqrt();
-            (
-                100.0 * rms / (hi - lo),
-                100.0 * agree as f64 / visited.len() as f64,
-            )
+            Comparison {
+                range: hi - lo,
+                rms: (sq / n as f64).sqrt(),
+                agreement: agree as f64 / visited.len() as f64,
+            }
         })
+        .collect()
+}
+
+/// Per learner: the RMS difference of Q as a percentage of the reference's Q range, and the
+/// greedy agreement (%).
+fn sweep_compare(visited: &Visited, q: &FinalQ, reference: &FinalQ) -> Vec<(f64, f64)> {
+    compare(visited, q, reference)
+        .iter()
+        .map(|c| (100.0 * c.rms / c.range, 100.0 * c.agreement))
         .collect()
 }
 
@@ -447,14 +420,14 @@ fn thesis_stream_fixed_vs_f64_sweep() {
                     .stack_size(64 << 20)
                     .spawn_scoped(scope, move || {
                         let base = SyntheticThesisStream::bank_config(2026);
-                        let (visited, reference) = sweep_run::<F64>(stream, &base);
+                        let (visited, reference, _) = thesis_run::<F64>(stream, &base);
                         let mut sensitivity = [0.0f64; THESIS_LEARNERS];
                         for eps in SWEEP_PERTURBATIONS {
                             let mut changed = base;
                             for c in changed.iter_mut() {
                                 c.learner.alpha_theta *= 1.0 + eps;
                             }
-                            let (_, q) = sweep_run::<F64>(stream, &changed);
+                            let (_, q, _) = thesis_run::<F64>(stream, &changed);
                             for (k, (pct, _)) in
                                 sweep_compare(&visited, &q, &reference).iter().enumerate()
                             {
@@ -465,7 +438,7 @@ fn thesis_stream_fixed_vs_f64_sweep() {
                             .iter()
                             .map(|&seed| {
                                 let configs = SyntheticThesisStream::bank_config(seed);
-                                let (_, q) = sweep_run::<Fixed>(stream, &configs);
+                                let (_, q, _) = thesis_run::<Fixed>(stream, &configs);
                                 (seed, sweep_compare(&visited, &q, &reference))
                             })
                             .collect();
