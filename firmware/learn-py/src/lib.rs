@@ -269,20 +269,25 @@ fn saturations_dict<'py>(py: Python<'py>, s: &Saturations) -> PyResult<Bound<'py
     Ok(d)
 }
 
-enum AnyLearner {
-    F64(HostLearner<F64>),
-    Fixed(HostLearner<Fixed>),
+/// A learner or a bank in one of the two scalar types, chosen when it is built.
+enum ByScalar<F, X> {
+    F64(F),
+    Fixed(X),
 }
 
-macro_rules! with_learner {
-    ($any:expr, $l:ident, $N:ident => $body:expr) => {
+type AnyLearner = ByScalar<HostLearner<F64>, HostLearner<Fixed>>;
+type AnyBank = ByScalar<HostBank<F64>, HostBank<Fixed>>;
+
+/// Runs `$body` with `$v` bound to the learner or bank inside and `$N` to its scalar type.
+macro_rules! with_scalar {
+    ($any:expr, $v:ident, $N:ident => $body:expr) => {
         match $any {
-            AnyLearner::F64($l) => {
+            ByScalar::F64($v) => {
                 #[allow(unused)]
                 type $N = F64;
                 $body
             }
-            AnyLearner::Fixed($l) => {
+            ByScalar::Fixed($v) => {
                 #[allow(unused)]
                 type $N = Fixed;
                 $body
@@ -521,7 +526,7 @@ impl PyLearner {
         };
         check_batch(&batch)?;
         let (deltas, _) =
-            with_learner!(&mut self.inner, l, N => run_batch::<N>(l, &batch, &Record::Never))?;
+            with_scalar!(&mut self.inner, l, N => run_batch::<N>(l, &batch, &Record::Never))?;
         Ok(deltas[0])
     }
 
@@ -616,9 +621,9 @@ impl PyLearner {
             )));
         }
         check_batch(&batch)?;
-        let n = with_learner!(&self.inner, l, N => l.n_features());
+        let n = with_scalar!(&self.inner, l, N => l.n_features());
         let (deltas, thetas) =
-            with_learner!(&mut self.inner, l, N => run_batch::<N>(l, &batch, &record))?;
+            with_scalar!(&mut self.inner, l, N => run_batch::<N>(l, &batch, &record))?;
         let deltas = PyArray1::from_vec(py, deltas);
         if matches!(record, Record::Never) {
             return Ok(deltas.into_any());
@@ -645,7 +650,7 @@ impl PyLearner {
                 "values needs one entry per index of x",
             ));
         }
-        let q = with_learner!(&self.inner, l, N => {
+        let q = with_scalar!(&self.inner, l, N => {
             let mut sat = Saturations::default();
             let (mut idx, mut val) = (Vec::new(), Vec::new());
             fill_row::<N>(&raw, vals.as_deref(), &mut idx, &mut val, &mut sat).map_err(PyValueError::new_err)?;
@@ -662,20 +667,20 @@ impl PyLearner {
     /// The greedy action for binary state features x (lowest index among ties).
     fn greedy_action<'py>(&self, py: Python<'py>, x: &Bound<'py, PyAny>) -> PyResult<usize> {
         let idx = feature_indices(&array1_i64(py, x, "x")?, "x")?;
-        with_learner!(&self.inner, l, N => l.greedy_action(&FeatureView::binary(&idx)).map_err(value_error))
+        with_scalar!(&self.inner, l, N => l.greedy_action(&FeatureView::binary(&idx)).map_err(value_error))
     }
 
     /// θ as float64, one block of n_state_features per action.
     #[getter]
     fn theta<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        let v = with_learner!(&self.inner, l, N => l.theta().iter().map(|&x| N::theta_to_f64(x)).collect::<Vec<f64>>());
+        let v = with_scalar!(&self.inner, l, N => l.theta().iter().map(|&x| N::theta_to_f64(x)).collect::<Vec<f64>>());
         PyArray1::from_vec(py, v)
     }
 
     /// w as float64.
     #[getter]
     fn w<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<f64>> {
-        let v = with_learner!(&self.inner, l, N => l.w().iter().map(|&x| N::w_to_f64(x)).collect::<Vec<f64>>());
+        let v = with_scalar!(&self.inner, l, N => l.w().iter().map(|&x| N::w_to_f64(x)).collect::<Vec<f64>>());
         PyArray1::from_vec(py, v)
     }
 
@@ -704,7 +709,7 @@ impl PyLearner {
     /// Sets θ (float64, length n_actions · n_state_features); the trace restarts.
     fn set_theta<'py>(&mut self, py: Python<'py>, values: &Bound<'py, PyAny>) -> PyResult<()> {
         let v = array1_f64(py, values, "theta")?;
-        with_learner!(&mut self.inner, l, N => {
+        with_scalar!(&mut self.inner, l, N => {
             let (theta, _) = l.weights_mut();
             fill_weights(theta, &v, "theta", "±128", N::theta_from_f64)
         })
@@ -713,7 +718,7 @@ impl PyLearner {
     /// Sets w (float64); the trace restarts.
     fn set_w<'py>(&mut self, py: Python<'py>, values: &Bound<'py, PyAny>) -> PyResult<()> {
         let v = array1_f64(py, values, "w")?;
-        with_learner!(&mut self.inner, l, N => {
+        with_scalar!(&mut self.inner, l, N => {
             let (_, w) = l.weights_mut();
             fill_weights(w, &v, "w", "±8", N::w_from_f64)
         })
@@ -722,14 +727,14 @@ impl PyLearner {
     /// Saturation counts: dict(theta=, w=, trace=, wide=).
     #[getter]
     fn saturations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let s = with_learner!(&self.inner, l, N => l.saturations());
+        let s = with_scalar!(&self.inner, l, N => l.saturations());
         saturations_dict(py, &s)
     }
 
     /// dict(steps=, trace_evictions=, max_trace_len=).
     #[getter]
     fn counters<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let c = with_learner!(&self.inner, l, N => l.counters());
+        let c = with_scalar!(&self.inner, l, N => l.counters());
         let d = PyDict::new(py);
         d.set_item("steps", c.steps)?;
         d.set_item("trace_evictions", c.trace_evictions)?;
@@ -740,23 +745,23 @@ impl PyLearner {
     /// Current trace length.
     #[getter]
     fn trace_len(&self) -> usize {
-        with_learner!(&self.inner, l, N => l.trace().len())
+        with_scalar!(&self.inner, l, N => l.trace().len())
     }
 
     /// Number of state-action features.
     #[getter]
     fn n_features(&self) -> usize {
-        with_learner!(&self.inner, l, N => l.n_features())
+        with_scalar!(&self.inner, l, N => l.n_features())
     }
 
     /// Ends the episode without a terminal transition.
     fn reset_trace(&mut self) {
-        with_learner!(&mut self.inner, l, N => l.reset_trace())
+        with_scalar!(&mut self.inner, l, N => l.reset_trace())
     }
 
     /// FNV-1a 64 of θ then w (raw words).
     fn digest(&self) -> u64 {
-        with_learner!(&self.inner, l, N => l.digest())
+        with_scalar!(&self.inner, l, N => l.digest())
     }
 }
 
@@ -897,28 +902,6 @@ fn raw_sensors(raw: &[i64]) -> PyResult<Vec<i32>> {
             })
         })
         .collect()
-}
-
-enum AnyBank {
-    F64(HostBank<F64>),
-    Fixed(HostBank<Fixed>),
-}
-
-macro_rules! with_bank {
-    ($any:expr, $b:ident, $N:ident => $body:expr) => {
-        match $any {
-            AnyBank::F64($b) => {
-                #[allow(unused)]
-                type $N = F64;
-                $body
-            }
-            AnyBank::Fixed($b) => {
-                #[allow(unused)]
-                type $N = Fixed;
-                $body
-            }
-        }
-    };
 }
 
 fn build_bank<N: Numerics>(
@@ -1080,7 +1063,7 @@ impl PyBank {
         last_action: usize,
     ) -> PyResult<()> {
         let raw = raw_sensors(&array1_i64(py, sensors, "sensors")?)?;
-        with_bank!(&mut self.inner, b, N => b.start(&raw, last_action).map_err(value_error))
+        with_scalar!(&mut self.inner, b, N => b.start(&raw, last_action).map_err(value_error))
     }
 
     /// One decision: raw sensors of s_{t+1}, the action a_t taken in s_t, b(s_t, a_t).
@@ -1094,7 +1077,7 @@ impl PyBank {
         terminal: bool,
     ) -> PyResult<()> {
         let raw = raw_sensors(&array1_i64(py, sensors_tp1, "sensors_tp1")?)?;
-        with_bank!(&mut self.inner, b, N => {
+        with_scalar!(&mut self.inner, b, N => {
             let behaviour = Behaviour::<N>::from_f64(b_t).map_err(value_error)?;
             b.step(&raw, a_t, behaviour, terminal).map_err(value_error)
         })
@@ -1128,18 +1111,18 @@ impl PyBank {
                 "behaviour and terminal need one entry per action",
             ));
         }
-        with_bank!(&mut self.inner, b, N => bank_run::<N>(b, &sensors, &actions, &behaviour, &terminal, last_action))
+        with_scalar!(&mut self.inner, b, N => bank_run::<N>(b, &sensors, &actions, &behaviour, &terminal, last_action))
     }
 
     /// Number of learners.
     #[getter]
     fn n_learners(&self) -> usize {
-        with_bank!(&self.inner, b, N => b.slots().len())
+        with_scalar!(&self.inner, b, N => b.slots().len())
     }
 
     /// Q(s_t, ·) of learner i at the current state.
     fn q<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let q = with_bank!(&self.inner, b, N => {
+        let q = with_scalar!(&self.inner, b, N => {
             let q = b.q_values(i).map_err(value_error)?;
             q[..b.tile_coder().n_actions()].iter().map(|&x| N::wide_to_f64(x)).collect::<Vec<f64>>()
         });
@@ -1148,12 +1131,12 @@ impl PyBank {
 
     /// Greedy action of learner i at the current state (lowest index among ties).
     fn greedy_action(&self, i: usize) -> PyResult<usize> {
-        with_bank!(&self.inner, b, N => b.greedy_action(i).map_err(value_error))
+        with_scalar!(&self.inner, b, N => b.greedy_action(i).map_err(value_error))
     }
 
     /// θ of learner i as float64.
     fn theta<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let v = with_bank!(&self.inner, b, N => {
+        let v = with_scalar!(&self.inner, b, N => {
             let s = b.slots().get(i).ok_or_else(|| PyValueError::new_err(format!("no learner {i}")))?;
             s.learner.theta().iter().map(|&x| N::theta_to_f64(x)).collect::<Vec<f64>>()
         });
@@ -1162,7 +1145,7 @@ impl PyBank {
 
     /// w of learner i as float64.
     fn w<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let v = with_bank!(&self.inner, b, N => {
+        let v = with_scalar!(&self.inner, b, N => {
             let s = b.slots().get(i).ok_or_else(|| PyValueError::new_err(format!("no learner {i}")))?;
             s.learner.w().iter().map(|&x| N::w_to_f64(x)).collect::<Vec<f64>>()
         });
@@ -1188,18 +1171,18 @@ impl PyBank {
     /// Saturations summed over the learners.
     #[getter]
     fn saturations<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
-        let s = with_bank!(&self.inner, b, N => b.saturations());
+        let s = with_scalar!(&self.inner, b, N => b.saturations());
         saturations_dict(py, &s)
     }
 
     /// FNV-1a over every learner's digest.
     fn digest(&self) -> u64 {
-        with_bank!(&self.inner, b, N => b.digest())
+        with_scalar!(&self.inner, b, N => b.digest())
     }
 
     /// Digest of learner i.
     fn learner_digest(&self, i: usize) -> PyResult<u64> {
-        with_bank!(&self.inner, b, N => {
+        with_scalar!(&self.inner, b, N => {
 
             b.slots().get(i).map(|s| s.learner.digest()).ok_or_else(|| PyValueError::new_err(format!("no learner {i}")))
         })
