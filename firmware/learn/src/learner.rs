@@ -600,10 +600,15 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
                     w_dot_e,
                     &mut arith.saturations,
                 );
+                // Every block takes the same rounding bits for the same feature: at a greedy
+                // tie the blocks get the same value, so they must store the same words (and
+                // the tie survive) as in f64 (numerics, Rounding).
+                let mark = arith.dither.rounding_mark();
                 for a in 0..n_actions {
                     if pi_tp1[a] == N::WIDE_ZERO {
                         continue;
                     }
+                    arith.dither.rewind_rounding(mark);
                     let ka = N::wide_mul(k, pi_tp1[a], &mut arith.saturations);
                     let s =
                         N::scale_from_wide(N::wide_sub(N::WIDE_ZERO, ka, &mut arith.saturations));

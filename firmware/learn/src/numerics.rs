@@ -51,7 +51,11 @@
 //! updates far below one unit of resolution moves the weight by the right amount on average
 //! instead of not at all. The generator is stepped once per learner update (one 32-bit draw
 //! r); the k-th rounding of the update uses the top 16 bits of r + k·φ₃₂ (a Weyl sequence,
-//! one add), which is uniform because r is, so each rounding stays unbiased on its own. The generator belongs to the learner
+//! one add), which is uniform because r is, so each rounding stays unbiased on its own. An update
+//! that adds to several action blocks (Greedy-GQ's correction term, one block per action with
+//! π > 0) rewinds the sequence for each block (`Dither::rewind_rounding`), so the same feature
+//! is rounded with the same bits in every block and values that are equal in f64 stay equal
+//! words (exact greedy ties stay ties). The generator belongs to the learner
 //! and is seeded by its configuration, so a replay of the same stream is bit-exact. Trace
 //! decay rounds to nearest: a kept entry is never below the drop threshold (256 units by
 //! default), so its rounding error is symmetric. Per-step scalars in `Wide` are rounded to
@@ -187,6 +191,22 @@ impl Dither {
     #[inline(always)]
     pub(crate) fn rounding_bits(&mut self) -> u32 {
         weyl_step(&mut self.weyl)
+    }
+
+    /// Where the current update's rounding sequence stands, for [`Dither::rewind_rounding`].
+    #[inline(always)]
+    pub(crate) fn rounding_mark(&self) -> u32 {
+        self.weyl
+    }
+
+    /// Puts the rounding sequence back to `mark`, so that the next roundings take the same
+    /// bits as those after the mark did. A learner does this for each action block of one
+    /// array update, so that the same feature's update is rounded the same way in every block:
+    /// equal values stay equal, as they do in f64. Each rounding is still uniform on its own,
+    /// so still unbiased.
+    #[inline(always)]
+    pub(crate) fn rewind_rounding(&mut self, mark: u32) {
+        self.weyl = mark;
     }
 
     /// The raw state, for checkpoints.

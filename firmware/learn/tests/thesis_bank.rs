@@ -490,3 +490,117 @@ fn thesis_stream_fixed_vs_f64_sweep() {
     );
     assert!(failures.is_empty(), "{failures:#?}");
 }
+
+/// Which pairs of actions tie exactly in learner `k`'s Q at the bank's current state, as a bit
+/// mask (bit 3a + b for a < b), with the greedy set {a : Q(s, a) = max_b Q(s, b)} above them
+/// (bits 16 + a).
+fn tie_pattern<N: Numerics>(bank: &Bank<N>, k: usize) -> u32 {
+    let q = bank.q_values(k).unwrap();
+    let n_actions = bank.tile_coder().n_actions();
+    let mut best = q[0];
+    for &qa in &q[1..n_actions] {
+        if qa > best {
+            best = qa;
+        }
+    }
+    let mut pattern = 0;
+    for a in 0..n_actions {
+        if q[a] == best {
+            pattern |= 1 << (16 + a);
+        }
+        for b in a + 1..n_actions {
+            if q[a] == q[b] {
+                pattern |= 1 << (3 * a + b);
+            }
+        }
+    }
+    pattern
+}
+
+/// Steps of the thesis stream over which fixed point must keep every exact tie of f64.
+const TIE_STEPS: usize = 40;
+
+/// Exact ties stay exact in fixed point. Where actions tie for greedy at s_{t+1}, Greedy-GQ(λ)'s
+/// correction term −α_θ γ (1−λ) (wᵀe_t) π(s_{t+1}, a) φ(s_{t+1}, a) (Figure 3.1) adds the same
+/// value to the same feature of every tied action's block; f64 stores identical values there,
+/// so the tie (π = 1/k each) survives, and fixed point must store identical words.
+///
+/// The tie meets a nonzero wᵀe_t when θ is zero where w is not: here the bank starts from
+/// θ = 0 with w written in (the same exactly representable words in both number systems, as a
+/// host writes a checkpoint's w with θ cleared), so every action ties at s_1 and the correction
+/// acts from the first step. On the first `TIE_STEPS` steps of three thesis streams, wherever
+/// two action blocks hold equal θ at a state feature in f64, they hold equal words in fixed
+/// point, and every pair of actions that ties in f64's Q at the current state ties in fixed
+/// point's. (On the calibrated thesis stream from zero weights the case does not arise: every
+/// exact tie there has w = 0 on the trace, so the correction is zero.)
+#[test]
+fn fixed_keeps_the_exact_ties_of_f64() {
+    with_big_stack(|| {
+        let n_state = SyntheticThesisStream::tile_coder_config();
+        let n_state = TileCoder::new(&n_state).unwrap().n_state_features();
+        for stream_seed in [1u64, 3, 5] {
+            let configs = SyntheticThesisStream::bank_config(2026);
+            let coder = SyntheticThesisStream::tile_coder_config();
+            let mut fixed: Box<Bank<Fixed>> = Box::new(Bank::UNCONFIGURED);
+            let mut reference: Box<Bank<F64>> = Box::new(Bank::UNCONFIGURED);
+            fixed.configure(&coder, &configs).unwrap();
+            reference.configure(&coder, &configs).unwrap();
+            let mut rng = critter_learn::Dither::from_seed(stream_seed);
+            for k in 0..THESIS_LEARNERS {
+                let (_, w_fixed) = fixed.slots_mut()[k].learner.weights_mut();
+                let (_, w_reference) = reference.slots_mut()[k].learner.weights_mut();
+                for (wf, wr) in w_fixed.iter_mut().zip(w_reference.iter_mut()) {
+                    // |w| < 2⁻⁸ (w of the thesis run reaches 0.11), exact in f64.
+                    *wf = (rng.next_u32() as i32) >> 12;
+                    *wr = Fixed::w_to_f64(*wf);
+                }
+            }
+            let stream = SyntheticThesisStream::new(stream_seed);
+            fixed.start(&stream.initial_sensors(), 0).unwrap();
+            reference.start(&stream.initial_sensors(), 0).unwrap();
+            let (mut tied_q, mut tied_words) = (0, 0);
+            for (t, s) in stream.take(TIE_STEPS).enumerate() {
+                let b = Behaviour::from_f64(s.behaviour_prob).unwrap();
+                fixed.step(&s.sensors, s.action, b, false).unwrap();
+                let b = Behaviour::from_f64(s.behaviour_prob).unwrap();
+                reference.step(&s.sensors, s.action, b, false).unwrap();
+                for k in 0..THESIS_LEARNERS {
+                    let (p_fixed, p_reference) =
+                        (tie_pattern(&fixed, k), tie_pattern(&reference, k));
+                    assert_eq!(
+                        p_fixed & p_reference & 0xFFFF,
+                        p_reference & 0xFFFF,
+                        "stream {stream_seed}, step {t}, learner {k}: pairs tied in f64 \
+                         {p_reference:019b}, in fixed point {p_fixed:019b}"
+                    );
+                    tied_q += usize::from(p_reference & 0xFFFF != 0);
+                    let theta_fixed = fixed.slots()[k].learner.theta();
+                    let theta_reference = reference.slots()[k].learner.theta();
+                    for i in 0..n_state {
+                        for (a, b) in [(0, 1), (0, 2), (1, 2)] {
+                            let (ia, ib) = (a * n_state + i, b * n_state + i);
+                            if theta_reference[ia] == theta_reference[ib]
+                                && theta_reference[ia] != 0.0
+                            {
+                                tied_words += 1;
+                                assert_eq!(
+                                    theta_fixed[ia], theta_fixed[ib],
+                                    "stream {stream_seed}, step {t}, learner {k}, feature {i}: \
+                                     blocks {a} and {b} equal in f64, not in fixed point"
+                                );
+                            }
+                        }
+                    }
+                }
+            }
+            println!(
+                "stream {stream_seed}: {tied_q} (step, learner) Q ties and {tied_words} nonzero \
+                 tied θ pairs kept over {TIE_STEPS} steps"
+            );
+            assert!(
+                tied_q >= THESIS_LEARNERS && tied_words > 0,
+                "the run must meet ties"
+            );
+        }
+    });
+}
