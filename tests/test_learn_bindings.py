@@ -184,3 +184,124 @@ def test_module_constants():
     assert cl.__version__
     assert cl.FORMATS["theta"] == (7, 24)
     assert cl.THESIS_BANK_BYTES <= 512 * 1024
+
+
+def chi_square(counts) -> float:
+    counts = np.asarray(counts, dtype=float)
+    expected = counts.sum() / len(counts)
+    return float(((counts - expected) ** 2 / expected).sum())
+
+
+def test_greedy_ties_split_uniformly_and_reproducibly():
+    # At θ = 0 every action ties (thesis §3.2: ties share evenly); 3,000 choices with a fixed
+    # seed stay within χ² < 13.82 (the 0.1% quantile, 2 degrees of freedom).
+    stream = cl.synthetic_thesis_stream(1, seed=1)
+    bank = thesis_bank(cl.synthetic_thesis_config(seed=2026))
+    bank.start(stream["sensors"][0], 0)
+    choices = [bank.greedy_action(0) for _ in range(3000)]
+    counts = np.bincount(choices, minlength=3)
+    assert chi_square(counts) < 13.82, counts
+    again = thesis_bank(cl.synthetic_thesis_config(seed=2026))
+    again.start(stream["sensors"][0], 0)
+    assert [again.greedy_action(0) for _ in range(3000)] == choices, "reruns agree"
+    # Explicit bits: the firmware's evaluation choice at a tick.
+    bits = cl.tie_bits(0x00C0FFEE, 0, 1230)
+    assert bank.greedy_action(0, tie_bits=bits) == bank.greedy_action(0, tie_bits=bits)
+    assert {bank.greedy_action(0, tie_bits=b) for b in (0, 2**31, 2**32 - 1)} == {0, 1, 2}
+    # A single Learner at θ = 0, and an untied choice that no bits change.
+    lr = cl.Learner(4, 3, "greedy_gq", gamma=0.9, lam=0.0, alpha_theta=0.1, seed=5, scalar="fixed")
+    assert chi_square(np.bincount([lr.greedy_action([0, 2]) for _ in range(3000)], minlength=3)) < 13.82
+    theta = np.zeros(12)
+    theta[4 + 2] = 0.5  # action 1, feature 2
+    lr.set_theta(theta)
+    assert {lr.greedy_action([0, 2], tie_bits=b) for b in (0, 12345, 2**32 - 1)} == {1}
+    assert {lr.greedy_action([0, 2]) for _ in range(100)} == {1}
+
+
+def run_rows(bank: cl.Bank, stream: dict, start: int, stop: int) -> None:
+    """Starts an episode at row `start` and learns on rows start+1..stop."""
+    bank.start(stream["sensors"][start], int(stream["actions"][start - 1]) if start else 0)
+    for t in range(start, stop):
+        bank.step(stream["sensors"][t + 1], int(stream["actions"][t]), stream["behaviour"][t])
+
+
+@pytest.mark.parametrize("scalar", ["fixed", "f64"])
+def test_bank_weights_round_trip_and_a_reload_continues_like_never_stopping(scalar):
+    stream = cl.synthetic_thesis_stream(3000, seed=4)
+    config = cl.synthetic_thesis_config(seed=11)
+    # Never stopping: 2,000 steps, an episode start at row 2,000, 1,000 more.
+    whole = thesis_bank(config, scalar)
+    run_rows(whole, stream, 0, 2000)
+    checkpoint = [
+        (whole.theta(k), whole.w(k), whole.rounding_state(k)) for k in range(whole.n_learners)
+    ]
+    run_rows(whole, stream, 2000, 3000)
+    # Reloaded: a fresh bank takes the checkpoint at row 2,000 and learns the same 1,000 steps.
+    reloaded = thesis_bank(config, scalar)
+    for k, (theta, w, state) in enumerate(checkpoint):
+        reloaded.set_theta(k, theta)
+        reloaded.set_w(k, w)
+        reloaded.set_rounding_state(k, state)
+        assert np.array_equal(reloaded.theta(k), theta) and np.array_equal(reloaded.w(k), w)
+    run_rows(reloaded, stream, 2000, 3000)
+    assert reloaded.digest() == whole.digest()
+    assert np.abs(whole.w(0)).max() > 0
+    if scalar == "fixed":
+        for k in range(whole.n_learners):
+            assert np.array_equal(reloaded.w_raw(k), whole.w_raw(k))
+        # Without the rounding state the weights are the same in distribution, not in bits.
+        other = thesis_bank(config, scalar)
+        for k, (theta, w, _) in enumerate(checkpoint):
+            other.set_theta(k, theta)
+            other.set_w(k, w)
+        run_rows(other, stream, 2000, 3000)
+        assert other.digest() != whole.digest()
+        assert np.abs(other.theta(0) - whole.theta(0)).max() < 1e-3
+
+
+def test_bank_weight_writes_refuse_bad_input_and_change_nothing():
+    bank = thesis_bank(cl.synthetic_thesis_config(seed=2026))
+    n = cl.THESIS_FEATURES
+    before = bank.digest()
+    bad = [
+        (bank.set_theta, 0, np.zeros(n - 1), "entries"),
+        (bank.set_w, 0, np.zeros(n + 1), "entries"),
+        (bank.set_theta, 0, np.full(n, np.nan), "finite"),
+        (bank.set_w, 0, np.full(n, np.inf), "finite"),
+        (bank.set_theta, 0, np.full(n, 200.0), "±128"),
+        (bank.set_w, 0, np.full(n, 9.0), "±8"),
+        (bank.set_theta, 8, np.zeros(n), "no learner 8"),
+    ]
+    for setter, k, values, message in bad:
+        with pytest.raises(ValueError, match=message):
+            setter(k, values)
+    with pytest.raises(ValueError, match="rounding_state"):
+        bank.set_rounding_state(0, (0, 0, 0, 0))
+    assert bank.digest() == before
+    with pytest.raises(ValueError, match="only for scalar"):
+        thesis_bank(cl.synthetic_thesis_config(seed=2026), "f64").w_raw(0)
+
+
+def test_evaluation_at_a_state_leaves_the_learning_bank_undisturbed():
+    stream = cl.synthetic_thesis_stream(2000, seed=2)
+    config = cl.synthetic_thesis_config(seed=3)
+    plain = thesis_bank(config)
+    plain.run(stream["sensors"], stream["actions"], stream["behaviour"])
+    probed = thesis_bank(config)
+    probed.start(stream["sensors"][0], 0)
+    for t in range(2000):
+        probed.step(stream["sensors"][t + 1], int(stream["actions"][t]), stream["behaviour"][t])
+        if t % 100 == 50:
+            digest = probed.digest()
+            s = stream["sensors"][t // 2]
+            q = probed.q_at(3, s, last_action=1)
+            a = probed.greedy_action_at(3, s, last_action=1)
+            assert q[a] == q.max()
+            assert probed.digest() == digest
+    # Traces were not cut: learning went on exactly as without the evaluations.
+    assert probed.digest() == plain.digest()
+    assert np.array_equal(probed.q(3), plain.q(3))
+    # q_at at the bank's own current state equals q.
+    assert np.array_equal(
+        probed.q_at(3, stream["sensors"][2000], int(stream["actions"][1999])), probed.q(3)
+    )

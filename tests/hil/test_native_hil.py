@@ -187,12 +187,15 @@ def test_calibrate_learn_evaluate_pull_log_read_weights_and_replay(native_robot,
         w_frac = cl_formats()["w"][1]
         np.testing.assert_array_equal(bank.w(k), np.array(w[k], np.float64) / 2**w_frac, f"w {k}")
     # Evaluating ran learner 1's greedy policy: at every evaluated state the robot's action is
-    # the replayed learner's greedy action.
+    # the replayed learner's greedy action, ties split by the bits of (robot seed, learner,
+    # tick) (RobotConfig::default().seed, firmware/app/src/robot.rs).
+    import critter_learn as cl
+
     for rec in eval_records:
         sensors = np.zeros(SENSOR_COUNT, dtype=np.int32)
         sensors[logged] = rec.sensors
-        bank.start(sensors, rec.last_action)
-        assert bank.greedy_action(1) == rec.action, rec
+        bits = cl.tie_bits(0x00C0_FFEE, 1, rec.tick)
+        assert bank.greedy_action_at(1, sensors, rec.last_action, tie_bits=bits) == rec.action, rec
     print(
         f"HIL native: calibrate {t_cal:.1f} s, learn {DECISIONS} decisions {t_learn:.1f} s, "
         f"log pull {len(data)} B {t_pull:.1f} s, weights {t_weights:.1f} s"

@@ -96,8 +96,9 @@ pub trait LearnerBank {
     /// Keeps `x_t` = (sensors, `a_prev`) without learning (evaluation).
     fn observe(&mut self, sensors: &[i16; SENSOR_COUNT], a_prev: u8);
 
-    /// The greedy action of learner `k` at the kept `x_t` (ties to the lowest action).
-    fn greedy_action(&self, k: usize) -> u8;
+    /// A greedy action of learner `k` at the kept `x_t`; tied actions split evenly (thesis
+    /// §3.2), chosen by the 32 uniform bits `tie_bits` (`critter_learn::tie_bits`).
+    fn greedy_action(&self, k: usize, tie_bits: u32) -> u8;
 
     /// Learner `k`'s reward for these sensors, normalized to [0, 1] as Q16 (65536 = 1.0).
     fn reward_q16(&self, k: usize, sensors: &[i16; SENSOR_COUNT]) -> u32;

@@ -29,7 +29,7 @@ impl LearnerBank for NoLearners {
     fn start_episode(&mut self, _: &[i16; SENSOR_COUNT], _: u8) {}
     fn learn(&mut self, _: u8, _: u16, _: &[i16; SENSOR_COUNT]) {}
     fn observe(&mut self, _: &[i16; SENSOR_COUNT], _: u8) {}
-    fn greedy_action(&self, _: usize) -> u8 {
+    fn greedy_action(&self, _: usize, _: u32) -> u8 {
         1
     }
     fn reward_q16(&self, _: usize, _: &[i16; SENSOR_COUNT]) -> u32 {

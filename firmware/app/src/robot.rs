@@ -469,7 +469,10 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         }
         let a_prev = self.a_prev_feature();
         self.bank.observe(&sensors, a_prev);
-        let a_t = self.bank.greedy_action(k);
+        // Greedy ties split evenly (thesis §3.2), by bits that every copy of the run shares:
+        // the behaviour seed, the learner and this decision's tick (replays, boards in lockstep).
+        let tie_bits = critter_learn::tie_bits(self.config.seed, k as u64, u64::from(tick));
+        let a_t = self.bank.greedy_action(k, tie_bits);
         self.log_decision(tick, a_t, FLAG_EVALUATING, PROB_ONE_Q15);
         eval.steps_done += 1;
         self.evaluation = Some(eval);

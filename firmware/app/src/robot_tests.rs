@@ -59,7 +59,7 @@ impl LearnerBank for BankDouble {
     fn observe(&mut self, _: &[i16; SENSOR_COUNT], a_prev: u8) {
         self.calls.push(Call::Observe(a_prev));
     }
-    fn greedy_action(&self, k: usize) -> u8 {
+    fn greedy_action(&self, k: usize, _: u32) -> u8 {
         (k % 3) as u8
     }
     fn reward_q16(&self, k: usize, s: &[i16; SENSOR_COUNT]) -> u32 {

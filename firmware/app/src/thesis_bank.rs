@@ -293,8 +293,8 @@ impl LearnerBank for ThesisLearners<'_> {
         self.start_episode(sensors, a_prev);
     }
 
-    fn greedy_action(&self, k: usize) -> u8 {
-        self.bank.greedy_action(k).unwrap_or(0) as u8
+    fn greedy_action(&self, k: usize, tie_bits: u32) -> u8 {
+        self.bank.greedy_action(k, tie_bits).unwrap_or(0) as u8
     }
 
     fn reward_q16(&self, k: usize, sensors: &[i16; SENSOR_COUNT]) -> u32 {
@@ -421,6 +421,31 @@ mod tests {
         assert_eq!(c.seed, 2);
     }
 
+    /// At checkpoint 0 (zero weights) every action ties, and the evaluation's choice splits
+    /// evenly (thesis §3.2) instead of always taking STOP: over 3,000 ticks with the default
+    /// seed, each of the 3 actions within a χ² bound (13.82, the 0.1% quantile for 2 degrees of
+    /// freedom). The same bits give the same action (replays agree).
+    #[test]
+    fn greedy_ties_at_zero_weights_split_evenly() {
+        let mut b = bank();
+        let mut l = ThesisLearners::new(&mut b, BankConfig::THESIS).unwrap();
+        l.start_episode(&[0i16; SENSOR_COUNT], 0);
+        for k in [0usize, 5] {
+            let mut counts = [0u32; 3];
+            for tick in (0..30_000u64).step_by(10) {
+                let bits = critter_learn::tie_bits(0x00C0_FFEE, k as u64, tick);
+                let a = l.greedy_action(k, bits);
+                assert_eq!(a, l.greedy_action(k, bits));
+                counts[usize::from(a)] += 1;
+            }
+            let chi2: f64 = counts
+                .iter()
+                .map(|&c| (f64::from(c) - 1000.0).powi(2) / 1000.0)
+                .sum();
+            assert!(chi2 < 13.82, "learner {k}: {counts:?}, χ² {chi2}");
+        }
+    }
+
     #[test]
     fn rewards_are_sensors_normalized_by_their_ranges() {
         let mut b = bank();
@@ -494,6 +519,6 @@ mod tests {
         assert_eq!(l.status(0).weights_crc, crc);
         // Past the end nothing is written.
         assert_eq!(l.write_weights(0, l.weights_len(), &[1, 2]), 0);
-        assert!(l.greedy_action(0) < 3);
+        assert!(l.greedy_action(0, 0) < 3);
     }
 }

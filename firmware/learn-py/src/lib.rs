@@ -312,6 +312,12 @@ fn fill_weights<T>(
             dst.len()
         )));
     }
+    if let Some(i) = values.iter().position(|x| !x.is_finite()) {
+        return Err(PyValueError::new_err(format!(
+            "{name}[{i}] is {}; pass finite values",
+            values[i]
+        )));
+    }
     let mut sat = Saturations::default();
     for (t, &x) in dst.iter_mut().zip(values) {
         *t = from_f64(x, &mut sat);
@@ -424,6 +430,8 @@ fn run_batch<N: Numerics>(
 #[pyclass(name = "Learner", module = "critter_learn", unsendable)]
 struct PyLearner {
     inner: AnyLearner,
+    /// greedy_action calls so far that drew their own tie bits.
+    tie_calls: u64,
 }
 
 #[pymethods]
@@ -486,7 +494,10 @@ impl PyLearner {
                 .map_err(value_error)?,
             )
         };
-        Ok(PyLearner { inner })
+        Ok(PyLearner {
+            inner,
+            tie_calls: 0,
+        })
     }
 
     /// One transition; returns δ_t.
@@ -664,10 +675,24 @@ impl PyLearner {
         Ok(PyArray1::from_vec(py, q))
     }
 
-    /// The greedy action for binary state features x (lowest index among ties).
-    fn greedy_action<'py>(&self, py: Python<'py>, x: &Bound<'py, PyAny>) -> PyResult<usize> {
+    /// A greedy action for binary state features x. Tied actions split evenly (thesis §3.2):
+    /// by `tie_bits` (32 uniform bits, e.g. `tie_bits(seed, stream, counter)`) if given, else
+    /// by `tie_bits(seed, 0, n)` with the learner's seed and n the number of earlier calls that
+    /// drew their own, so a rerun makes the same choices.
+    #[pyo3(signature = (x, tie_bits=None))]
+    fn greedy_action<'py>(
+        &mut self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+        tie_bits: Option<u32>,
+    ) -> PyResult<usize> {
         let idx = feature_indices(&array1_i64(py, x, "x")?, "x")?;
-        with_scalar!(&self.inner, l, N => l.greedy_action(&FeatureView::binary(&idx)).map_err(value_error))
+        let seed = with_scalar!(&self.inner, l, N => l.config().seed);
+        let bits = tie_bits.unwrap_or_else(|| {
+            self.tie_calls += 1;
+            ::critter_learn::tie_bits(seed, 0, self.tie_calls - 1)
+        });
+        with_scalar!(&self.inner, l, N => l.greedy_action(&FeatureView::binary(&idx), bits).map_err(value_error))
     }
 
     /// θ as float64, one block of n_state_features per action.
@@ -1022,6 +1047,8 @@ fn learner_configs_from_dicts(
 #[pyclass(name = "Bank", module = "critter_learn", unsendable)]
 struct PyBank {
     inner: AnyBank,
+    /// Per learner: greedy_action calls so far that drew their own tie bits.
+    tie_calls: Vec<u64>,
 }
 
 #[pymethods]
@@ -1051,7 +1078,8 @@ impl PyBank {
                 trace_capacity,
             )?)
         };
-        Ok(PyBank { inner })
+        let tie_calls = vec![0; configs.len()];
+        Ok(PyBank { inner, tie_calls })
     }
 
     /// Starts at the raw sensors of s_0.
@@ -1129,9 +1157,106 @@ impl PyBank {
         Ok(PyArray1::from_vec(py, q))
     }
 
-    /// Greedy action of learner i at the current state (lowest index among ties).
-    fn greedy_action(&self, i: usize) -> PyResult<usize> {
-        with_scalar!(&self.inner, b, N => b.greedy_action(i).map_err(value_error))
+    /// A greedy action of learner i at the current state; tied actions split evenly by
+    /// `tie_bits` if given, else by `tie_bits(seed_i, i, n)` (seed_i: learner i's seed, n: its
+    /// earlier calls that drew their own). To make the firmware's evaluation choices, pass
+    /// `tie_bits(robot_seed, i, tick)`.
+    #[pyo3(signature = (i, tie_bits=None))]
+    fn greedy_action(&mut self, i: usize, tie_bits: Option<u32>) -> PyResult<usize> {
+        let bits = self.tie_bits_for(i, tie_bits)?;
+        with_scalar!(&self.inner, b, N => b.greedy_action(i, bits).map_err(value_error))
+    }
+
+    /// Q(s, ·) of learner i at the state of raw `sensors` with `last_action` in the features,
+    /// for evaluation: the bank's current state, traces and weights stay as they are (a
+    /// Python-side evaluator for studies; the robot's own evaluation runs in the firmware).
+    #[pyo3(signature = (i, sensors, last_action=0))]
+    fn q_at<'py>(
+        &self,
+        py: Python<'py>,
+        i: usize,
+        sensors: &Bound<'py, PyAny>,
+        last_action: usize,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let raw = raw_sensors(&array1_i64(py, sensors, "sensors")?)?;
+        let q = with_scalar!(&self.inner, b, N => {
+            let q = b.q_values_at(i, &raw, last_action).map_err(value_error)?;
+            q[..b.tile_coder().n_actions()].iter().map(|&x| N::wide_to_f64(x)).collect::<Vec<f64>>()
+        });
+        Ok(PyArray1::from_vec(py, q))
+    }
+
+    /// A greedy action of learner i at the state of raw `sensors` with `last_action` in the
+    /// features, ties split as in `greedy_action`; leaves the bank as it is, like `q_at`.
+    #[pyo3(signature = (i, sensors, last_action=0, tie_bits=None))]
+    fn greedy_action_at<'py>(
+        &mut self,
+        py: Python<'py>,
+        i: usize,
+        sensors: &Bound<'py, PyAny>,
+        last_action: usize,
+        tie_bits: Option<u32>,
+    ) -> PyResult<usize> {
+        let raw = raw_sensors(&array1_i64(py, sensors, "sensors")?)?;
+        let bits = self.tie_bits_for(i, tie_bits)?;
+        with_scalar!(&self.inner, b, N => b.greedy_action_at(i, &raw, last_action, bits).map_err(value_error))
+    }
+
+    /// Raw int32 w words of learner i (fixed point only).
+    fn w_raw<'py>(&self, py: Python<'py>, i: usize) -> PyResult<Bound<'py, PyArray1<i32>>> {
+        match &self.inner {
+            AnyBank::Fixed(b) => Ok(PyArray1::from_slice(py, bank_slot(b, i)?.learner.w())),
+            AnyBank::F64(_) => Err(PyValueError::new_err(
+                "w_raw exists only for scalar=\"fixed\"; use w",
+            )),
+        }
+    }
+
+    /// Sets learner i's θ (float64, n_actions · n_state_features, a checkpoint's θ); its trace
+    /// restarts. Wrong lengths, NaN or values outside ±128 (fixed point) are refused and
+    /// change nothing.
+    fn set_theta<'py>(
+        &mut self,
+        py: Python<'py>,
+        i: usize,
+        values: &Bound<'py, PyAny>,
+    ) -> PyResult<()> {
+        let v = array1_f64(py, values, "theta")?;
+        with_scalar!(&mut self.inner, b, N => {
+            let learner = &mut bank_slot_mut(b, i)?.learner;
+            let mut theta = learner.theta().to_vec();
+            fill_weights(&mut theta, &v, "theta", "±128", N::theta_from_f64)?;
+            learner.weights_mut().0.copy_from_slice(&theta);
+            Ok(())
+        })
+    }
+
+    /// Sets learner i's w (float64); as `set_theta`, with the range ±8 in fixed point.
+    fn set_w<'py>(
+        &mut self,
+        py: Python<'py>,
+        i: usize,
+        values: &Bound<'py, PyAny>,
+    ) -> PyResult<()> {
+        let v = array1_f64(py, values, "w")?;
+        with_scalar!(&mut self.inner, b, N => {
+            let learner = &mut bank_slot_mut(b, i)?.learner;
+            let mut w = learner.w().to_vec();
+            fill_weights(&mut w, &v, "w", "±8", N::w_from_f64)?;
+            learner.weights_mut().1.copy_from_slice(&w);
+            Ok(())
+        })
+    }
+
+    /// Learner i's stochastic-rounding generator state (4 ints): with θ and w, what a
+    /// checkpoint needs to continue bit for bit from an episode start.
+    fn rounding_state(&self, i: usize) -> PyResult<[u32; 4]> {
+        with_scalar!(&self.inner, b, N => Ok(bank_slot(b, i)?.learner.rounding_state()))
+    }
+
+    /// Restores learner i's rounding state from `rounding_state`.
+    fn set_rounding_state(&mut self, i: usize, state: [u32; 4]) -> PyResult<()> {
+        with_scalar!(&mut self.inner, b, N => bank_slot_mut(b, i)?.learner.set_rounding_state(state).map_err(value_error))
     }
 
     /// θ of learner i as float64.
@@ -1187,6 +1312,42 @@ impl PyBank {
             b.slots().get(i).map(|s| s.learner.digest()).ok_or_else(|| PyValueError::new_err(format!("no learner {i}")))
         })
     }
+}
+
+impl PyBank {
+    /// The given tie bits, or learner i's next own: `tie_bits(seed_i, i, n)`.
+    fn tie_bits_for(&mut self, i: usize, given: Option<u32>) -> PyResult<u32> {
+        let seed = with_scalar!(&self.inner, b, N => bank_slot(b, i)?.learner.config().seed);
+        Ok(given.unwrap_or_else(|| {
+            self.tie_calls[i] += 1;
+            ::critter_learn::tie_bits(seed, i as u64, self.tie_calls[i] - 1)
+        }))
+    }
+}
+
+fn bank_slot<N: Numerics>(b: &HostBank<N>, i: usize) -> PyResult<&BankSlot<N, VecStorage<N>>> {
+    let n = b.slots().len();
+    b.slots()
+        .get(i)
+        .ok_or_else(|| PyValueError::new_err(format!("no learner {i}; the bank has {n} (0..{n})")))
+}
+
+fn bank_slot_mut<N: Numerics>(
+    b: &mut HostBank<N>,
+    i: usize,
+) -> PyResult<&mut BankSlot<N, VecStorage<N>>> {
+    let n = b.slots().len();
+    b.slots_mut()
+        .get_mut(i)
+        .ok_or_else(|| PyValueError::new_err(format!("no learner {i}; the bank has {n} (0..{n})")))
+}
+
+#[pyfunction]
+#[pyo3(name = "tie_bits")]
+/// 32 uniform bits for breaking a greedy tie, a pure function of (seed, stream, counter):
+/// the firmware's evaluation uses (robot seed, learner, tick).
+fn py_tie_bits(seed: u64, stream: u64, counter: u64) -> u32 {
+    ::critter_learn::tie_bits(seed, stream, counter)
 }
 
 /// The seeded synthetic thesis stream: dict(sensors int32 [steps+1, 11], actions int64 [steps],
@@ -1301,5 +1462,6 @@ fn critter_learn_module(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(synthetic_thesis_stream, m)?)?;
     m.add_function(wrap_pyfunction!(synthetic_thesis_config, m)?)?;
     m.add_function(wrap_pyfunction!(thesis_bank_digest, m)?)?;
+    m.add_function(wrap_pyfunction!(py_tie_bits, m)?)?;
     Ok(())
 }

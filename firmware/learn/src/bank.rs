@@ -309,12 +309,53 @@ impl<
         })
     }
 
-    /// The greedy action of learner `i` at the current state (lowest index among ties).
-    pub fn greedy_action(&self, i: usize) -> Result<usize, StepError> {
+    /// A greedy action of learner `i` at the current state, ties split evenly by `tie_bits`
+    /// ([`Learner::greedy_action`]).
+    pub fn greedy_action(&self, i: usize, tie_bits: u32) -> Result<usize, StepError> {
         if !self.started {
             return Err(StepError::NotStarted);
         }
-        self.slot(i)?.learner.greedy_action(&self.x_t.view())
+        self.slot(i)?
+            .learner
+            .greedy_action(&self.x_t.view(), tie_bits)
+    }
+
+    /// The greedy set of learner `i` at the current state ([`Learner::greedy_set`]).
+    pub fn greedy_set(&self, i: usize) -> Result<u32, StepError> {
+        if !self.started {
+            return Err(StepError::NotStarted);
+        }
+        self.slot(i)?.learner.greedy_set(&self.x_t.view())
+    }
+
+    /// Q(s, ·) of learner `i` at the state of raw `sensors` with `last_action` in the
+    /// features, for evaluation: the bank's current state and every trace stay as they are.
+    pub fn q_values_at(
+        &self,
+        i: usize,
+        sensors: &[i32],
+        last_action: usize,
+    ) -> Result<[N::Wide; MAX_ACTIONS], StepError> {
+        let slot = self.slot(i)?;
+        let mut x = StateFeatures::<MAX_TILE_ACTIVE>::EMPTY;
+        self.tile_coder.encode(sensors, last_action, &mut x)?;
+        slot.learner.q_values(&x.view())
+    }
+
+    /// A greedy action of learner `i` at the state of raw `sensors` with `last_action` in
+    /// the features, ties split by `tie_bits` ([`Learner::greedy_action`]); like
+    /// [`Bank::q_values_at`], it leaves the bank as it is.
+    pub fn greedy_action_at(
+        &self,
+        i: usize,
+        sensors: &[i32],
+        last_action: usize,
+        tie_bits: u32,
+    ) -> Result<usize, StepError> {
+        let slot = self.slot(i)?;
+        let mut x = StateFeatures::<MAX_TILE_ACTIVE>::EMPTY;
+        self.tile_coder.encode(sensors, last_action, &mut x)?;
+        slot.learner.greedy_action(&x.view(), tie_bits)
     }
 
     /// The tile coder.

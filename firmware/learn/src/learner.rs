@@ -662,16 +662,18 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
         Ok(self.target_probabilities(&q))
     }
 
-    /// The greedy action in s (the lowest index among ties).
-    pub fn greedy_action(&self, x: &FeatureView<'_, N>) -> Result<usize, StepError> {
+    /// The greedy set in s, {a : Q(s, a) = max_b Q(s, b)}, as a bit mask (bit a for action a).
+    pub fn greedy_set(&self, x: &FeatureView<'_, N>) -> Result<u32, StepError> {
         let q = self.q_values(x)?;
-        let mut best = 0;
-        for a in 1..self.n_actions {
-            if q[a] > q[best] {
-                best = a;
-            }
-        }
-        Ok(best)
+        Ok(greedy_mask::<N>(&q, self.n_actions))
+    }
+
+    /// A greedy action in s: ties split evenly (thesis §3.2), the choice made by `tie_bits`, 32
+    /// uniform bits from the caller's seeded generator (see [`tie_bits`]). With k tied actions
+    /// it is the ⌊tie_bits·k / 2³²⌋-th of them in action order, each with probability 1/k (to
+    /// within k/2³²); an action that is greedy alone is chosen whatever the bits.
+    pub fn greedy_action(&self, x: &FeatureView<'_, N>, tie_bits: u32) -> Result<usize, StepError> {
+        Ok(choose_among(self.greedy_set(x)?, tie_bits))
     }
 
     /// Ends the episode without a terminal transition: the next update starts a fresh trace.
@@ -717,6 +719,21 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
     pub fn trace(&self) -> &[TraceEntry<N>] {
         &self.storage.trace_slots()[..self.trace_len]
     }
+    /// The stochastic-rounding generator's state: with θ and w, all an update reads besides
+    /// the trace, so a checkpoint that keeps it continues bit for bit (from an episode start).
+    pub fn rounding_state(&self) -> [u32; 4] {
+        self.arith.dither.state()
+    }
+    /// Restores a state [`Learner::rounding_state`] returned; the all-zero state is refused.
+    pub fn set_rounding_state(&mut self, state: [u32; 4]) -> Result<(), ConfigError> {
+        self.arith.dither =
+            crate::numerics::Dither::from_state(state).ok_or(ConfigError::Parameter {
+                name: "rounding_state",
+                value: 0.0,
+                allowed: "a state rounding_state() returned (never all zero)",
+            })?;
+        Ok(())
+    }
     /// Saturation counters.
     pub fn saturations(&self) -> Saturations {
         self.arith.saturations
@@ -756,6 +773,19 @@ fn target_from<N: Numerics>(
     if !(matches!(kind, LearnerKind::GreedyGq) || matches!(target, TargetPolicy::Greedy)) {
         return c.target;
     }
+    let mut greedy = greedy_mask::<N>(q, n_actions);
+    let share = c.tie_share[greedy.count_ones() as usize];
+    let mut pi = [N::WIDE_ZERO; MAX_ACTIONS];
+    while greedy != 0 {
+        pi[greedy.trailing_zeros() as usize] = share;
+        greedy &= greedy - 1;
+    }
+    pi
+}
+
+/// The greedy set of `q` over the first `n_actions` actions as a bit mask.
+#[inline(always)]
+fn greedy_mask<N: Numerics>(q: &[N::Wide; MAX_ACTIONS], n_actions: usize) -> u32 {
     // One scalar pass keeps the greedy set as a bit mask (loops over the at most 8 actions that
     // the compiler would vectorize reload q through the stack, which stalls).
     let mut best = q[0];
@@ -770,13 +800,41 @@ fn target_from<N: Numerics>(
             greedy |= 1 << a;
         }
     }
-    let share = c.tie_share[greedy.count_ones() as usize];
-    let mut pi = [N::WIDE_ZERO; MAX_ACTIONS];
-    while greedy != 0 {
-        pi[greedy.trailing_zeros() as usize] = share;
-        greedy &= greedy - 1;
+    greedy
+}
+
+/// The ⌊tie_bits·k / 2³²⌋-th action (in action order) of a greedy set of k actions; action 0
+/// for an empty set (a NaN in f64).
+#[inline]
+pub fn choose_among(greedy: u32, tie_bits: u32) -> usize {
+    let k = greedy.count_ones();
+    if k == 0 {
+        return 0;
     }
-    pi
+    let mut j = ((tie_bits as u64 * k as u64) >> 32) as u32;
+    let mut set = greedy;
+    while j > 0 {
+        set &= set - 1;
+        j -= 1;
+    }
+    set.trailing_zeros() as usize
+}
+
+/// 32 uniform bits for breaking a greedy tie, a pure function of (`seed`, `stream`,
+/// `counter`): SplitMix64 (Steele, Lea & Flood 2014) of the three mixed, top half. Stateless,
+/// so that every copy of a run that knows the three (two boards in lockstep, a replay of the
+/// step log) makes the same choices. The firmware's evaluation uses (the robot's behaviour
+/// seed, the learner, the decision's tick); the Python bindings (the learner's seed, its index
+/// in the bank, the number of earlier calls).
+pub const fn tie_bits(seed: u64, stream: u64, counter: u64) -> u32 {
+    let mut z = seed
+        ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03)
+        ^ counter.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^= z >> 31;
+    (z >> 32) as u32
 }
 
 /// FNV-1a, 64 bit (Fowler, Noll & Vo).

@@ -29,8 +29,8 @@ pub mod trace;
 pub use bank::{ArrayBank, Bank, BankLearnerConfig, BankSlot, RewardSource, ThesisBank};
 pub use features::{FeatureView, StateFeatures};
 pub use learner::{
-    ArrayStorage, Behaviour, BehaviourMode, Learner, LearnerConfig, LearnerCounters, LearnerKind,
-    LearnerStorage, TargetPolicy, Transition,
+    choose_among, tie_bits, ArrayStorage, Behaviour, BehaviourMode, Learner, LearnerConfig,
+    LearnerCounters, LearnerKind, LearnerStorage, TargetPolicy, Transition,
 };
 pub use numerics::{Arith, BlockScale, Dither, Fixed, Numerics, Saturations, F64};
 pub use tile_coder::{TileCoder, TileCoderConfig, TileInput};

@@ -213,6 +213,20 @@ impl Dither {
     pub fn state(&self) -> [u32; 4] {
         self.s
     }
+
+    /// The generator at a state [`Dither::state`] returned; `None` for the all-zero state,
+    /// which xoshiro never leaves.
+    pub const fn from_state(s: [u32; 4]) -> Option<Dither> {
+        if s[0] == 0 && s[1] == 0 && s[2] == 0 && s[3] == 0 {
+            return None;
+        }
+        Some(Dither {
+            s,
+            spare: 0,
+            weyl: 0,
+            has_spare: false,
+        })
+    }
 }
 
 /// One step of the rounding sequence ([`Dither::rounding_bits`]) on its state: adds

@@ -4,8 +4,8 @@
 #![allow(clippy::needless_range_loop)]
 
 use critter_learn::{
-    BehaviourMode, FeatureView, Fixed, Learner, LearnerConfig, LearnerKind, LearnerStorage,
-    Numerics, TargetPolicy, TraceEntry, TraceKind, Transition, F64,
+    choose_among, tie_bits, BehaviourMode, FeatureView, Fixed, Learner, LearnerConfig, LearnerKind,
+    LearnerStorage, Numerics, TargetPolicy, TraceEntry, TraceKind, Transition, F64,
 };
 use rand_xoshiro::rand_core::{Rng, SeedableRng};
 use rand_xoshiro::Xoshiro128PlusPlus;
@@ -829,4 +829,73 @@ fn full_trace_evicts_smallest_entries_and_counts_them() {
             assert_eq!(evictions, 0);
         }
     }
+}
+
+/// Pearson's χ² of `counts` against equal shares.
+fn chi_square(counts: &[usize]) -> f64 {
+    let n: usize = counts.iter().sum();
+    let expected = n as f64 / counts.len() as f64;
+    counts
+        .iter()
+        .map(|&c| (c as f64 - expected).powi(2) / expected)
+        .sum()
+}
+
+/// Greedy ties split evenly (thesis §3.2): at θ = 0 every action ties, and the choice, drawn
+/// from `tie_bits` with a fixed seed, is uniform over the actions (χ² below its 0.1% quantile:
+/// 13.82 for 2 degrees of freedom, 24.32 for 7); a two-way tie splits between its two actions
+/// only; an action that is greedy alone is chosen whatever the bits.
+#[test]
+fn greedy_ties_split_uniformly_and_untied_choices_stay() {
+    let draws = 6000u64;
+    for (n_actions, quantile) in [(3usize, 13.82), (8, 24.32)] {
+        let cfg = LearnerConfig::greedy_gq(0.9, 0.0, 0.1, 0.0);
+        let learner: Learner<Fixed, VecStorage<Fixed>> =
+            Learner::new(&cfg, 4, n_actions, VecStorage::new(4 * n_actions, 8)).unwrap();
+        let x = FeatureView::binary(&[1, 3]);
+        assert_eq!(learner.greedy_set(&x).unwrap(), (1 << n_actions) - 1);
+        let mut counts = vec![0usize; n_actions];
+        for t in 0..draws {
+            counts[learner.greedy_action(&x, tie_bits(7, 0, t)).unwrap()] += 1;
+        }
+        let chi2 = chi_square(&counts);
+        println!("θ = 0, {n_actions} actions: counts {counts:?}, χ² {chi2:.2}");
+        assert!(chi2 < quantile, "{counts:?}: χ² {chi2}");
+    }
+    // Q = (1, 2, 2): actions 1 and 2 tie; Q = (1, 3, 2): action 1 alone.
+    let cfg = LearnerConfig::greedy_gq(0.9, 0.0, 0.1, 0.0);
+    let mut learner: Learner<F64, VecStorage<F64>> =
+        Learner::new(&cfg, 2, 3, VecStorage::new(6, 8)).unwrap();
+    let x = FeatureView::binary(&[0]);
+    learner
+        .weights_mut()
+        .0
+        .copy_from_slice(&[1.0, 0.0, 2.0, 0.0, 2.0, 0.0]);
+    let mut counts = [0usize; 3];
+    for t in 0..draws {
+        counts[learner.greedy_action(&x, tie_bits(7, 0, t)).unwrap()] += 1;
+    }
+    assert_eq!(counts[0], 0, "{counts:?}");
+    assert!(chi_square(&counts[1..]) < 10.83, "{counts:?}");
+    learner
+        .weights_mut()
+        .0
+        .copy_from_slice(&[1.0, 0.0, 3.0, 0.0, 2.0, 0.0]);
+    for bits in [0, 1, u32::MAX / 3, u32::MAX / 2, u32::MAX - 1, u32::MAX] {
+        assert_eq!(learner.greedy_action(&x, bits).unwrap(), 1);
+    }
+    // The bits choose in action order: the lowest quarter of 2³² picks the first of 4 tied.
+    assert_eq!(choose_among(0b1111_0000, 0), 4);
+    assert_eq!(choose_among(0b1111_0000, u32::MAX / 4), 4);
+    assert_eq!(choose_among(0b1111_0000, u32::MAX / 4 + 1), 5);
+    assert_eq!(choose_among(0b1111_0000, u32::MAX), 7);
+    assert_eq!(
+        choose_among(0, 12345),
+        0,
+        "an empty set (NaN Q) falls back to action 0"
+    );
+    // tie_bits is a pure function of its three arguments.
+    assert_eq!(tie_bits(1, 2, 3), tie_bits(1, 2, 3));
+    assert_ne!(tie_bits(1, 2, 3), tie_bits(1, 2, 4));
+    assert_ne!(tie_bits(1, 2, 3), tie_bits(1, 3, 3));
 }
