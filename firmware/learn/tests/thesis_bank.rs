@@ -518,7 +518,7 @@ fn tie_pattern<N: Numerics>(bank: &Bank<N>, k: usize) -> u32 {
 }
 
 /// Steps of the thesis stream over which fixed point must keep every exact tie of f64.
-const TIE_STEPS: usize = 40;
+const TIE_STEPS: usize = 1000;
 
 /// Exact ties stay exact in fixed point. Where actions tie for greedy at s_{t+1}, Greedy-GQ(λ)'s
 /// correction term −α_θ γ (1−λ) (wᵀe_t) π(s_{t+1}, a) φ(s_{t+1}, a) (Figure 3.1) adds the same
@@ -530,17 +530,17 @@ const TIE_STEPS: usize = 40;
 /// host writes a checkpoint's w with θ cleared), so every action ties at s_1 and the correction
 /// acts from the first step. On the first `TIE_STEPS` steps of three thesis streams, wherever
 /// two action blocks hold equal θ at a state feature in f64, they hold equal words in fixed
-/// point, and every pair of actions that ties in f64's Q at the current state ties in fixed
-/// point's. (On the calibrated thesis stream from zero weights the case does not arise: every
+/// point, and at every step every learner has the same greedy set and the same tied pairs of
+/// actions at the current state in both (without the shared rounding bits, tied blocks differ
+/// by 1 LSB at step 0). (On the calibrated thesis stream from zero weights the case does not arise: every
 /// exact tie there has w = 0 on the trace, so the correction is zero.)
 #[test]
 fn fixed_keeps_the_exact_ties_of_f64() {
     with_big_stack(|| {
-        let n_state = SyntheticThesisStream::tile_coder_config();
-        let n_state = TileCoder::new(&n_state).unwrap().n_state_features();
+        let coder = SyntheticThesisStream::tile_coder_config();
+        let n_state = TileCoder::new(&coder).unwrap().n_state_features();
         for stream_seed in [1u64, 3, 5] {
             let configs = SyntheticThesisStream::bank_config(2026);
-            let coder = SyntheticThesisStream::tile_coder_config();
             let mut fixed: Box<Bank<Fixed>> = Box::new(Bank::UNCONFIGURED);
             let mut reference: Box<Bank<F64>> = Box::new(Bank::UNCONFIGURED);
             fixed.configure(&coder, &configs).unwrap();
@@ -568,8 +568,7 @@ fn fixed_keeps_the_exact_ties_of_f64() {
                     let (p_fixed, p_reference) =
                         (tie_pattern(&fixed, k), tie_pattern(&reference, k));
                     assert_eq!(
-                        p_fixed & p_reference & 0xFFFF,
-                        p_reference & 0xFFFF,
+                        p_fixed, p_reference,
                         "stream {stream_seed}, step {t}, learner {k}: pairs tied in f64 \
                          {p_reference:019b}, in fixed point {p_fixed:019b}"
                     );
