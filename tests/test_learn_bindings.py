@@ -210,7 +210,8 @@ def test_greedy_ties_split_uniformly_and_reproducibly():
     assert {bank.greedy_action(0, tie_bits=b) for b in (0, 2**31, 2**32 - 1)} == {0, 1, 2}
     # A single Learner at θ = 0, and an untied choice that no bits change.
     lr = cl.Learner(4, 3, "greedy_gq", gamma=0.9, lam=0.0, alpha_theta=0.1, seed=5, scalar="fixed")
-    assert chi_square(np.bincount([lr.greedy_action([0, 2]) for _ in range(3000)], minlength=3)) < 13.82
+    own_bits = np.bincount([lr.greedy_action([0, 2]) for _ in range(3000)], minlength=3)
+    assert chi_square(own_bits) < 13.82, own_bits
     theta = np.zeros(12)
     theta[4 + 2] = 0.5  # action 1, feature 2
     lr.set_theta(theta)
