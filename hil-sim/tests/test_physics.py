@@ -177,3 +177,44 @@ def test_wheels_slip_more_when_accelerating():
     steady = [r for t, r in ratios if t > 150]
     assert 0.95 < statistics.mean(steady) < 0.99
     assert statistics.mean(accelerating) < statistics.mean(steady)
+
+
+def test_one_packet_one_latency_for_the_three_wheels():
+    """The three WheelCommands of a tick leave in one packet, so the three controllers get a
+    new command on the same tick (3 or 4 ticks later), never on different ticks."""
+    arrivals = set()
+    for seed in range(20):
+        setpoints, _ = _spin_from_rest(seed, ticks=10)
+        firsts = {next(t + 1 for t, sp in enumerate(setpoints) if sp[m] != 0) for m in range(3)}
+        assert len(firsts) == 1, (seed, firsts)
+        arrivals |= firsts
+    assert arrivals == {3, 4}
+
+
+def _turn_deg(sim, commands):
+    turned, prev = 0.0, sim.true_state().theta
+    for c in commands:
+        sim.step((c, c, c))
+        th = sim.true_state().theta
+        turned += (th - prev + math.pi) % (2 * math.pi) - math.pi
+        prev = th
+    return math.degrees(turned)
+
+
+def test_appendix_a5_actions_switched_every_10_ms_leave_the_robot_sitting_still():
+    """Appendix A.5: with actions switched every 10 ms "the robot sat still, because the
+    critterbot does not have enough time to attain any speed". The yardstick for "still" is
+    what a single 500 ms SPIN LEFT from rest turns (the time scale at which A.5's robot does
+    reach its speed): 60 s of LEFT/RIGHT switched every tick must turn less than that one
+    action, from rest, from spinning (after its stop has run out) and in random order."""
+    one_action = _turn_deg(Simulator("lab", seed=1), [10] * 50 + [0] * 100)
+    assert one_action > 20.0  # the yardstick itself moves the robot
+    alternating = [10 if t % 2 == 0 else -10 for t in range(6000)]
+    for seed in (1, 2, 3):
+        assert abs(_turn_deg(Simulator("lab", seed=seed), alternating)) < one_action
+        spinning = Simulator("lab", seed=seed)
+        _turn_deg(spinning, [10] * 200 + alternating[:100])  # spin, then switch; it stops
+        assert abs(_turn_deg(spinning, alternating[100:])) < one_action
+        rng = random.Random(seed)
+        shuffled = [rng.choice((10, -10)) for _ in range(6000)]
+        assert abs(_turn_deg(Simulator("lab", seed=seed), shuffled)) < one_action

@@ -8,10 +8,19 @@ The motor model follows thesis appendix A.2 (Figure A.4): a command reaches the 
 30-40 ms after it is sent; the controller then holds its drive for a few ticks, ramps it to the
 new set point over about 8 ticks, and the wheel speed follows the drive with a lag, reaching the
 command about 45 ticks after it was sent. A stop settles within 300 ms at the thesis speed (§5).
-Starting, stopping or reversing begins with a soft start (the output held near zero), and a
-wheel at rest has static friction; together they make actions switched every 10 ms leave the
-robot sitting still, while 100 ms actions move it without reaching speed and 500 ms actions
-reach it (Figure A.5).
+Starting or stopping begins with a soft start (the output held near zero), a reversal cuts the
+output before ramping, and a wheel at rest has static friction; together they make actions
+switched every 10 ms leave the robot sitting still (A.5), while 100 ms actions move it without
+reaching speed and 500 ms actions reach it (Figure A.5).
+
+The three WheelCommands of a tick travel in one packet and share one latency. Each controller
+is a closed-loop velocity controller: it follows its own reference model of the shaped set
+point with feedforward and PI feedback on its encoder speed. The motors differ in speed per
+unit of output (gain 1 +- 1.5%) and each has its own speed ripple; the integral term removes
+the gain error in steady state, so a wheel's position stays within a bounded error of its
+reference model and the three wheels of a spinning robot travel the same distance. What is
+left to move the body is that bounded error as the body turns; hil-sim/README.md derives and
+measures the drift it leaves.
 """
 
 from __future__ import annotations
@@ -33,13 +42,22 @@ SPEED_PER_UNIT = 2.0 * math.pi * WHEEL_RADIUS_FROM_CENTRE / 2.8 / 10.0 / 0.97
 COMMAND_LIMIT = protocol_bus.WHEEL_COMMAND_LIMIT
 
 # Controller timing, in ticks (A.2).
-LATENCY_TICKS = (3, 4)  # a command takes 30 or 40 ms to reach the controller
+# The three WheelCommands of a tick leave in one packet, so they share one latency draw.
+LATENCY_TICKS = (3, 4)  # a command takes 30 or 40 ms to reach the controllers
 HOLD_TICKS = 3  # "the controller ... limits the commands for a few timesteps"
 SOFT_START = 2.0  # units: the output limit while holding after a start, stop or reversal
 RAMP_TICKS = 8  # "about 8 timesteps later the full motor command is reached"
 TAU_SPEED_UP = 11.5  # ticks: lag of wheel speed behind drive when speeding up
 TAU_SPEED_DOWN = 5.0  # ticks: braking is quicker, so a stop from 10 settles within 300 ms
 STICTION = 5.0  # units of drive a wheel at rest needs before it breaks loose
+REST_SPEED = 0.05  # units: below this, under a drive below STICTION, friction stops the wheel
+# Closed-loop velocity control, per tick (see Body.advance): the motor reaches its speed per
+# unit of output with a 40 ms lag; the controller adds KP per unit of speed error and KI per
+# unit-tick of position error (the integral of the speed error), clamped against wind-up.
+MOTOR_TAU = 4.0
+KP = 1.0
+KI = 0.1
+POSITION_ERROR_LIMIT = 30.0
 SLIP = 0.03  # nominal fraction of wheel motion lost to slip
 SLIP_PER_ACCEL = 0.004  # extra slip per unit/tick of wheel acceleration
 RIPPLE_DECAY = 0.94  # the PID's trouble holding speed: an AR(1) disturbance on the speed
@@ -93,9 +111,11 @@ _COS = tuple(math.cos(b) for b in WHEEL_ANGLES)
 class Motor:
     """One motor and its controller. Speeds and drive in command units."""
 
-    gain: float = 1.0  # the controller's steady-state speed per unit of set point
+    gain: float = 1.0  # the motor's speed per unit of controller output (1 +- 1.5%)
     setpoint: float = 0.0  # the command the controller is working towards
-    drive: float = 0.0  # the controller's shaped reference
+    drive: float = 0.0  # the controller's shaped set point
+    model: float = 0.0  # the controller's reference model: the speed it means the wheel to have
+    position_error: float = 0.0  # integral of (model - speed), unit-ticks (the PI's I state)
     ramp_from: float = 0.0
     ramp_age: int = 1_000  # ticks since the set point last changed
     speed: float = 0.0
@@ -132,6 +152,7 @@ class Body:
             self.vx = self.vy = self.omega = 0.0
             for m in self.motors:
                 m.setpoint = m.drive = m.ramp_from = m.speed = m.ripple = 0.0
+                m.model = m.position_error = 0.0
                 m.ramp_age = 1_000
                 m.pending.clear()
                 m.last_sent = (0, 0)
@@ -162,9 +183,12 @@ class Body:
                 target = float(command)
                 if target != m.setpoint:
                     start = m.drive
-                    if start * target <= 0.0:
-                        # Starting, stopping or reversing: the controller first limits its
-                        # output (soft start), then ramps to the new set point.
+                    if start * target < 0.0:
+                        # Reversing: the controller first cuts its output, then ramps.
+                        start = 0.0
+                    elif start * target == 0.0:
+                        # Starting or stopping: the controller first limits its output (soft
+                        # start), then ramps to the new set point.
                         start = min(max(start, -SOFT_START), SOFT_START)
                     m.ramp_from, m.setpoint, m.ramp_age = start, target, 0
             if m.silent:
@@ -178,37 +202,60 @@ class Body:
                 m.drive = m.setpoint
             else:
                 m.drive = m.ramp_from + (m.setpoint - m.ramp_from) * (k / RAMP_TICKS)
-            reference = m.gain * m.drive
-            error = reference - m.speed
-            speeding_up = abs(reference) > abs(m.speed) and reference * m.speed >= 0.0
+            # The controller's reference model: the speed it means the wheel to have, lagging
+            # its shaped set point (Figure A.4), quicker when braking.
+            model = m.model
+            speeding_up = abs(m.drive) > abs(model) and m.drive * model >= 0.0
             tau = TAU_SPEED_UP if speeding_up else TAU_SPEED_DOWN
-            if m.silent:
-                tau = 3.0 * TAU_SPEED_UP  # coasting: only friction slows it
+            # What the controller still has to do (its set point against the wheel, plus its
+            # integral term) sets the torque and so the current.
+            error = m.drive - m.speed + KI * m.position_error
             demand = (
                 CURRENT_IDLE + CURRENT_PER_SPEED * abs(m.speed) + CURRENT_PER_ERROR * abs(error)
             )
-            dspeed = error / tau
-            if demand > CURRENT_LIMIT and not m.silent:
+            limit = 1.0
+            if m.silent:
+                m.current = 0.0
+                m.faults &= ~FAULT_CURRENT_LIMIT
+            elif demand > CURRENT_LIMIT:
                 # Current limiting: torque, and so acceleration, is capped.
-                dspeed *= CURRENT_LIMIT / demand
+                limit = CURRENT_LIMIT / demand
                 m.current = CURRENT_LIMIT
                 m.faults |= FAULT_CURRENT_LIMIT
             else:
-                m.current = 0.0 if m.silent else demand
+                m.current = demand
                 m.faults &= ~FAULT_CURRENT_LIMIT
+            model_tp1 = model + (m.drive - model) / tau * limit
             drive_level = min(1.0, abs(m.drive) / 5.0)
             m.ripple = RIPPLE_DECAY * m.ripple + RIPPLE_SD * drive_level * noise[i]
-            if m.speed == 0.0 and abs(reference) < STICTION:
-                # Static friction holds a wheel at rest against a small drive; this is why
-                # actions switched every 10 ms leave the robot sitting still (Figure A.5).
-                dspeed = 0.0
-                m.ripple = 0.0
+            if m.silent:
+                # A dead controller drives nothing: the wheel coasts, only friction slows it.
+                speed = m.speed - m.speed / (3.0 * TAU_SPEED_UP)
+                model_tp1, m.position_error = speed, 0.0
+            elif abs(m.speed) < REST_SPEED and abs(m.drive) < STICTION:
+                # Static friction holds a wheel at rest against a small drive, and the
+                # controller's deadband keeps its output off; this is why actions switched
+                # every 10 ms leave the robot sitting still (appendix A.5).
+                speed = model_tp1 = m.ripple = m.position_error = 0.0
             else:
-                speed = m.speed + dspeed + m.ripple * (1.0 - RIPPLE_DECAY)
+                # Closed-loop velocity control (PI on the encoder speed, with feedforward of
+                # the reference model through the nominal motor lag). The motor delivers
+                # ``gain`` speed per unit of output, so feedforward alone would leave the
+                # steady speed off by (gain - 1); the integral of the tracking error (the
+                # wheel's position error against the model) removes that, leaving a lag of
+                # model * (1 - gain) / (gain * KI) unit-ticks while spinning.
+                u = (model + MOTOR_TAU * (model_tp1 - model)
+                     + KP * (model - m.speed) + KI * m.position_error)  # fmt: skip
+                accel = (m.gain * u - m.speed) / MOTOR_TAU * limit
+                speed = m.speed + accel + m.ripple * (1.0 - RIPPLE_DECAY)
                 # A wheel slowing through zero under a small drive stops and sticks.
-                if speed * m.speed < 0.0 and abs(reference) < STICTION:
-                    speed = 0.0
-                m.speed = speed
+                if speed * m.speed < 0.0 and abs(m.drive) < STICTION:
+                    speed = model_tp1 = m.position_error = 0.0
+                else:
+                    pe = m.position_error + model_tp1 - speed
+                    m.position_error = min(max(pe, -POSITION_ERROR_LIMIT), POSITION_ERROR_LIMIT)
+            dspeed = speed - m.speed
+            m.speed, m.model = speed, model_tp1
             accels[i] = dspeed
             rims[i] = m.speed * SPEED_PER_UNIT
             # Temperature follows current with a first-order lag.
@@ -251,7 +298,7 @@ class Body:
             bvy2 = -s * vx + c * vy
             allowed = inverse_kinematics(bvx2, bvy2, omega)
             for i, m in enumerate(self.motors):
-                m.speed += 0.8 * (allowed[i] / (SPEED_PER_UNIT * grip) - m.speed)
+                m.speed = allowed[i] / (SPEED_PER_UNIT * grip)
         nvx_b = (c * (vx - self.vx) + s * (vy - self.vy)) / DT
         nvy_b = (-s * (vx - self.vx) + c * (vy - self.vy)) / DT
         self.ax_body, self.ay_body = nvx_b, nvy_b

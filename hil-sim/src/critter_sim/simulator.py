@@ -20,7 +20,7 @@ from critter_sim.scenario import Scenario, load_scenario
 from critter_sim.sensors import MAX_DELAY, SensorNode
 
 _BLOCK = 512  # ticks of random numbers drawn at once (numpy per draw would dominate a tick)
-_PHYSICS_DRAWS = 7  # 3 ripple, 1 gyro drift, 3 latency choices
+_PHYSICS_DRAWS = 5  # 3 ripple, 1 gyro drift, 1 latency choice (one packet per tick)
 
 
 @dataclass(frozen=True)
@@ -85,7 +85,8 @@ class Simulator:
         self._physics_rng = np.random.default_rng(children[0])
         self._sensor_rng = np.random.default_rng(children[1])
         gain_rng = np.random.default_rng(children[2])
-        # Each controller holds speed a little differently (A.2: an imperfect PID).
+        # Each motor turns a little differently per unit of controller output (about 1.5%);
+        # the closed-loop controller corrects it (physics.Body.advance).
         gains = tuple(float(g) for g in 1.0 + 0.015 * gain_rng.standard_normal(3))
         self.body = Body(scenario.pen.width, scenario.pen.height, gains,
                          scenario.ambient.temperature_c)  # fmt: skip
@@ -116,6 +117,8 @@ class Simulator:
         noise = self._physics_block[i]
         body = self.body
         tick = self.tick
+        # The three commands leave in one packet: one latency for all three (A.2).
+        latency = LATENCY_TICKS[0] if noise[4] < 0.0 else LATENCY_TICKS[1]
         for m in range(3):
             c = wheel_commands[m]
             if not isinstance(c, int) or not -COMMAND_LIMIT <= c <= COMMAND_LIMIT:
@@ -123,7 +126,6 @@ class Simulator:
                     f"wheel command {m} is {c!r}; commands are integers in "
                     f"-{COMMAND_LIMIT}..{COMMAND_LIMIT} (Critterbot units)"
                 )
-            latency = LATENCY_TICKS[0] if noise[4 + m] < 0.0 else LATENCY_TICKS[1]
             body.command(tick, m, c, flags[m], latency)
         body.advance(tick, noise)
         node = self.node
