@@ -24,6 +24,10 @@ BENCHES: list[tuple[str, list[str]]] = [
         [sys.executable, "tests/bench/learner_bench.py"],
     ),
     ("simulator speed (lockstep ticks/s)", [sys.executable, "tests/bench/sim_speed.py"]),
+    (
+        "simulator drift (100,000 thesis-behaviour decisions, minutes)",
+        [sys.executable, "tests/bench/sim_drift.py"],
+    ),
     ("host-link protocol (sizes, frames/s)", [sys.executable, "tests/bench/protocol.py"]),
     ("thesis Figure 4.2: random walk convergence times (Rust learners)", FIGURE_4_2),
     ("gridworld: episodes until GQ(0) settles on its fixed point (§6.2)", SETTLE_GQ),
