@@ -399,3 +399,94 @@ def test_realtime_over_slcan_takes_the_latest_commands():
     assert stats.ticks == 60 and elapsed >= 0.59
     assert stats.commands_received >= 150  # answers to (nearly) every marker
     assert all(m.setpoint == -10 for m in sim.true_state().motors)
+
+
+class FallsSilentFirmware(ScriptedFirmware):
+    """Answers every TickMarker with SPIN LEFT at once, except that the answers to tick
+    ``silent_tick`` come only after ``delay_s`` of wall time."""
+
+    def __init__(self, silent_tick, delay_s, **kwargs):
+        super().__init__(**kwargs)
+        self.silent_tick, self.delay_s, self.release = silent_tick, delay_s, None
+
+    def send(self, msg, timeout=None):
+        self.sent.append((msg.arbitration_id, bytes(msg.data)))
+        if msg.arbitration_id != 0x110:
+            return
+        n = DB.decode_message(0x110, msg.data)["SampleCounter"]
+        if n == self.silent_tick:
+            self.release = time.monotonic() + self.delay_s
+        for m in range(3):
+            data = DB.get_message_by_name(f"WheelCommand{m}").encode(
+                {"Command": 10, "Flags": 0, "TickEcho": n}
+            )
+            self.replies.append(can.Message(arbitration_id=0x10 + m, data=data,
+                                            is_extended_id=False))  # fmt: skip
+
+    def _recv_internal(self, timeout):
+        if self.release is not None and time.monotonic() < self.release:
+            time.sleep(min(timeout or 0.0, self.release - time.monotonic(), 0.01))
+            return None, False
+        return super()._recv_internal(timeout)
+
+
+def test_lockstep_watchdog_stops_the_wheels_when_the_firmware_is_late():
+    """Lockstep: the controllers' watchdog runs on the runner's wall clock while it waits.
+    A firmware that answers within WATCHDOG_S never trips it; one that is 0.2 s later than
+    that has its wheels braked to a stop, and its next commands start them again."""
+    from critter_sim.physics import WATCHDOG_S
+
+    prompt = ScriptedFirmware(0)
+    runner = BusRunner(Simulator("lab", seed=1), prompt)
+    assert runner.run(300).watchdog_stops == 0
+    sim = Simulator("lab", seed=1)
+    late = FallsSilentFirmware(silent_tick=200, delay_s=WATCHDOG_S + 0.2)
+    runner = BusRunner(sim, late)
+    runner.run(200)
+    assert all(abs(m.speed - 10) < 1.5 for m in sim.true_state().motors)  # spinning
+    start = time.monotonic()
+    runner.run(1)  # tick 200: the answer comes late, the watchdog trips first
+    assert time.monotonic() - start >= WATCHDOG_S + 0.2
+    assert runner.stats.watchdog_stops == 3
+    states = [sim.true_state()]
+    runner.run(3)  # the late commands are still 3-4 ticks on their way
+    states.append(sim.true_state())
+    assert all(m.setpoint == 0 for m in states[0].motors)
+    assert all(m.speed < s.speed for m, s in zip(states[1].motors, states[0].motors,
+                                                 strict=True))  # fmt: skip
+    runner.run(100)
+    assert all(m.setpoint == 10 and abs(m.speed - 10) < 1.5 for m in sim.true_state().motors)
+    assert runner.stats.watchdog_stops == 3
+
+
+def test_realtime_watchdog_counts_simulated_ticks():
+    """Real time: a controller that has had no WheelCommand for WATCHDOG_TICKS simulated
+    ticks brakes its wheel to a stop; the one that still gets commands keeps turning."""
+    from critter_sim.physics import WATCHDOG_TICKS
+
+    channel = f"wd-{uuid.uuid4()}"
+    sim_bus = can.Bus(interface="virtual", channel=channel)
+    fw_bus = can.Bus(interface="virtual", channel=channel)
+    sim = Simulator("lab", seed=1)
+    # Motor 0 gets commands every tick (from on_tick); motors 1 and 2 only once, at the start.
+    for m in range(3):
+        data = DB.get_message_by_name(f"WheelCommand{m}").encode(
+            {"Command": 10, "Flags": 0, "TickEcho": 0}
+        )
+        fw_bus.send(can.Message(arbitration_id=0x10 + m, data=data, is_extended_id=False))
+    setpoints = []
+
+    def keep_motor_0(s):
+        setpoints.append([m.setpoint for m in s.true_state().motors])
+        data = DB.get_message_by_name("WheelCommand0").encode(
+            {"Command": 10, "Flags": 0, "TickEcho": s.tick}
+        )
+        fw_bus.send(can.Message(arbitration_id=0x10, data=data, is_extended_id=False))
+
+    runner = BusRunner(sim, sim_bus, mode="realtime", on_tick=keep_motor_0)
+    stats = runner.run(WATCHDOG_TICKS + 20)
+    sim_bus.shutdown()
+    fw_bus.shutdown()
+    assert stats.watchdog_stops == 2
+    assert setpoints[WATCHDOG_TICKS - 2] == [10, 10, 10]  # not before its time
+    assert setpoints[-1] == [10, 0, 0]

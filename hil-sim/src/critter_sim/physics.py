@@ -63,6 +63,14 @@ SLIP_PER_ACCEL = 0.004  # extra slip per unit/tick of wheel acceleration
 RIPPLE_DECAY = 0.94  # the PID's trouble holding speed: an AR(1) disturbance on the speed
 RIPPLE_SD = 0.12  # units per tick at full drive
 
+# The controllers' command watchdog: a controller that has had no WheelCommand for this long
+# stops its wheel by itself (brakes to a zero set point), as real motor controllers do when
+# their host goes quiet. In real time it counts simulated ticks; in lockstep the runner
+# measures it on its wall clock while it waits for the firmware (robot_bus.BusRunner), so a
+# firmware that answers in time never trips it and a lockstep run stays deterministic.
+WATCHDOG_S = 0.5
+WATCHDOG_TICKS = round(WATCHDOG_S / DT)
+
 # Electrical model (raw current counts).
 CURRENT_IDLE = 4.0
 CURRENT_PER_SPEED = 1.4  # friction: current per unit of steady speed
@@ -166,6 +174,16 @@ class Body:
         # Commands keep their order even when the latency jitters.
         m.apply_tick = max(tick + latency, m.apply_tick)
         m.pending.append((m.apply_tick, command, flags))
+
+    def watchdog_stop(self, motor: int) -> None:
+        """Controller ``motor``'s command watchdog expired: drop queued commands and brake to a
+        zero set point at once; the next WheelCommand, whatever it is, takes effect again."""
+        m = self.motors[motor]
+        m.pending.clear()
+        m.setpoint = m.drive = m.ramp_from = 0.0
+        m.ramp_age = HOLD_TICKS + RAMP_TICKS
+        m.last_sent = (COMMAND_LIMIT + 1, 0)  # no command equals this one
+        m.apply_tick = 0
 
     def advance(self, tick: int, noise: list[float]) -> None:
         """Simulate the 10 ms from ``tick`` to ``tick + 1``; ``noise`` holds 3 N(0,1) draws."""

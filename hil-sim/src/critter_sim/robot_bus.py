@@ -12,6 +12,12 @@ Time model (ARCHITECTURE.md): for tick n the simulator sends MotorStatus 0..2, S
 LOCKSTEP it then waits for WheelCommand 0, 1 and 2 with TickEcho == n before simulating the next
 10 ms. In REAL TIME it runs on a 10 ms wall clock, uses the latest commands it has and never
 waits; a tick that starts late is counted as an overrun.
+
+Each emulated motor controller has a command watchdog (``physics.WATCHDOG_S``, 0.5 s): with no
+WheelCommand for that long it brakes its wheel to a stop by itself, until the next command. In
+real time the silence is counted in simulated ticks; in lockstep (where simulated time waits for
+the firmware) it is the runner's wall-clock wait for the tick's commands, so a firmware that
+answers within 0.5 s never trips it and lockstep runs stay deterministic.
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from pathlib import Path
 import can
 
 from critter_protocol import bus as protocol_bus
-from critter_sim.physics import COMMAND_LIMIT, DT
+from critter_sim.physics import COMMAND_LIMIT, DT, WATCHDOG_S, WATCHDOG_TICKS
 from critter_sim.simulator import Simulator
 
 SAMPLE_FRAMES = protocol_bus.SAMPLE_FRAME_COUNT
@@ -112,6 +118,7 @@ class RunStats:
     invalid_commands: int = 0  # out of -25..25; the controllers clamp them
     other_frames: int = 0
     overruns: int = 0  # real time: ticks that started more than one period late
+    watchdog_stops: int = 0  # controllers that stopped their wheel for want of commands
     max_lateness_s: float = 0.0
     wall_s: float = 0.0
 
@@ -152,6 +159,10 @@ class BusRunner:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self._pending: dict[int, tuple[int, int]] = {}
+        # Per controller: the simulated tick of its last WheelCommand (real-time watchdog)
+        # and whether its watchdog has stopped it since.
+        self._command_tick = [sim.tick] * 3
+        self._watchdog_tripped = [False, False, False]
 
     # ------------------------------------------------------------ control
     def set_frame_faults(self, loss_rate: float = 0.0, corrupt_rate: float = 0.0) -> None:
@@ -289,14 +300,29 @@ class BusRunner:
             self.stats.invalid_commands += 1
             command = max(-COMMAND_LIMIT, min(COMMAND_LIMIT, command))
         self._pending[motor] = (command, flags)
+        self._command_tick[motor] = self.sim.tick
+        self._watchdog_tripped[motor] = False
+
+    def _watchdog_stop(self, motor: int) -> None:
+        if not self._watchdog_tripped[motor]:
+            self._watchdog_tripped[motor] = True
+            self.sim.watchdog_stop(motor)
+            self.commands[motor], self.flags[motor] = 0, 0
+            self.stats.watchdog_stops += 1
 
     def _await_commands(self, n: int) -> None:
         self._pending = {}
-        give_up = time.monotonic() + self.reply_timeout
+        waiting_since = time.monotonic()
+        give_up = waiting_since + self.reply_timeout
+        watchdog = waiting_since + WATCHDOG_S
         while len(self._pending) < 3:
             if self._stop.is_set():
                 return
-            remaining = give_up - time.monotonic()
+            now = time.monotonic()
+            if now >= watchdog:
+                for m in set(range(3)) - set(self._pending):
+                    self._watchdog_stop(m)
+            remaining = give_up - now
             if remaining <= 0:
                 missing = sorted(set(range(3)) - set(self._pending))
                 raise ReplyTimeoutError(
@@ -304,7 +330,8 @@ class BusRunner:
                     f"{self.reply_timeout:g} s; is the firmware running and answering every "
                     "TickMarker? (raise --reply-timeout for slow targets)"
                 )
-            msg = self.bus.recv(timeout=min(remaining, 0.1))
+            wait = min(remaining, 0.1, watchdog - now) if now < watchdog else min(remaining, 0.1)
+            msg = self.bus.recv(timeout=wait)
             if msg is not None:
                 self._accept(msg, n)
         for m, (command, flags) in self._pending.items():
@@ -328,6 +355,10 @@ class BusRunner:
                     self.commands[m], self.flags[m] = command, flags
 
     def _step(self) -> None:
+        if self.mode == "realtime":
+            for m in range(3):
+                if self.sim.tick - self._command_tick[m] >= WATCHDOG_TICKS:
+                    self._watchdog_stop(m)
         self.sim.step(self.commands, self.flags)
 
 

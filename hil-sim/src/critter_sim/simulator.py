@@ -242,6 +242,14 @@ class Simulator:
         k = sensor_index(sensor) if isinstance(sensor, str) else sensor
         self.stuck.pop(k, None)
 
+    def watchdog_stop(self, motor: int) -> None:
+        """Controller ``motor``'s command watchdog expired (no WheelCommand for
+        ``physics.WATCHDOG_S``): it brakes its wheel to a stop by itself until a new command
+        arrives. The bus runner calls this; see robot_bus.BusRunner."""
+        if motor not in (0, 1, 2):
+            raise ValueError(f"motor {motor} does not exist; motors are 0, 1, 2")
+        self.body.watchdog_stop(motor)
+
     def silence_motor(self, motor: int, silent: bool = True) -> None:
         """A controller fault: motor ``motor`` stops sending status frames and coasts to rest."""
         if motor not in (0, 1, 2):
