@@ -1,13 +1,15 @@
 """Simulator speed in lockstep: simulated ticks per wall second (real time is 100 ticks/s).
 
-Three measurements, side by side in one run, each the median of 5 repetitions:
+Measurements side by side in one run, each the median of 5 repetitions:
   1. the simulator alone (physics + 46 sensors + noise + delays), thesis random behaviour;
   2. the same plus the robot-bus frames (BusRunner in lockstep, DBC-derived packing) against an
      in-process bus whose far end answers each TickMarker at once;
   3. the same over python-can's virtual bus with a client thread answering (as the
      firmware-free test does), decoding the TickMarker with cantools;
-  4. the same over slcan on socket:// (TCP, TCP_NODELAY) to an SLCAN device stub in a thread:
-     the path that reaches the firmware, without the firmware's own time.
+  4. the same over SLCAN on socket:// (TCP) to a stub peer in another process that answers
+     like the firmware (TickEcho + 3 WheelCommands per TickMarker): the path that reaches the
+     firmware, without the firmware's own time; once through python-can's ``slcan`` interface
+     and once through critter_sim's BufferedSlcanBus, the bus the simulator uses.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import os
 import random
 import statistics
+import sys
 import threading
 import time
 import uuid
@@ -127,45 +130,72 @@ def virtual_bus(ticks=3_000):
     return clock.rates(stats.ticks)
 
 
-def slcan_socket(ticks=2_000):
-    import socket
+STUB_PEER = r"""
+import socket, sys
+from critter_protocol import bus as protocol_bus
+server = socket.create_server(("127.0.0.1", 0))
+print(server.getsockname()[1], flush=True)
+conn, _ = server.accept()
+conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+commands = ((0, 0, 0), (10, 10, 10), (-10, -10, -10))
+buf, n_decisions, action, state = b"", 0, 0, 12345
+with conn:
+    while chunk := conn.recv(65536):
+        buf += chunk
+        *lines, buf = buf.split(b"\r")
+        out = []
+        for line in lines:
+            if line[:4] == b"t110":
+                n = int.from_bytes(bytes.fromhex(line[5:13].decode()), "little")
+                if n % 10 == 0:  # the thesis behaviour, from a small LCG
+                    state = (state * 1103515245 + 12345) & 0x7FFFFFFF
+                    if state & 1:
+                        action = (state >> 1) % 3
+                for m in range(3):
+                    data = protocol_bus.pack(0x10 + m, commands[action][m], 0, n)
+                    out.append(b"t%03X%d%s\r" % (0x10 + m, len(data), data.hex().upper().encode()))
+        if out:
+            conn.sendall(b"".join(out))
+"""
 
-    from critter_sim.robot_bus import close_bus, open_bus
 
-    server = socket.create_server(("127.0.0.1", 0))
-    port = server.getsockname()[1]
-    layout = RobotBusLayout()
-    commands = behaviour(4)
+def slcan_socket(open_bus, ticks=2_000):
+    """Lockstep over SLCAN on socket:// to the stub peer in its own process."""
+    import subprocess
 
-    def device():
-        conn, _ = server.accept()
-        conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        buf = b""
-        with conn:
-            while chunk := conn.recv(65536):
-                buf += chunk
-                *lines, buf = buf.split(b"\r")
-                out = b""
-                for line in lines:
-                    if line[:4] == b"t110":
-                        n = int.from_bytes(bytes.fromhex(line[5:13].decode()), "little")
-                        cmd = next(commands)
-                        for m in range(3):
-                            data = protocol_bus.pack(0x10 + m, cmd[m], 0, n)
-                            out += b"t%03X%d%s\r" % (0x10 + m, len(data), data.hex().encode())
-                    elif not line.startswith(b"t"):
-                        out += b"\r"
-                if out:
-                    conn.sendall(out)
+    from critter_sim.robot_bus import close_bus
 
-    t = threading.Thread(target=device, daemon=True)
-    t.start()
-    bus = open_bus("slcan", f"socket://127.0.0.1:{port}", connect_timeout=2)
-    with Clock() as clock:
-        stats = BusRunner(Simulator("lab", seed=1), bus, layout=layout).run(ticks)
-    close_bus(bus)
-    server.close()
-    return clock.rates(stats.ticks)
+    peer = subprocess.Popen([sys.executable, "-c", STUB_PEER], stdout=subprocess.PIPE, text=True)
+    try:
+        port = int(peer.stdout.readline())
+        bus = open_bus(f"socket://127.0.0.1:{port}")
+        runner = BusRunner(Simulator("lab", seed=1), bus)
+        runner.run(20)  # connection warm-up
+        with Clock() as clock:
+            stats = runner.run(ticks)
+        close_bus(bus)
+    finally:
+        peer.wait(5)
+    return clock.rates(stats.ticks - 20)
+
+
+def python_can_slcan():
+    def open_bus(channel):
+        import socket as socket_module
+
+        bus = can.Bus(interface="slcan", channel=channel, sleep_after_open=0)
+        bus.serialPortOrig._socket.setsockopt(
+            socket_module.IPPROTO_TCP, socket_module.TCP_NODELAY, 1
+        )
+        return bus
+
+    return slcan_socket(open_bus)
+
+
+def buffered_slcan():
+    from critter_sim.slcan_bus import BufferedSlcanBus
+
+    return slcan_socket(BufferedSlcanBus, ticks=10_000)
 
 
 def main() -> None:
@@ -174,7 +204,8 @@ def main() -> None:
         ("simulator alone (lockstep, thesis behaviour)", alone),
         ("simulator + robot-bus frames, in-process answer", with_frames),
         ("simulator + frames over python-can virtual bus", virtual_bus),
-        ("simulator + frames over slcan socket:// (stub device)", slcan_socket),
+        ("... over socket:// SLCAN, python-can slcan, stub peer", python_can_slcan),
+        ("... over socket:// SLCAN, BufferedSlcanBus, stub peer", buffered_slcan),
     ):
         runs = [fn() for _ in range(REPEATS)]
         wall = [w for w, _ in runs]

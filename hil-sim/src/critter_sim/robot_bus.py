@@ -3,7 +3,8 @@
 The frame layout is ``protocol/critter.dbc`` as ``critter_protocol.bus`` compiles it (ids, flag
 bits and the struct layouts of its fast path; cantools through ``sample_messages`` would cost
 ~150 us a tick, more than the whole tick budget of 100 us). A test checks the bytes against
-the checked cantools path. Frames go through any ``can.BusABC``: ``slcan`` on
+the checked cantools path. Frames go through any ``can.BusABC``: ``slcan``
+(:class:`critter_sim.slcan_bus.BufferedSlcanBus`, a tick's frames in one write) on
 ``socket://127.0.0.1:PORT`` to reach firmware in QEMU or the native build, or python-can's
 ``virtual`` bus in-process.
 
@@ -24,7 +25,6 @@ from __future__ import annotations
 
 import contextlib
 import random
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -36,6 +36,7 @@ import can
 from critter_protocol import bus as protocol_bus
 from critter_sim.physics import COMMAND_LIMIT, DT, WATCHDOG_S, WATCHDOG_TICKS
 from critter_sim.simulator import Simulator
+from critter_sim.slcan_bus import BufferedSlcanBus
 
 SAMPLE_FRAMES = protocol_bus.SAMPLE_FRAME_COUNT
 
@@ -79,10 +80,16 @@ class RobotBusLayout:
                                     f"{self.STATUS_SIGNALS} (critter.dbc changed?)")  # fmt: skip
             self._status.append((frame_id, layout))
 
+    def motor_status_payload(self, motor: int, speed: int, current: int, temperature: int,
+                             faults: int, counter: int) -> tuple[int, bytes]:  # fmt: skip
+        """(id, data) of MotorStatus ``motor``."""
+        frame_id, layout = self._status[motor]
+        return frame_id, layout.pack(speed, current, temperature, faults, counter)
+
     def motor_status_frame(self, motor: int, speed: int, current: int, temperature: int,
                            faults: int, counter: int) -> can.Message:  # fmt: skip
-        frame_id, layout = self._status[motor]
-        data = layout.pack(speed, current, temperature, faults, counter)
+        frame_id, data = self.motor_status_payload(motor, speed, current, temperature, faults,
+                                                   counter)  # fmt: skip
         return can.Message(arbitration_id=frame_id, data=data, is_extended_id=False)
 
     def sample_frames(self, tick: int, readings: list[int], flags: int = 0) -> list[can.Message]:
@@ -159,6 +166,10 @@ class BusRunner:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self._pending: dict[int, tuple[int, int]] = {}
+        # The buffered SLCAN bus takes (id, data) as is; other buses get can.Message objects.
+        self._transmit = (
+            bus.send_standard if isinstance(bus, BufferedSlcanBus) else self._send_message
+        )
         # Per controller: the simulated tick of its last WheelCommand (real-time watchdog)
         # and whether its watchdog has stopped it since.
         self._command_tick = [sim.tick] * 3
@@ -234,10 +245,14 @@ class BusRunner:
                 n = self.sim.tick
                 self._publish(n)
                 if self.mode == "lockstep":
+                    # Simulate the next 10 ms while the firmware decides: its answer reaches
+                    # the controllers 3 or 4 ticks later, so they do not depend on it.
+                    self.sim.advance()
                     self._await_commands(n)
+                    self.sim.answer(self.commands, self.flags)
                 else:
                     self._drain()
-                self._step()
+                    self._step()
                 done += 1
                 self.stats.ticks += 1
                 if self.on_tick is not None:
@@ -261,18 +276,21 @@ class BusRunner:
             self.stats.wall_s += time.perf_counter() - start
         return self.stats
 
-    def _send(self, msg: can.Message) -> None:
+    def _send(self, frame_id: int, data: bytes) -> None:
         if self.loss_rate and self._fault_rng.random() < self.loss_rate:
             self.stats.frames_lost += 1
             return
         if self.corrupt_rate and self._fault_rng.random() < self.corrupt_rate:
-            data = bytearray(msg.data)
-            bit = self._fault_rng.randrange(8 * len(data))
-            data[bit // 8] ^= 1 << (bit % 8)
-            msg.data = data
+            flipped = bytearray(data)
+            bit = self._fault_rng.randrange(8 * len(flipped))
+            flipped[bit // 8] ^= 1 << (bit % 8)
+            data = bytes(flipped)
             self.stats.frames_corrupted += 1
-        self.bus.send(msg)
+        self._transmit(frame_id, data)
         self.stats.frames_sent += 1
+
+    def _send_message(self, frame_id: int, data: bytes) -> None:
+        self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
 
     def _publish(self, n: int) -> None:
         sim, layout = self.sim, self.layout
@@ -280,11 +298,11 @@ class BusRunner:
             if sim.body.motors[m].silent:
                 continue
             s = sim.motor_status(m)
-            self._send(layout.motor_status_frame(m, s.speed, min(s.current, 0xFFFF),
-                                                 min(s.temperature, 0xFFFF), s.faults,
-                                                 s.counter))  # fmt: skip
-        for msg in layout.sample_frames(n, sim.reading()):
-            self._send(msg)
+            self._send(*layout.motor_status_payload(m, s.speed, min(s.current, 0xFFFF),
+                                                    min(s.temperature, 0xFFFF), s.faults,
+                                                    s.counter))  # fmt: skip
+        for frame_id, data in protocol_bus.sample_payloads(n & 0xFFFFFFFF, sim.reading()):
+            self._send(frame_id, data)
 
     def _accept(self, msg: can.Message, waiting_for: int | None) -> None:
         decoded = self.layout.decode_wheel_command(msg)
@@ -355,20 +373,11 @@ class BusRunner:
                     self.commands[m], self.flags[m] = command, flags
 
     def _step(self) -> None:
-        if self.mode == "realtime":
-            for m in range(3):
-                if self.sim.tick - self._command_tick[m] >= WATCHDOG_TICKS:
-                    self._watchdog_stop(m)
+        """Real time: the watchdog on simulated ticks, then the tick with the latest commands."""
+        for m in range(3):
+            if self.sim.tick - self._command_tick[m] >= WATCHDOG_TICKS:
+                self._watchdog_stop(m)
         self.sim.step(self.commands, self.flags)
-
-
-def _no_delay(bus: can.BusABC) -> None:
-    """Turn off Nagle's algorithm on a socket:// slcan bus. A tick is twenty small writes;
-    with Nagle each waits for the peer's delayed ACK, ~40 ms a tick instead of microseconds."""
-    sock = getattr(getattr(bus, "serialPortOrig", None), "_socket", None)
-    if sock is not None:
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
 
 def close_bus(bus: can.BusABC) -> None:
@@ -384,9 +393,7 @@ def open_bus(interface: str, channel: str, connect_timeout: float = 10.0) -> can
     while True:
         try:
             if interface == "slcan":
-                bus = can.Bus(interface="slcan", channel=channel, sleep_after_open=0)
-                _no_delay(bus)
-                return bus
+                return BufferedSlcanBus(channel)
             return can.Bus(interface=interface, channel=channel)
         except (can.CanError, OSError, ValueError) as e:
             if time.monotonic() >= give_up:

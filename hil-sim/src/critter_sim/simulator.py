@@ -67,6 +67,22 @@ class MotorStatus:
     counter: int
 
 
+def _check_commands(wheel_commands: Sequence[int], flags: Sequence[int]) -> None:
+    if len(wheel_commands) != 3 or len(flags) != 3:
+        raise ValueError("give exactly three wheel commands and three flag bytes")
+    for m, c in enumerate(wheel_commands):
+        if not isinstance(c, int) or not -COMMAND_LIMIT <= c <= COMMAND_LIMIT:
+            raise ValueError(
+                f"wheel command {m} is {c!r}; commands are integers in "
+                f"-{COMMAND_LIMIT}..{COMMAND_LIMIT} (Critterbot units)"
+            )
+
+
+# A command answering tick n may be queued after the 10 ms from n are simulated (advance, then
+# answer) only because no command takes effect on the next tick.
+assert min(LATENCY_TICKS) >= 2
+
+
 class Simulator:
     """A Critterbot-like robot in a scenario's pen.
 
@@ -100,6 +116,7 @@ class Simulator:
         self._physics_block: list[list[float]] = []
         self._sensor_block: list[list[float]] = []
         self._block_pos = _BLOCK
+        self._answer_tick, self._answer_latency = 0, LATENCY_TICKS[1]
         s = scenario.start
         self.body.set_pose(s.x, s.y, math.radians(s.heading_deg))
         self._reset_history()
@@ -108,8 +125,16 @@ class Simulator:
     def step(self, wheel_commands: Sequence[int], flags: Sequence[int] = (0, 0, 0)) -> list[int]:
         """Apply the wheel commands answering the current tick, simulate 10 ms, return the
         46 raw readings of the new tick (canonical order)."""
-        if len(wheel_commands) != 3 or len(flags) != 3:
-            raise ValueError("give exactly three wheel commands and three flag bytes")
+        _check_commands(wheel_commands, flags)
+        reading = self.advance()
+        self.answer(wheel_commands, flags)
+        return reading
+
+    def advance(self) -> list[int]:
+        """Simulate the 10 ms from the current tick and return the 46 readings of the new one,
+        before the wheel commands answering the tick are known: they reach the controllers
+        3 or 4 ticks later, so these 10 ms do not depend on them. Give them with
+        :meth:`answer` before the next ``advance``; ``step`` is the two in one."""
         if self._block_pos >= _BLOCK:
             self._refill()
         i = self._block_pos
@@ -118,15 +143,8 @@ class Simulator:
         body = self.body
         tick = self.tick
         # The three commands leave in one packet: one latency for all three (A.2).
-        latency = LATENCY_TICKS[0] if noise[4] < 0.0 else LATENCY_TICKS[1]
-        for m in range(3):
-            c = wheel_commands[m]
-            if not isinstance(c, int) or not -COMMAND_LIMIT <= c <= COMMAND_LIMIT:
-                raise ValueError(
-                    f"wheel command {m} is {c!r}; commands are integers in "
-                    f"-{COMMAND_LIMIT}..{COMMAND_LIMIT} (Critterbot units)"
-                )
-            body.command(tick, m, c, flags[m], latency)
+        self._answer_latency = LATENCY_TICKS[0] if noise[4] < 0.0 else LATENCY_TICKS[1]
+        self._answer_tick = tick
         body.advance(tick, noise)
         node = self.node
         node.gyro_drift = 0.998 * node.gyro_drift + 0.8 * noise[3]
@@ -136,6 +154,14 @@ class Simulator:
         hist[tick % (MAX_DELAY + 1)] = values
         self._reading = self._observe(self._sensor_block[i])
         return self._reading
+
+    def answer(self, wheel_commands: Sequence[int], flags: Sequence[int] = (0, 0, 0)) -> None:
+        """Queue the wheel commands answering the tick the last :meth:`advance` started from;
+        they take effect after that tick's latency draw (3 or 4 ticks)."""
+        _check_commands(wheel_commands, flags)
+        tick, latency, body = self._answer_tick, self._answer_latency, self.body
+        for m in range(3):
+            body.command(tick, m, wheel_commands[m], flags[m], latency)
 
     def _observe(self, z: list[float]) -> list[int]:
         node = self.node

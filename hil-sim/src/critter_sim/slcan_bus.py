@@ -1,0 +1,314 @@
+"""A buffered SLCAN bus: python-can's ``slcan`` wire format, read in blocks, written per tick.
+
+python-can's ``slcan`` interface reads one byte per call and writes (and flushes) one frame per
+call: about 100 us per received frame over ``socket://``, which bounds a lockstep tick. This
+bus speaks the same lines (``tIIIL<data>`` / ``TIIIIIIIIL<data>`` / ``rIIIL`` / ``RIIIIIIIIL``,
+``\\r``-terminated, ``O`` on open, ``C`` on shutdown) but
+
+- reads whatever has arrived in one call and parses every complete line in it;
+- queues sent frames and writes them in one write when the caller next waits for input
+  (``recv``), or at ``send_pending()``; a tick's twenty frames are one TCP segment.
+
+Lines python-can decodes into a frame decode into the same :class:`can.Message` here (id,
+standard or extended, remote, DLC, data). Acks (``\\r``), error bells (``\\a``) and lines
+that are no frame (``V...``, ``z``...) are skipped and counted in ``other_lines``; a frame line
+that is malformed (a bad hex digit, a DLC above 8 or a data field that does not match it, an
+id out of range, a line over 64 bytes) is refused and counted in ``bad_lines`` instead of
+raising, where python-can raises or returns a truncated frame. CAN FD lines are refused too:
+the robot bus is classic CAN.
+
+``channel`` is ``socket://HOST:PORT`` (TCP, as the native firmware and QEMU's UART serve the
+bus) or a serial device or pyserial URL.
+"""
+
+from __future__ import annotations
+
+import binascii
+import collections
+import contextlib
+import select
+import socket
+import time
+from typing import Any
+
+import can
+
+_TERMINATORS = (0x0D, 0x07)  # \r ends a line, \a is an error reply that also ends one
+_MAX_LINE = 64  # the longest classic frame line is 27 bytes
+_FLUSH_BYTES = 1 << 16  # write queued frames at once beyond this
+# python-can's slcan bitrate codes.
+_BITRATES = {10_000: "S0", 20_000: "S1", 50_000: "S2", 100_000: "S3", 125_000: "S4",
+             250_000: "S5", 500_000: "S6", 750_000: "S7", 1_000_000: "S8",
+             83_300: "S9"}  # fmt: skip
+_HEX = frozenset(b"0123456789abcdefABCDEF")
+
+
+def encode_frame(msg: can.Message) -> bytes:
+    """The SLCAN line of a classic CAN frame, as python-can's ``slcan`` writes it."""
+    if msg.is_fd:
+        raise ValueError("CAN FD frames have no place on the robot bus (classic CAN)")
+    if msg.is_remote_frame:
+        if msg.is_extended_id:
+            return b"R%08X%d\r" % (msg.arbitration_id, msg.dlc)
+        return b"r%03X%d\r" % (msg.arbitration_id, msg.dlc)
+    head = b"T%08X%d" % (msg.arbitration_id, msg.dlc) if msg.is_extended_id else (
+        b"t%03X%d" % (msg.arbitration_id, msg.dlc))  # fmt: skip
+    return head + binascii.hexlify(msg.data).upper() + b"\r"
+
+
+def decode_line(line: bytes) -> can.Message | None:
+    """The frame an SLCAN line (without its terminator) means, or None if it is no frame line;
+    raises ValueError if it is a frame line that is malformed."""
+    if not line:
+        return None
+    if not line.isascii() or not line.isalnum():
+        raise ValueError(f"{line!r} is not an SLCAN line (letters and hex digits)")
+    kind = line[0]
+    if kind in (0x74, 0x72):  # t, r: 11-bit id
+        id_end, limit, extended = 4, 0x7FF, False
+    elif kind in (0x54, 0x52, 0x78):  # T, R, x: 29-bit id
+        id_end, limit, extended = 9, 0x1FFFFFFF, True
+    elif kind in b"dDbB":
+        raise ValueError("a CAN FD frame; the robot bus is classic CAN")
+    else:
+        return None
+    if len(line) <= id_end or not _HEX.issuperset(line[1:id_end]):
+        raise ValueError(f"the id of {line!r} is not {id_end - 1} hex digits")
+    can_id = int(line[1:id_end], 16)
+    if can_id > limit:
+        raise ValueError(f"id {can_id:#x} is out of range for its kind")
+    dlc = line[id_end] - 0x30
+    if not 0 <= dlc <= 8:
+        raise ValueError(f"the DLC of {line!r} is not a digit 0..8")
+    remote = kind in (0x72, 0x52)
+    if remote:
+        if len(line) != id_end + 1:
+            raise ValueError(f"a remote frame carries no data: {line!r}")
+        data = b""
+    else:
+        body = line[id_end + 1 :]
+        if len(body) != 2 * dlc or not _HEX.issuperset(body):
+            raise ValueError(f"the data of {line!r} is not {dlc} bytes of hex")
+        data = binascii.unhexlify(body)
+    return can.Message(
+        arbitration_id=can_id,
+        is_extended_id=extended,
+        is_remote_frame=remote,
+        dlc=dlc,
+        data=data,
+        timestamp=time.time(),
+    )
+
+
+class SlcanLines:
+    """Splits received bytes into SLCAN lines and decodes them (counting what it skips)."""
+
+    def __init__(self) -> None:
+        self.buffer = bytearray()
+        self.messages: collections.deque[can.Message] = collections.deque()
+        self.bad_lines = 0
+        self.other_lines = 0
+        self._discarding = False  # inside a line already too long: drop up to its end
+
+    def feed(self, chunk: bytes) -> None:
+        buf = self.buffer
+        buf += chunk
+        start = 0
+        if self._discarding:
+            end = min((i for i in (buf.find(b"\r"), buf.find(b"\a")) if i >= 0), default=-1)
+            if end < 0:
+                buf.clear()
+                return
+            self._discarding = False
+            start = end + 1
+        n = len(buf)
+        while start < n:
+            end_r = buf.find(b"\r", start)
+            end_a = buf.find(b"\a", start)
+            if end_r < 0 and end_a < 0:
+                break
+            end = end_r if end_a < 0 or (0 <= end_r < end_a) else end_a
+            line = bytes(buf[start:end])
+            terminator = buf[end]
+            start = end + 1
+            if terminator == 0x07 or len(line) > _MAX_LINE:
+                if line:
+                    self.bad_lines += 1
+                else:
+                    self.other_lines += 1
+                continue
+            try:
+                msg = decode_line(line)
+            except ValueError:
+                self.bad_lines += 1
+                continue
+            if msg is None:
+                self.other_lines += 1
+            else:
+                self.messages.append(msg)
+        del buf[:start]
+        if len(buf) > _MAX_LINE:
+            # No terminator in sight: a line longer than any frame. Refuse it, up to its end.
+            self.bad_lines += 1
+            self._discarding = True
+            buf.clear()
+
+
+class BufferedSlcanBus(can.BusABC):
+    """SLCAN over TCP or a serial port, reading in blocks and writing a tick's frames at once
+    (module docstring). ``bitrate`` and ``sleep_after_open`` are python-can's: with a bitrate
+    the device gets ``C``, ``Sn``, an empty line and ``O`` before the ``O`` of the open."""
+
+    def __init__(self, channel: str, bitrate: int | None = None,
+                 sleep_after_open: float = 0.0, connect_timeout: float = 1.0,
+                 **kwargs: Any) -> None:  # fmt: skip
+        if bitrate is not None and bitrate not in _BITRATES:
+            raise ValueError(f"bitrate {bitrate} is not an SLCAN bitrate; choose one of "
+                             f"{', '.join(str(b) for b in _BITRATES)}")  # fmt: skip
+        self._sock: socket.socket | None = None
+        self._serial: Any = None
+        if channel.startswith("socket://"):
+            host, _, port = channel[len("socket://") :].rpartition(":")
+            if not host or not port.isdigit():
+                raise ValueError(f"channel {channel!r} is not socket://HOST:PORT")
+            try:
+                self._sock = socket.create_connection((host, int(port)), timeout=connect_timeout)
+            except OSError as e:
+                raise can.CanInitializationError(f"cannot connect to {channel}: {e}") from e
+            self._sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self._sock.setblocking(False)
+        else:
+            import serial  # pyserial, python-can's own dependency for slcan
+
+            try:
+                self._serial = serial.serial_for_url(channel, baudrate=115_200, timeout=0)
+            except (serial.SerialException, ValueError) as e:
+                raise can.CanInitializationError(f"cannot open {channel}: {e}") from e
+        self._lines = SlcanLines()
+        self._out = bytearray()
+        self._heads: dict[tuple[int, int], bytes] = {}
+        self._can_protocol = can.CanProtocol.CAN_20
+        time.sleep(sleep_after_open)
+        opening = b""
+        if bitrate is not None:
+            opening += b"C\r" + _BITRATES[bitrate].encode() + b"\r\rO\r"
+        self._write(opening + b"O\r")
+        super().__init__(channel, **kwargs)
+
+    @property
+    def bad_lines(self) -> int:
+        """Frame lines refused as malformed since the bus opened."""
+        return self._lines.bad_lines
+
+    @property
+    def other_lines(self) -> int:
+        """Acks, error bells and other non-frame lines skipped since the bus opened."""
+        return self._lines.other_lines
+
+    # ------------------------------------------------------------ sending
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._out += encode_frame(msg)
+        if len(self._out) >= _FLUSH_BYTES:
+            self.send_pending()
+
+    def send_standard(self, frame_id: int, data: bytes) -> None:
+        """Queue a data frame with an 11-bit id: ``send`` without building a Message."""
+        key = (frame_id, len(data))
+        head = self._heads.get(key)
+        if head is None:
+            head = self._heads[key] = b"t%03X%d" % key
+        out = self._out
+        out += head
+        out += binascii.hexlify(data).upper()
+        out += b"\r"
+        if len(out) >= _FLUSH_BYTES:
+            self.send_pending()
+
+    def send_pending(self) -> None:
+        """Write every queued frame now, in one write."""
+        if self._out:
+            data = bytes(self._out)
+            self._out.clear()
+            self._write(data)
+
+    def _write(self, data: bytes) -> None:
+        try:
+            if self._sock is not None:
+                view = memoryview(data)
+                while view:
+                    try:
+                        sent = self._sock.send(view)
+                    except BlockingIOError:
+                        select.select([], [self._sock], [], 1.0)
+                        continue
+                    view = view[sent:]
+            else:
+                self._serial.write(data)
+                self._serial.flush()
+        except OSError as e:
+            raise can.CanOperationError(f"could not write to the SLCAN device: {e}") from e
+
+    # ------------------------------------------------------------ receiving
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self.send_pending()
+        messages = self._lines.messages
+        if messages:
+            return messages.popleft(), False
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            chunk = self._read(remaining)
+            if chunk:
+                self._lines.feed(chunk)
+                if messages:
+                    return messages.popleft(), False
+            if deadline is not None and time.monotonic() >= deadline:
+                return None, False
+
+    def _read(self, timeout: float | None) -> bytes:
+        try:
+            if self._sock is not None:
+                readable, _, _ = select.select([self._sock], [], [], timeout)
+                if not readable:
+                    return b""
+                try:
+                    chunk = self._sock.recv(1 << 16)
+                except BlockingIOError:
+                    return b""
+                if not chunk:
+                    raise can.CanOperationError("the SLCAN peer closed the connection")
+                return chunk
+            port = self._serial
+            port.timeout = timeout
+            return port.read(max(1, port.in_waiting))
+        except OSError as e:
+            raise can.CanOperationError(f"could not read from the SLCAN device: {e}") from e
+
+    # ------------------------------------------------------------ the rest
+    def shutdown(self) -> None:
+        with contextlib.suppress(can.CanError):
+            self.send_pending()
+            self._write(b"C\r")
+        super().shutdown()
+        if self._sock is not None:
+            self._close_socket(self._sock)
+        if self._serial is not None:
+            self._serial.close()
+
+    @staticmethod
+    def _close_socket(sock: socket.socket, linger_s: float = 0.2) -> None:
+        """Half-close, read what the peer still sends (its ack of ``C``) until it closes or
+        ``linger_s`` passes, then close: closing with unread input would reset the peer."""
+        with contextlib.suppress(OSError):
+            sock.shutdown(socket.SHUT_WR)
+            give_up = time.monotonic() + linger_s
+            while (remaining := give_up - time.monotonic()) > 0:
+                readable, _, _ = select.select([sock], [], [], remaining)
+                if readable and not sock.recv(1 << 16):
+                    break
+        sock.close()
+
+    def fileno(self) -> int:
+        if self._sock is not None:
+            return self._sock.fileno()
+        return self._serial.fileno()
