@@ -231,6 +231,8 @@ def parse_log(data: bytes) -> tuple[list[dict], list[LogRecord]]:
 def start_sim(
     bus_port: int, ticks: int | None = None, seed: int = 1, control_port: int | None = None
 ) -> subprocess.Popen:
+    # The same bus for both boards: SLCAN over TCP (the native build's bus port, QEMU's UART1)
+    # through critter_sim's BufferedSlcanBus.
     sim = shutil.which("critter-sim") or str(Path(sys.executable).parent / "critter-sim")
     cmd = [sim, "run", "--scenario", "lab", "--seed", str(seed), "--bus", "slcan"]
     cmd += ["--channel", f"socket://127.0.0.1:{bus_port}", "--lockstep", "--json"]

@@ -53,7 +53,10 @@ def version() -> None:
 def run(
     scenario: ScenarioOpt = "lab",
     seed: SeedOpt = None,
-    bus: Annotated[str, typer.Option(help="python-can interface: slcan or virtual")] = "slcan",
+    bus: Annotated[
+        str,
+        typer.Option(help="slcan (buffered SLCAN over socket:// or a serial port) or virtual"),
+    ] = "slcan",
     channel: Annotated[
         str, typer.Option(help="slcan: socket://127.0.0.1:PORT (the firmware listens there)")
     ] = "socket://127.0.0.1:7301",
