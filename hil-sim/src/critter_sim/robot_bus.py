@@ -294,15 +294,22 @@ class BusRunner:
 
     def _publish(self, n: int) -> None:
         sim, layout = self.sim, self.layout
+        frames = []
         for m in range(3):
             if sim.body.motors[m].silent:
                 continue
             s = sim.motor_status(m)
-            self._send(*layout.motor_status_payload(m, s.speed, min(s.current, 0xFFFF),
-                                                    min(s.temperature, 0xFFFF), s.faults,
-                                                    s.counter))  # fmt: skip
-        for frame_id, data in protocol_bus.sample_payloads(n & 0xFFFFFFFF, sim.reading()):
-            self._send(frame_id, data)
+            frames.append(layout.motor_status_payload(m, s.speed, min(s.current, 0xFFFF),
+                                                      min(s.temperature, 0xFFFF), s.faults,
+                                                      s.counter))  # fmt: skip
+        frames += protocol_bus.sample_payloads(n & 0xFFFFFFFF, sim.reading())
+        if self.loss_rate or self.corrupt_rate:
+            for frame_id, data in frames:
+                self._send(frame_id, data)
+        else:
+            for frame_id, data in frames:
+                self._transmit(frame_id, data)
+            self.stats.frames_sent += len(frames)
 
     def _accept(self, msg: can.Message, waiting_for: int | None) -> None:
         decoded = self.layout.decode_wheel_command(msg)
