@@ -245,6 +245,13 @@ def start_sim(
     )
 
 
+def wait_for_simulator(robot: Robot, timeout: float = 30.0) -> None:
+    """Return once the firmware has seen the simulator's ticks: the simulator is a Python
+    process that takes a second or more to start on a loaded machine, and the tests time
+    their silences and pumps from a running robot."""
+    robot.wait_for(lambda s: s.tick > 0, timeout, "the simulator's first ticks")
+
+
 def handshake(host_port: int, process: subprocess.Popen, timeout: float = 2.0) -> Robot:
     sock = connect(host_port)
     key = Key.from_file(DEV_KEY_FILE)
@@ -289,6 +296,7 @@ def native_robot(native_binary: Path) -> Iterator[tuple[Robot, subprocess.Popen]
     try:
         robot = handshake(host_port, proc)
         robot.bus_port = bus_port
+        wait_for_simulator(robot)
         yield robot, sim
     finally:
         stop_process(sim)
@@ -346,6 +354,7 @@ def controlled_robot(native_binary: Path) -> Iterator[tuple[Robot, SimControl]]:
     sim = start_sim(bus_port, control_port=control_port)
     try:
         robot = handshake(host_port, proc)
+        wait_for_simulator(robot)
         yield robot, SimControl(control_port)
     finally:
         stop_process(sim)
