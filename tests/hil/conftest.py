@@ -231,6 +231,8 @@ def parse_log(data: bytes) -> tuple[list[dict], list[LogRecord]]:
 def start_sim(
     bus_port: int, ticks: int | None = None, seed: int = 1, control_port: int | None = None
 ) -> subprocess.Popen:
+    # The same bus for both boards: SLCAN over TCP (the native build's bus port, QEMU's UART1)
+    # through critter_sim's BufferedSlcanBus.
     sim = shutil.which("critter-sim") or str(Path(sys.executable).parent / "critter-sim")
     cmd = [sim, "run", "--scenario", "lab", "--seed", str(seed), "--bus", "slcan"]
     cmd += ["--channel", f"socket://127.0.0.1:{bus_port}", "--lockstep", "--json"]
@@ -241,6 +243,13 @@ def start_sim(
     return subprocess.Popen(
         cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
+
+
+def wait_for_simulator(robot: Robot, timeout: float = 30.0) -> None:
+    """Return once the firmware has seen the simulator's ticks: the simulator is a Python
+    process that takes a second or more to start on a loaded machine, and the tests time
+    their silences and pumps from a running robot."""
+    robot.wait_for(lambda s: s.tick > 0, timeout, "the simulator's first ticks")
 
 
 def handshake(host_port: int, process: subprocess.Popen, timeout: float = 2.0) -> Robot:
@@ -287,6 +296,7 @@ def native_robot(native_binary: Path) -> Iterator[tuple[Robot, subprocess.Popen]
     try:
         robot = handshake(host_port, proc)
         robot.bus_port = bus_port
+        wait_for_simulator(robot)
         yield robot, sim
     finally:
         stop_process(sim)
@@ -344,6 +354,7 @@ def controlled_robot(native_binary: Path) -> Iterator[tuple[Robot, SimControl]]:
     sim = start_sim(bus_port, control_port=control_port)
     try:
         robot = handshake(host_port, proc)
+        wait_for_simulator(robot)
         yield robot, SimControl(control_port)
     finally:
         stop_process(sim)

@@ -20,7 +20,7 @@ from critter_sim.scenario import Scenario, load_scenario
 from critter_sim.sensors import MAX_DELAY, SensorNode
 
 _BLOCK = 512  # ticks of random numbers drawn at once (numpy per draw would dominate a tick)
-_PHYSICS_DRAWS = 7  # 3 ripple, 1 gyro drift, 3 latency choices
+_PHYSICS_DRAWS = 5  # 3 ripple, 1 gyro drift, 1 latency choice (one packet per tick)
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,22 @@ class MotorStatus:
     counter: int
 
 
+def _check_commands(wheel_commands: Sequence[int], flags: Sequence[int]) -> None:
+    if len(wheel_commands) != 3 or len(flags) != 3:
+        raise ValueError("give exactly three wheel commands and three flag bytes")
+    for m, c in enumerate(wheel_commands):
+        if not isinstance(c, int) or not -COMMAND_LIMIT <= c <= COMMAND_LIMIT:
+            raise ValueError(
+                f"wheel command {m} is {c!r}; commands are integers in "
+                f"-{COMMAND_LIMIT}..{COMMAND_LIMIT} (Critterbot units)"
+            )
+
+
+# A command answering tick n may be queued after the 10 ms from n are simulated (advance, then
+# answer) only because no command takes effect on the next tick.
+assert min(LATENCY_TICKS) >= 2
+
+
 class Simulator:
     """A Critterbot-like robot in a scenario's pen.
 
@@ -85,7 +101,8 @@ class Simulator:
         self._physics_rng = np.random.default_rng(children[0])
         self._sensor_rng = np.random.default_rng(children[1])
         gain_rng = np.random.default_rng(children[2])
-        # Each controller holds speed a little differently (A.2: an imperfect PID).
+        # Each motor turns a little differently per unit of controller output (about 1.5%);
+        # the closed-loop controller corrects it (physics.Body.advance).
         gains = tuple(float(g) for g in 1.0 + 0.015 * gain_rng.standard_normal(3))
         self.body = Body(scenario.pen.width, scenario.pen.height, gains,
                          scenario.ambient.temperature_c)  # fmt: skip
@@ -99,6 +116,7 @@ class Simulator:
         self._physics_block: list[list[float]] = []
         self._sensor_block: list[list[float]] = []
         self._block_pos = _BLOCK
+        self._answer_tick, self._answer_latency = 0, LATENCY_TICKS[1]
         s = scenario.start
         self.body.set_pose(s.x, s.y, math.radians(s.heading_deg))
         self._reset_history()
@@ -107,8 +125,16 @@ class Simulator:
     def step(self, wheel_commands: Sequence[int], flags: Sequence[int] = (0, 0, 0)) -> list[int]:
         """Apply the wheel commands answering the current tick, simulate 10 ms, return the
         46 raw readings of the new tick (canonical order)."""
-        if len(wheel_commands) != 3 or len(flags) != 3:
-            raise ValueError("give exactly three wheel commands and three flag bytes")
+        _check_commands(wheel_commands, flags)
+        reading = self.advance()
+        self.answer(wheel_commands, flags)
+        return reading
+
+    def advance(self) -> list[int]:
+        """Simulate the 10 ms from the current tick and return the 46 readings of the new one,
+        before the wheel commands answering the tick are known: they reach the controllers
+        3 or 4 ticks later, so these 10 ms do not depend on them. Give them with
+        :meth:`answer` before the next ``advance``; ``step`` is the two in one."""
         if self._block_pos >= _BLOCK:
             self._refill()
         i = self._block_pos
@@ -116,15 +142,9 @@ class Simulator:
         noise = self._physics_block[i]
         body = self.body
         tick = self.tick
-        for m in range(3):
-            c = wheel_commands[m]
-            if not isinstance(c, int) or not -COMMAND_LIMIT <= c <= COMMAND_LIMIT:
-                raise ValueError(
-                    f"wheel command {m} is {c!r}; commands are integers in "
-                    f"-{COMMAND_LIMIT}..{COMMAND_LIMIT} (Critterbot units)"
-                )
-            latency = LATENCY_TICKS[0] if noise[4 + m] < 0.0 else LATENCY_TICKS[1]
-            body.command(tick, m, c, flags[m], latency)
+        # The three commands leave in one packet: one latency for all three (A.2).
+        self._answer_latency = LATENCY_TICKS[0] if noise[4] < 0.0 else LATENCY_TICKS[1]
+        self._answer_tick = tick
         body.advance(tick, noise)
         node = self.node
         node.gyro_drift = 0.998 * node.gyro_drift + 0.8 * noise[3]
@@ -134,6 +154,14 @@ class Simulator:
         hist[tick % (MAX_DELAY + 1)] = values
         self._reading = self._observe(self._sensor_block[i])
         return self._reading
+
+    def answer(self, wheel_commands: Sequence[int], flags: Sequence[int] = (0, 0, 0)) -> None:
+        """Queue the wheel commands answering the tick the last :meth:`advance` started from;
+        they take effect after that tick's latency draw (3 or 4 ticks)."""
+        _check_commands(wheel_commands, flags)
+        tick, latency, body = self._answer_tick, self._answer_latency, self.body
+        for m in range(3):
+            body.command(tick, m, wheel_commands[m], flags[m], latency)
 
     def _observe(self, z: list[float]) -> list[int]:
         node = self.node
@@ -239,6 +267,14 @@ class Simulator:
     def unstick_sensor(self, sensor: int | str) -> None:
         k = sensor_index(sensor) if isinstance(sensor, str) else sensor
         self.stuck.pop(k, None)
+
+    def watchdog_stop(self, motor: int) -> None:
+        """Controller ``motor``'s command watchdog expired (no WheelCommand for
+        ``physics.WATCHDOG_S``): it brakes its wheel to a stop by itself until a new command
+        arrives. The bus runner calls this; see robot_bus.BusRunner."""
+        if motor not in (0, 1, 2):
+            raise ValueError(f"motor {motor} does not exist; motors are 0, 1, 2")
+        self.body.watchdog_stop(motor)
 
     def silence_motor(self, motor: int, silent: bool = True) -> None:
         """A controller fault: motor ``motor`` stops sending status frames and coasts to rest."""
