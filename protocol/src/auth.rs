@@ -1,14 +1,37 @@
-//! Authenticated control: a truncated HMAC-SHA256 (RFC 2104, truncated to 128 bits as in
-//! RFC 4868) over (counter as 8 little-endian bytes ‖ postcard(body)), with a per-robot key.
+//! Authenticated control in sessions.
 //!
-//! [`Verifier`] refuses unsigned messages where a signature is required, tags that do not
-//! match (a wrong key or an altered message) and counters not above the last accepted one
-//! (replays), and counts each kind of refusal.
+//! A session starts with every accepted Hello. The host sends a fresh random nonce in
+//! [`Hello::host_nonce`](crate::messages::Hello), the robot answers a fresh nonce of its own in
+//! [`HelloAck::robot_nonce`](crate::messages::HelloAck), and both derive the session key
+//!
+//! ```text
+//! session_key = HMAC-SHA256(key, "critter session v1" ‖ host_nonce ‖ robot_nonce)
+//! tag         = HMAC-SHA256(session_key, counter as 8 little-endian bytes ‖ postcard(body))[..16]
+//! ```
+//!
+//! (RFC 2104, truncated to 128 bits as in RFC 4868). The counter restarts with each session and
+//! must rise strictly within it. Why sessions rather than one counter per key:
+//!
+//! - **No replay across reboots** on boards without persistent storage: the robot's nonce is
+//!   drawn from its boot entropy ([`Verifier::new`]'s `boot_nonce`: OS randomness on the native
+//!   board, the host's `/dev/urandom` through semihosting on QEMU) and a per-boot session
+//!   number, so a frame recorded in an earlier session (before a reboot, or on an earlier
+//!   connection) carries a tag made with a session key the robot never derives again.
+//! - **No lockout**: a host that has used a session's last counter (2⁶⁴−1, or any counter it
+//!   can no longer exceed) sends Hello and signs again from 1. No sequence of validly signed
+//!   messages can take that away, because Hello is never refused for the counters used before.
+//!
+//! An unsigned Hello ends the current session, so anyone who can reach the link can end a
+//! session: the host's later messages are refused and the robot stops on link silence. That is
+//! the safe direction (denial of service is possible on a radio link in any case); what cannot
+//! happen is a replayed or forged message being obeyed.
+//!
+//! [`Verifier`] refuses unsigned messages where a signature is required, messages outside a
+//! session, tags that do not match (a wrong key, an altered message or another session) and
+//! counters not above the last accepted one in the session (replays), and counts each kind.
 //!
 //! The key file is text: one line of 64 hexadecimal digits (32 bytes); blank lines and lines
-//! starting with `#` are ignored. The robot's counter floor is not persisted across a reboot:
-//! a host continues above `HelloAck::last_counter`, and a firmware that must resist replays
-//! across reboots restores the floor with [`Verifier::with_floor`].
+//! starting with `#` are ignored.
 
 use crate::link::MAX_PAYLOAD;
 use crate::messages::{Command, ControlDrop, NackReason, Signed, TAG_LEN};
@@ -139,15 +162,21 @@ impl Key {
 pub enum AuthError {
     /// No tag where one is required.
     Unsigned,
-    /// The tag does not match: a different key, or the message was altered.
+    /// No session: no Hello accepted on this link yet.
+    NoSession,
+    /// The tag does not match: a different key, an altered message, or a message of another
+    /// session (recorded before a reboot or an earlier Hello).
     BadTag,
-    /// The counter is not above the last accepted one.
+    /// The counter is not above the last accepted one of this session.
     Replayed {
         /// Counter received.
         counter: u64,
         /// Last accepted counter.
         last: u64,
     },
+    /// The host has signed with the session's last counter (2⁶⁴−1); it sends Hello for a new
+    /// session.
+    SessionExhausted,
     /// The body serializes to more than a frame can hold.
     TooLarge,
 }
@@ -158,11 +187,18 @@ impl core::fmt::Display for AuthError {
             AuthError::Unsigned => {
                 f.write_str("control message is not signed: sign it with the robot's key")
             }
-            AuthError::BadTag => {
-                f.write_str("control message tag does not match: wrong key or altered message")
+            AuthError::NoSession => {
+                f.write_str("no session on this link: send Hello, then sign with its session key")
             }
+            AuthError::BadTag => f.write_str(
+                "control message tag does not match: wrong key, altered message, or a message \
+                 of an earlier session (send Hello and sign with the new session key)",
+            ),
             AuthError::Replayed { counter, last } => {
-                write!(f, "control counter {counter} is not above the last accepted {last}: replay, or continue above HelloAck.last_counter")
+                write!(f, "control counter {counter} is not above the last accepted {last} of this session: replay, or keep counting up")
+            }
+            AuthError::SessionExhausted => {
+                f.write_str("the session's counter reached 2^64-1: send Hello for a new session")
             }
             AuthError::TooLarge => f.write_str("control message too large to sign"),
         }
@@ -173,33 +209,88 @@ impl From<AuthError> for NackReason {
     fn from(e: AuthError) -> Self {
         match e {
             AuthError::Unsigned => NackReason::Unsigned,
+            AuthError::NoSession => NackReason::NoHello,
             AuthError::BadTag | AuthError::TooLarge => NackReason::BadTag,
-            AuthError::Replayed { .. } => NackReason::Replayed,
+            AuthError::Replayed { .. } | AuthError::SessionExhausted => NackReason::Replayed,
         }
     }
 }
 
-fn mac_over<T: Serialize>(key: &Key, counter: u64, body: &T) -> Result<HmacSha256, AuthError> {
+/// Length of the host's and the robot's session nonces.
+pub const NONCE_LEN: usize = 16;
+
+/// A session nonce (host's or robot's).
+pub type Nonce = [u8; NONCE_LEN];
+
+/// Domain separation of the session-key derivation.
+const SESSION_LABEL: &[u8] = b"critter session v1";
+/// Domain separation of the robot's per-session nonce.
+const ROBOT_NONCE_LABEL: &[u8] = b"critter robot nonce v1";
+
+/// The key one session signs with (see the module documentation).
+#[derive(Clone, PartialEq, Eq)]
+pub struct SessionKey([u8; 32]);
+
+impl core::fmt::Debug for SessionKey {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str("SessionKey(..)")
+    }
+}
+
+fn hmac_with(key: &[u8]) -> HmacSha256 {
+    // HMAC takes keys of any length, so this cannot fail; a zero-length fallback keeps the
+    // code free of panics.
+    HmacSha256::new_from_slice(key).unwrap_or_else(|_| HmacSha256::new(&Default::default()))
+}
+
+impl SessionKey {
+    /// HMAC-SHA256(key, "critter session v1" ‖ host_nonce ‖ robot_nonce).
+    pub fn derive(key: &Key, host_nonce: &Nonce, robot_nonce: &Nonce) -> Self {
+        let mut mac = hmac_with(&key.0);
+        mac.update(SESSION_LABEL);
+        mac.update(host_nonce);
+        mac.update(robot_nonce);
+        Self(mac.finalize().into_bytes().into())
+    }
+
+    /// The raw bytes (for test vectors).
+    pub fn as_bytes(&self) -> &[u8; 32] {
+        &self.0
+    }
+}
+
+fn mac_over<T: Serialize>(
+    session: &SessionKey,
+    counter: u64,
+    body: &T,
+) -> Result<HmacSha256, AuthError> {
     let mut buf = [0u8; MAX_PAYLOAD];
     let bytes = postcard::to_slice(body, &mut buf).map_err(|_| AuthError::TooLarge)?;
-    // HMAC takes keys of any length, so new_from_slice cannot fail for 32 bytes.
-    let mut mac = HmacSha256::new_from_slice(&key.0).map_err(|_| AuthError::BadTag)?;
+    let mut mac = hmac_with(&session.0);
     mac.update(&counter.to_le_bytes());
     mac.update(bytes);
     Ok(mac)
 }
 
-/// The truncated tag of `body` under `counter`.
-pub fn tag<T: Serialize>(key: &Key, counter: u64, body: &T) -> Result<[u8; TAG_LEN], AuthError> {
-    let full = mac_over(key, counter, body)?.finalize().into_bytes();
+/// The truncated tag of `body` under `counter` in `session`.
+pub fn tag<T: Serialize>(
+    session: &SessionKey,
+    counter: u64,
+    body: &T,
+) -> Result<[u8; TAG_LEN], AuthError> {
+    let full = mac_over(session, counter, body)?.finalize().into_bytes();
     let mut out = [0u8; TAG_LEN];
     out.copy_from_slice(&full[..TAG_LEN]);
     Ok(out)
 }
 
-/// `body` signed with `key` under `counter`.
-pub fn sign<T: Serialize>(key: &Key, counter: u64, body: T) -> Result<Signed<T>, AuthError> {
-    let tag = tag(key, counter, &body)?;
+/// `body` signed in `session` under `counter`.
+pub fn sign<T: Serialize>(
+    session: &SessionKey,
+    counter: u64,
+    body: T,
+) -> Result<Signed<T>, AuthError> {
+    let tag = tag(session, counter, &body)?;
     Ok(Signed {
         counter,
         body,
@@ -212,42 +303,74 @@ pub fn sign<T: Serialize>(key: &Key, counter: u64, body: T) -> Result<Signed<T>,
 pub struct Refusals {
     /// Unsigned where required.
     pub unsigned: u32,
-    /// Tag mismatch.
+    /// Tag mismatch (including messages of another session).
     pub bad_tag: u32,
     /// Counter not increasing.
     pub replayed: u32,
+}
+
+#[derive(Clone, Debug)]
+struct Session {
+    key: SessionKey,
+    last_counter: Option<u64>,
 }
 
 /// The robot's side of authenticated control.
 #[derive(Clone, Debug)]
 pub struct Verifier {
     key: Key,
-    last_counter: Option<u64>,
+    boot_nonce: Nonce,
+    sessions_opened: u64,
+    session: Option<Session>,
     refusals: Refusals,
 }
 
 impl Verifier {
-    /// A verifier that has accepted nothing yet.
-    pub fn new(key: Key) -> Self {
+    /// A verifier with no session yet. `boot_nonce` must differ on every boot (the board's
+    /// entropy source); the nonces of the sessions are derived from it.
+    pub fn new(key: Key, boot_nonce: Nonce) -> Self {
         Self {
             key,
+            boot_nonce,
+            sessions_opened: 0,
+            session: None,
+            refusals: Refusals::default(),
+        }
+    }
+
+    /// Starts a new session for a Hello carrying `host_nonce` and returns the robot's nonce for
+    /// the HelloAck: SHA-256("critter robot nonce v1" ‖ boot_nonce ‖ session number)[..16],
+    /// fresh for every session of this boot. The previous session ends.
+    pub fn open_session(&mut self, host_nonce: &Nonce) -> Nonce {
+        use sha2::Digest;
+        self.sessions_opened = self.sessions_opened.wrapping_add(1);
+        let mut h = Sha256::new();
+        h.update(ROBOT_NONCE_LABEL);
+        h.update(self.boot_nonce);
+        h.update(self.sessions_opened.to_le_bytes());
+        let mut robot_nonce = [0u8; NONCE_LEN];
+        robot_nonce.copy_from_slice(&h.finalize()[..NONCE_LEN]);
+        self.session = Some(Session {
+            key: SessionKey::derive(&self.key, host_nonce, &robot_nonce),
             last_counter: None,
-            refusals: Refusals::default(),
-        }
+        });
+        robot_nonce
     }
 
-    /// A verifier that accepts only counters above `floor` (e.g. restored after a reboot).
-    pub fn with_floor(key: Key, floor: u64) -> Self {
-        Self {
-            key,
-            last_counter: Some(floor),
-            refusals: Refusals::default(),
-        }
+    /// Ends the session (a refused Hello, or a new peer): signed messages are refused until the
+    /// next accepted Hello.
+    pub fn end_session(&mut self) {
+        self.session = None;
     }
 
-    /// The last accepted counter (0 if none), for HelloAck.
-    pub fn last_counter(&self) -> u64 {
-        self.last_counter.unwrap_or(0)
+    /// True while a session is open.
+    pub fn in_session(&self) -> bool {
+        self.session.is_some()
+    }
+
+    /// The last counter accepted in this session, if any.
+    pub fn last_counter(&self) -> Option<u64> {
+        self.session.as_ref().and_then(|s| s.last_counter)
     }
 
     /// Refusals so far.
@@ -255,18 +378,22 @@ impl Verifier {
         self.refusals
     }
 
-    /// Check a message that must be signed; on success its counter becomes the floor.
+    /// Check a message that must be signed; on success its counter becomes the session's floor.
     pub fn verify<T: Serialize>(&mut self, message: &Signed<T>) -> Result<(), AuthError> {
         let result = self.check(message);
         match result {
-            Ok(()) => self.last_counter = Some(message.counter),
+            Ok(()) => {
+                if let Some(s) = self.session.as_mut() {
+                    s.last_counter = Some(message.counter);
+                }
+            }
             Err(AuthError::Unsigned) => {
                 self.refusals.unsigned = self.refusals.unsigned.wrapping_add(1)
             }
-            Err(AuthError::BadTag | AuthError::TooLarge) => {
+            Err(AuthError::BadTag | AuthError::TooLarge | AuthError::NoSession) => {
                 self.refusals.bad_tag = self.refusals.bad_tag.wrapping_add(1)
             }
-            Err(AuthError::Replayed { .. }) => {
+            Err(AuthError::Replayed { .. } | AuthError::SessionExhausted) => {
                 self.refusals.replayed = self.refusals.replayed.wrapping_add(1)
             }
         }
@@ -275,12 +402,13 @@ impl Verifier {
 
     fn check<T: Serialize>(&self, message: &Signed<T>) -> Result<(), AuthError> {
         let tag = message.tag.as_ref().ok_or(AuthError::Unsigned)?;
+        let session = self.session.as_ref().ok_or(AuthError::NoSession)?;
         // Tag first: an attacker must not learn anything about the counter floor from
         // unauthenticated messages. verify_truncated_left compares in constant time.
-        mac_over(&self.key, message.counter, &message.body)?
+        mac_over(&session.key, message.counter, &message.body)?
             .verify_truncated_left(tag)
             .map_err(|_| AuthError::BadTag)?;
-        if let Some(last) = self.last_counter {
+        if let Some(last) = session.last_counter {
             if message.counter <= last {
                 return Err(AuthError::Replayed {
                     counter: message.counter,
@@ -306,27 +434,42 @@ impl Verifier {
     }
 }
 
-/// The host's side: signs with a counter that only goes up.
+/// The host's side of one session: signs with a counter that rises from 1.
 #[derive(Clone, Debug)]
 pub struct Signer {
-    key: Key,
+    session: SessionKey,
     counter: u64,
 }
 
 impl Signer {
-    /// A signer whose next counter is `last + 1` (use HelloAck::last_counter).
-    pub fn new(key: Key, last: u64) -> Self {
-        Self { key, counter: last }
+    /// The signer of the session agreed by a Hello with `host_nonce` and its HelloAck's
+    /// `robot_nonce`; its first counter is 1.
+    pub fn new(key: &Key, host_nonce: &Nonce, robot_nonce: &Nonce) -> Self {
+        Self {
+            session: SessionKey::derive(key, host_nonce, robot_nonce),
+            counter: 0,
+        }
     }
 
-    /// Sign `body` with the next counter.
+    /// Sign `body` with the next counter; [`AuthError::SessionExhausted`] once the counter
+    /// has reached 2⁶⁴−1 (send Hello and sign with the new session's signer).
     pub fn sign<T: Serialize>(&mut self, body: T) -> Result<Signed<T>, AuthError> {
-        self.counter = self.counter.saturating_add(1);
-        sign(&self.key, self.counter, body)
+        let next = self
+            .counter
+            .checked_add(1)
+            .ok_or(AuthError::SessionExhausted)?;
+        let signed = sign(&self.session, next, body)?;
+        self.counter = next;
+        Ok(signed)
     }
 
-    /// The counter of the last message signed.
+    /// The counter of the last message signed (0 before the first).
     pub fn counter(&self) -> u64 {
         self.counter
+    }
+
+    /// Continue after `counter` (a host that resumes a session it signed in before).
+    pub fn skip_to(&mut self, counter: u64) {
+        self.counter = self.counter.max(counter);
     }
 }

@@ -15,7 +15,7 @@ use crate::messages::{Frame, MESSAGE_KINDS};
 use crc::{Crc, CRC_32_ISO_HDLC};
 
 /// The protocol version; bump it on any change of the wire format.
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;
 /// Largest `version ‖ postcard(frame) ‖ CRC` any message produces (checked by a test that
 /// encodes the largest value of every message).
 pub const MAX_PAYLOAD: usize = 220;
@@ -141,6 +141,10 @@ pub enum LinkError {
     /// The CRC matched but the contents do not decode (a field out of its bounds, or bytes
     /// left over): the peer encodes this message differently; check both use one version.
     Malformed,
+    /// The contents decode but are not in their one canonical encoding (a varint with more
+    /// bytes than its value needs, such as `80 00` for 0): every frame has exactly one
+    /// encoding, so this is a peer whose encoder is not postcard's.
+    NonCanonical,
 }
 
 impl core::fmt::Display for LinkError {
@@ -160,6 +164,7 @@ impl core::fmt::Display for LinkError {
             }
             LinkError::Oversized => write!(f, "more than {MAX_ENCODED} bytes without a frame delimiter"),
             LinkError::Malformed => f.write_str("frame passed its CRC but does not decode: the peer encodes this message differently"),
+            LinkError::NonCanonical => f.write_str("frame is not in its canonical encoding (a varint longer than its value needs): encode varints in their shortest form, as postcard does"),
         }
     }
 }
@@ -191,10 +196,17 @@ pub fn decode_payload(encoded: &mut [u8]) -> Result<Frame, LinkError> {
     if id >= MESSAGE_KINDS {
         return Err(LinkError::UnknownMessage { id });
     }
-    match postcard::take_from_bytes::<Frame>(postcard_bytes) {
-        Ok((frame, [])) => Ok(frame),
-        Ok(_) => Err(LinkError::Malformed),
-        Err(e) => Err(postcard_error(e)),
+    let frame = match postcard::take_from_bytes::<Frame>(postcard_bytes) {
+        Ok((frame, [])) => frame,
+        Ok(_) => return Err(LinkError::Malformed),
+        Err(e) => return Err(postcard_error(e)),
+    };
+    // postcard's decoder accepts over-long varints (`80 00` for 0), so one frame would have
+    // several encodings; only the one postcard itself writes is accepted.
+    let mut canonical = [0u8; MAX_PAYLOAD];
+    match postcard::to_slice(&frame, &mut canonical) {
+        Ok(bytes) if bytes == postcard_bytes => Ok(frame),
+        _ => Err(LinkError::NonCanonical),
     }
 }
 

@@ -172,11 +172,12 @@ pub enum ControlDrop {
     Action(u8),
 }
 
-/// A message with its authentication: a truncated HMAC-SHA256 over
+/// A message with its authentication: a truncated HMAC-SHA256 with the session key over
 /// (`counter` as 8 little-endian bytes ‖ postcard(`body`)); see [`crate::auth`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Signed<T> {
-    /// Strictly increasing per key; a counter not above the last accepted one is a replay.
+    /// Strictly increasing within a session (from 1 after each Hello); a counter not above the
+    /// last accepted one of the session is a replay.
     pub counter: u64,
     /// The message.
     pub body: T,
@@ -395,6 +396,9 @@ pub struct Hello {
     pub host_version: Version,
     /// The configuration hash the host expects, or `None` to accept any.
     pub expected_config_hash: Option<u32>,
+    /// A fresh random nonce of the host for the session this Hello starts (see
+    /// [`crate::auth`]): never reuse one.
+    pub host_nonce: [u8; crate::auth::NONCE_LEN],
 }
 
 /// The robot's verdict on a Hello.
@@ -420,8 +424,10 @@ pub struct HelloAck {
     pub config_hash: u32,
     /// Accepted, or why not.
     pub verdict: HelloVerdict,
-    /// The last control counter the robot accepted, so a host continues above it.
-    pub last_counter: u64,
+    /// The robot's nonce for the session this Hello started, fresh for every session of every
+    /// boot; with [`Hello::host_nonce`] it gives the session key (see [`crate::auth`]). All
+    /// zero when the verdict is not Accepted (no session).
+    pub robot_nonce: [u8; crate::auth::NONCE_LEN],
 }
 
 /// Why a command was refused.
@@ -431,8 +437,8 @@ pub enum NackReason {
     Unsigned,
     /// The tag does not match the message: wrong key, or the message was altered.
     BadTag,
-    /// The counter is not above the last accepted one: a replay, or a host restarted with an
-    /// old counter (continue above HelloAck::last_counter).
+    /// The counter is not above the last accepted one of this session: a replay (a host keeps
+    /// counting up, or sends Hello for a new session).
     Replayed,
     /// The command needs the robot idle first.
     Busy,

@@ -2,7 +2,7 @@
 //! Python side (and this crate's tests) to check in both directions. `protocol-vectors`
 //! writes them; `tests/vectors.rs` regenerates them and fails on any difference.
 
-use crate::auth::{sign, tag, Key};
+use crate::auth::{sign, tag, Key, SessionKey, Verifier, NONCE_LEN};
 use crate::bus::{BusFrame, MotorStatus, SensorSample, TickMarker, WheelCommand, WHEEL_FLAG_BRAKE};
 use crate::link::{decode_frame, encode_frame_array, LinkError, CRC32, PROTOCOL_VERSION};
 use crate::messages::*;
@@ -49,6 +49,11 @@ fn frames() -> Value {
 
 fn signing() -> Value {
     let key = Key::parse(TEST_KEY_HEX).expect("test key parses");
+    let host_nonce: [u8; NONCE_LEN] = core::array::from_fn(|i| 0x10 + i as u8);
+    // The robot nonce of the first session of a robot booted with this nonce.
+    let boot_nonce: [u8; NONCE_LEN] = core::array::from_fn(|i| 0xF0 - i as u8);
+    let robot_nonce = Verifier::new(key.clone(), boot_nonce).open_session(&host_nonce);
+    let session = SessionKey::derive(&key, &host_nonce, &robot_nonce);
     let mut entries = Vec::new();
     let controls = [
         ("wheels", ControlDrop::Wheels([21, -21, 0])),
@@ -56,7 +61,7 @@ fn signing() -> Value {
     ];
     for (i, (name, body)) in controls.iter().enumerate() {
         let counter = 1 + i as u64;
-        let signed = sign(&key, counter, *body).expect("small bodies sign");
+        let signed = sign(&session, counter, *body).expect("small bodies sign");
         let frame = Frame {
             seq: 100 + i as u16,
             message: Message::ControlDrop(signed),
@@ -101,7 +106,7 @@ fn signing() -> Value {
     for (i, (name, body)) in commands.into_iter().enumerate() {
         // Large counters exercise the full u64 varint.
         let counter = (1u64 << (20 * i + 10)) + 7;
-        let t = tag(&key, counter, &body).expect("small bodies sign");
+        let t = tag(&session, counter, &body).expect("small bodies sign");
         let body_postcard = postcard_hex(&body);
         let frame = Frame {
             seq: 200 + i as u16,
@@ -122,8 +127,12 @@ fn signing() -> Value {
     }
     json!({
         "key": TEST_KEY_HEX,
+        "boot_nonce": hex(&boot_nonce),
+        "host_nonce": hex(&host_nonce),
+        "robot_nonce": hex(&robot_nonce),
+        "session_key": hex(session.as_bytes()),
         "tag_len": TAG_LEN,
-        "construction": "HMAC-SHA256(key, counter as 8 little-endian bytes || postcard(body))[..16]",
+        "construction": "session_key = HMAC-SHA256(key, \"critter session v1\" || host_nonce || robot_nonce); tag = HMAC-SHA256(session_key, counter as 8 little-endian bytes || postcard(body))[..16]",
         "signed": entries,
     })
 }
@@ -289,6 +298,13 @@ fn bad_input() -> Value {
         json!({"name": "one_code_byte", "wire": "0001", "error": "Truncated"}),
         json!({"name": "seq_overflow", "wire": raw(PROTOCOL_VERSION, &[0xFF, 0xFF, 0x7F, 13, 9], false), "error": "Malformed"}),
         json!({"name": "id_overflow", "wire": raw(PROTOCOL_VERSION, &[5, 0xFF, 0xFF, 0xFF, 0xFF, 0x7F], false), "error": "Malformed"}),
+        // Over-long varints: the seq (`80 00` for 0 and `85 00` for 5), the message id, and a
+        // u32 field (Heartbeat.uptime_ms 9 as `89 80 00`); each decodes in postcard, each is
+        // refused.
+        json!({"name": "noncanonical_seq_zero", "wire": raw(PROTOCOL_VERSION, &[0x80, 0x00, 13, 9], false), "error": "NonCanonical"}),
+        json!({"name": "noncanonical_seq", "wire": raw(PROTOCOL_VERSION, &[0x85, 0x00, 13, 9], false), "error": "NonCanonical"}),
+        json!({"name": "noncanonical_message_id", "wire": raw(PROTOCOL_VERSION, &[5, 0x8D, 0x00, 9], false), "error": "NonCanonical"}),
+        json!({"name": "noncanonical_field", "wire": raw(PROTOCOL_VERSION, &[5, 13, 0x89, 0x80, 0x00], false), "error": "NonCanonical"}),
     ];
     json!({ "cases": cases, "mutations": mutations() })
 }
@@ -302,6 +318,7 @@ fn error_kind(e: &LinkError) -> &'static str {
         LinkError::UnknownMessage { .. } => "UnknownMessage",
         LinkError::Oversized => "Oversized",
         LinkError::Malformed => "Malformed",
+        LinkError::NonCanonical => "NonCanonical",
     }
 }
 

@@ -124,8 +124,10 @@ fn each_kind_of_bad_frame_has_its_typed_error() {
         "{bad_crc:?}"
     );
     assert_eq!(
-        decode_frame(&raw_wire(2, &body, false)),
-        Err(LinkError::WrongVersion { received: 2 })
+        decode_frame(&raw_wire(PROTOCOL_VERSION + 1, &body, false)),
+        Err(LinkError::WrongVersion {
+            received: PROTOCOL_VERSION + 1
+        })
     );
     // seq 5, message id 15 (one past the last).
     assert_eq!(
@@ -187,6 +189,7 @@ fn wrong_hello_versions_get_a_clear_verdict() {
         protocol_version: 9,
         host_version: Version::default(),
         expected_config_hash: None,
+        host_nonce: [0; 16],
     };
     assert_eq!(
         hello_verdict(&hello, 0x1234),
@@ -196,6 +199,7 @@ fn wrong_hello_versions_get_a_clear_verdict() {
         protocol_version: PROTOCOL_VERSION,
         host_version: Version::default(),
         expected_config_hash: Some(1),
+        host_nonce: [0; 16],
     };
     assert_eq!(hello_verdict(&hello, 0x1234), HelloVerdict::ConfigMismatch);
     let hello = Hello {
@@ -257,6 +261,31 @@ proptest! {
         let expected: Vec<Frame> = items.iter().map(|(f, _)| f.clone()).collect();
         prop_assert_eq!(frames, expected);
         prop_assert_eq!(errors, regions);
+    }
+
+    /// Every frame has one encoding: the seq or the message id written as a longer varint
+    /// (the last byte given a continuation bit, then 0x00) decodes in postcard but is refused.
+    #[test]
+    fn a_longer_varint_than_needed_is_refused(frame in specimen_strategy(), which in 0usize..2) {
+        // A u16 takes at most 3 varint bytes: keep seq below 2^14 so that its varint can grow.
+        let frame = Frame { seq: frame.seq & 0x3FFF, ..frame };
+        let body = postcard::to_allocvec(&frame).unwrap();
+        let seq_len = postcard::to_allocvec(&frame.seq).unwrap().len();
+        let id_len = postcard::to_allocvec(&frame.message.id()).unwrap().len();
+        let end = if which == 0 { seq_len } else { seq_len + id_len };
+
+        let mut long = body[..end].to_vec();
+        long[end - 1] |= 0x80;
+        long.push(0);
+        long.extend_from_slice(&body[end..]);
+        // postcard itself accepts it ...
+        prop_assert!(postcard::from_bytes::<Frame>(&long).is_ok());
+        // ... the link does not.
+        let mut payload = vec![PROTOCOL_VERSION];
+        payload.extend_from_slice(&long);
+        payload.extend_from_slice(&CRC32.checksum(&payload).to_le_bytes());
+        let mut encoded = cobs::encode_vec(&payload);
+        prop_assert_eq!(decode_payload(&mut encoded), Err(LinkError::NonCanonical));
     }
 
     /// Arbitrary bytes never panic the decoder, and whatever it accepts re-encodes to bytes

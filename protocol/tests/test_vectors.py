@@ -9,7 +9,7 @@ import can
 import pytest
 
 from critter_protocol import bus, errors
-from critter_protocol.auth import Key, Verifier, tag
+from critter_protocol.auth import Key, SessionKey, tag
 from critter_protocol.link import PROTOCOL_VERSION, FrameDecoder, decode_frame, encode_frame
 from critter_protocol.messages import (
     COMMAND,
@@ -74,9 +74,14 @@ def test_signing_vector_both_directions(vector):
     body_type.encode(signed.body, body)
     assert body.hex() == vector["body_postcard"]
     assert body_type.decode(Reader(bytes(body))) == signed.body
-    assert tag(key, signed.counter, signed.body).hex() == vector["tag"]
+    host_nonce = bytes.fromhex(SIGNING["host_nonce"])
+    robot_nonce = bytes.fromhex(SIGNING["robot_nonce"])
+    session = SessionKey(key, host_nonce, robot_nonce)
+    assert session.raw.hex() == SIGNING["session_key"]
+    assert tag(session, signed.counter, signed.body).hex() == vector["tag"]
     assert signed.tag.hex() == vector["tag"]
-    Verifier(key).verify(signed)
+    # Under another session's key the same frame does not verify.
+    assert tag(SessionKey(key, robot_nonce, host_nonce), signed.counter, signed.body) != signed.tag
 
 
 @pytest.mark.parametrize("vector", CAN, ids=[f"{v['id']:#05x}" for v in CAN])
@@ -106,6 +111,7 @@ ERROR_TYPES = {
     "Truncated": errors.TruncatedError,
     "Malformed": errors.MalformedError,
     "Garbage": errors.GarbageError,
+    "NonCanonical": errors.NonCanonicalError,
 }
 
 

@@ -50,7 +50,13 @@ fn signing_vectors_verify_in_rust() {
     let text = std::fs::read_to_string(vectors_dir().join("signing.json")).unwrap();
     let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
     let key = Key::parse(doc["key"].as_str().unwrap()).unwrap();
-    let mut verifier = Verifier::new(key);
+    let nonce = |name: &str| -> [u8; 16] { unhex(doc[name].as_str().unwrap()).try_into().unwrap() };
+    // The vectors' session: the first after a boot with `boot_nonce`, opened by `host_nonce`.
+    let mut verifier = Verifier::new(key, nonce("boot_nonce"));
+    assert_eq!(
+        verifier.open_session(&nonce("host_nonce")),
+        nonce("robot_nonce")
+    );
     let signed = doc["signed"].as_array().unwrap();
     assert_eq!(signed.len(), 5);
     for v in signed {
@@ -92,6 +98,7 @@ fn bad_input_vectors_give_their_typed_error_in_rust() {
             LinkError::UnknownMessage { .. } => "UnknownMessage",
             LinkError::Oversized => "Oversized",
             LinkError::Malformed => "Malformed",
+            LinkError::NonCanonical => "NonCanonical",
         };
         assert_eq!(kind, case["error"].as_str().unwrap(), "{}", case["name"]);
     }

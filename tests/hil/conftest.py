@@ -243,13 +243,43 @@ def start_sim(
     )
 
 
-def handshake(host_port: int, process: subprocess.Popen, timeout: float = 2.0) -> Robot:
+class RecordingTransport(SocketTransport):
+    """A SocketTransport that keeps every write: what an eavesdropper on the link records."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        super().__init__(sock)
+        self.written: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        self.written.append(bytes(data))
+        super().write(data)
+
+
+def handshake(
+    host_port: int, process: subprocess.Popen, timeout: float = 2.0, record: bool = False
+) -> Robot:
+    """Connect and say Hello (a new session). With `record`, the transport keeps every write
+    (`robot.client.transport.written`)."""
     sock = connect(host_port)
     key = Key.from_file(DEV_KEY_FILE)
     robot = Robot(client=None, process=process, host_port=host_port, bus_port=0)  # type: ignore[arg-type]
-    robot.client = LinkClient(SocketTransport(sock), key, timeout=timeout, on_frame=robot.on_frame)
+    transport = RecordingTransport(sock) if record else SocketTransport(sock)
+    robot.client = LinkClient(transport, key, timeout=timeout, on_frame=robot.on_frame)
     robot.client.hello()
     return robot
+
+
+def start_qemu(image: Path) -> tuple[subprocess.Popen, int, int]:
+    """Boot the QEMU image with its UARTs on two free loopback ports (host link, robot bus)."""
+    host_port, bus_port = free_port(), free_port()
+    ports = [str(host_port), str(bus_port)]
+    proc = subprocess.Popen(
+        [str(ROOT / "firmware" / "boards" / "qemu" / "run-qemu.sh"), str(image), *ports],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    return proc, host_port, bus_port
 
 
 @pytest.fixture(scope="session")
@@ -310,6 +340,7 @@ def harness() -> types.SimpleNamespace:
     """Process and socket helpers, for the test modules."""
     return types.SimpleNamespace(
         start_native=start_native,
+        start_qemu=start_qemu,
         start_sim=start_sim,
         connect=connect,
         stop_process=stop_process,

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from critter_protocol.auth import Key, sign, unsigned_command
+from critter_protocol.auth import Key, SessionKey, sign, unsigned_command
 from critter_protocol.bus import sample_messages
 from critter_protocol.client import LinkClient, SocketTransport
 from critter_protocol.errors import NackError
@@ -56,7 +56,6 @@ def nack_of(robot, body):
 def test_bad_frames_and_commands_get_nacks_and_are_counted(native_robot, harness) -> None:
     robot, sim = native_robot
     send_raw = robot.client.transport.write
-    key = Key.from_file(harness.key_file)
 
     # --- frames that do not decode: each run of bad input gets one Error(LinkDecode).
     good = encode_frame(Frame(seq=900, message=Heartbeat(uptime_ms=1)))
@@ -87,17 +86,20 @@ def test_bad_frames_and_commands_get_nacks_and_are_counted(native_robot, harness
     seq = robot.client.send(unsigned_command(Command.SetMode(mode=Mode.Learn())))
     nack = await_message(robot, lambda m: isinstance(m, Nack) and m.command_seq == seq)
     assert nack.reason == NackReason.Unsigned
-    forged = sign(Key(b"\x55" * 32), robot.client.signer.counter + 1, Command.GetStatus())
-    forged_set = sign(
-        Key(b"\x55" * 32), robot.client.signer.counter + 1, Command.SetMode(mode=Mode.Learn())
-    )
+    wrong = SessionKey(Key(b"\x55" * 32), bytes(16), robot.client.hello_ack.robot_nonce)
+    forged = sign(wrong, robot.client.signer.counter + 1, Command.GetStatus())
+    forged_set = sign(wrong, robot.client.signer.counter + 1, Command.SetMode(mode=Mode.Learn()))
     seq = robot.client.send(forged_set)
     nack = await_message(robot, lambda m: isinstance(m, Nack) and m.command_seq == seq)
     assert nack.reason == NackReason.BadTag
     assert forged.tag != forged_set.tag
     # A replay: the last accepted counter again.
     robot.command(Command.SetMode(mode=Mode.Idle()))
-    replay = sign(key, robot.client.signer.counter, Command.SetMode(mode=Mode.Learn()))
+    replay = sign(
+        robot.client.signer.session_key,
+        robot.client.signer.counter,
+        Command.SetMode(mode=Mode.Learn()),
+    )
     seq = robot.client.send(replay)
     nack = await_message(robot, lambda m: isinstance(m, Nack) and m.command_seq == seq)
     assert nack.reason == NackReason.Replayed

@@ -13,7 +13,7 @@
 //! Frames that do not decode are counted and reported with `Error(LinkDecode)`: they carry no
 //! sequence number a Nack could name.
 
-use critter_protocol::auth::{Key, Verifier};
+use critter_protocol::auth::{Key, Nonce, Verifier, NONCE_LEN};
 use critter_protocol::link::{
     encode_frame, hello_verdict, FrameDecoder, LinkError, CRC32, MAX_WIRE_FRAME, PROTOCOL_VERSION,
 };
@@ -67,7 +67,6 @@ pub struct HostPort {
     decoder: FrameDecoder,
     verifier: Verifier,
     tx_seq: u16,
-    hello_accepted: bool,
     pub counters: HostCounters,
     reported_saturations: u64,
     reported_refusals: u32,
@@ -119,22 +118,23 @@ fn params_to_wire(p: &LearnerParams) -> WireLearnerConfig {
 }
 
 impl HostPort {
-    /// A host port that verifies signed control with `key`.
-    pub fn new(key: Key) -> Self {
+    /// A host port that verifies signed control with `key`, in sessions whose robot nonces
+    /// derive from `boot_nonce`: the board's entropy, different on every boot (see
+    /// `critter_protocol::auth`).
+    pub fn new(key: Key, boot_nonce: Nonce) -> Self {
         Self {
             decoder: FrameDecoder::new(),
-            verifier: Verifier::new(key),
+            verifier: Verifier::new(key, boot_nonce),
             tx_seq: 0,
-            hello_accepted: false,
             counters: HostCounters::default(),
             reported_saturations: 0,
             reported_refusals: 0,
         }
     }
 
-    /// Forgets the Hello (a new peer connected).
+    /// Ends the session (a new peer connected): it must send Hello.
     pub fn reset_session(&mut self) {
-        self.hello_accepted = false;
+        self.verifier.end_session();
         self.decoder = FrameDecoder::new();
     }
 
@@ -287,13 +287,19 @@ impl HostPort {
             Message::Hello(hello) => {
                 let config_hash = robot.bank.config_hash();
                 let verdict = hello_verdict(&hello, config_hash);
-                self.hello_accepted = verdict == HelloVerdict::Accepted;
+                // Every accepted Hello starts a fresh session; a refused one ends the old.
+                let robot_nonce = if verdict == HelloVerdict::Accepted {
+                    self.verifier.open_session(&hello.host_nonce)
+                } else {
+                    self.verifier.end_session();
+                    [0; NONCE_LEN]
+                };
                 Some(Message::HelloAck(HelloAck {
                     protocol_version: PROTOCOL_VERSION,
                     firmware_version: FIRMWARE_VERSION,
                     config_hash,
                     verdict,
-                    last_counter: self.verifier.last_counter(),
+                    robot_nonce,
                 }))
             }
             Message::Heartbeat(_) => None,
@@ -316,7 +322,7 @@ impl HostPort {
         robot: &mut Robot<'_, B>,
         now_ms: u64,
     ) -> Option<Message> {
-        if !self.hello_accepted {
+        if !self.verifier.in_session() {
             return Some(self.nack(robot, seq, NackReason::NoHello, false));
         }
         if let Err(e) = self.verifier.verify_control(&signed) {
@@ -345,7 +351,7 @@ impl HostPort {
         robot: &mut Robot<'_, B>,
         now_ms: u64,
     ) -> Message {
-        if !self.hello_accepted {
+        if !self.verifier.in_session() {
             return self.nack(robot, seq, NackReason::NoHello, false);
         }
         let changes_state = signed.body.requires_signature();

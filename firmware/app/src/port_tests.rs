@@ -225,7 +225,7 @@ fn a_can_controller_driver_drives_the_same_loop() {
 
 // ---------------------------------------------------------------- host link
 
-use critter_protocol::auth::{sign, Key};
+use critter_protocol::auth::{sign, Key, Nonce, SessionKey};
 use critter_protocol::link::{encode_frame as encode_link, FrameDecoder, MAX_WIRE_FRAME};
 use critter_protocol::messages::{
     Command, ErrorCode, Frame, Hello, HelloVerdict, Message, Mode as WireMode, NackReason, Signed,
@@ -237,6 +237,8 @@ use crate::robot::Mode;
 use crate::safety::FAULT_BAD_COMMAND;
 
 const KEY: Key = Key::from_bytes([7; 32]);
+const BOOT_NONCE: Nonce = [3; 16];
+const HOST_NONCE: Nonce = [0x42; 16];
 
 fn wire(seq: u16, message: Message) -> Vec<u8> {
     let mut buf = [0u8; MAX_WIRE_FRAME];
@@ -261,14 +263,33 @@ fn hello() -> Message {
         protocol_version: critter_protocol::link::PROTOCOL_VERSION,
         host_version: Version::default(),
         expected_config_hash: None,
+        host_nonce: HOST_NONCE,
     })
+}
+
+/// Sends Hello and returns the session key of `key` for the HelloAck's robot nonce.
+fn open_session<B: crate::bank::LearnerBank>(
+    port: &mut HostPort,
+    robot: &mut Robot<'_, B>,
+    io: &mut StreamDouble,
+    key: &Key,
+) -> SessionKey {
+    io.rx.extend(wire(0, hello()));
+    port.poll(io, robot, 0, usize::MAX).unwrap();
+    match &answers(io)[..] {
+        [Message::HelloAck(a)] => {
+            assert_eq!(a.verdict, HelloVerdict::Accepted);
+            SessionKey::derive(key, &HOST_NONCE, &a.robot_nonce)
+        }
+        other => panic!("{other:?}"),
+    }
 }
 
 #[test]
 fn host_link_hello_signed_commands_and_refusals() {
     let mut mem = vec![0u8; 4 * CHUNK_BYTES];
     let mut robot = Robot::new(NoLearners, &mut mem, RobotConfig::default(), 0);
-    let mut port = HostPort::new(KEY);
+    let mut port = HostPort::new(KEY, BOOT_NONCE);
     let mut io = StreamDouble::default();
     let learn = Command::SetMode(WireMode::Learn);
 
@@ -286,12 +307,7 @@ fn host_link_hello_signed_commands_and_refusals() {
         [Message::Nack(n)] => assert_eq!((n.command_seq, n.reason), (1, NackReason::NoHello)),
         other => panic!("{other:?}"),
     }
-    io.rx.extend(wire(2, hello()));
-    port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
-    match &answers(&mut io)[..] {
-        [Message::HelloAck(a)] => assert_eq!(a.verdict, HelloVerdict::Accepted),
-        other => panic!("{other:?}"),
-    }
+    let session = open_session(&mut port, &mut robot, &mut io, &KEY);
 
     // Unsigned state change: Nack Unsigned, and the wheels stop until a valid command.
     io.rx.extend(wire(
@@ -311,7 +327,8 @@ fn host_link_hello_signed_commands_and_refusals() {
     assert_eq!(robot.mode(), Mode::Idle);
 
     // Signed with another key: BadTag.
-    let forged = sign(&Key::from_bytes([9; 32]), 5, learn.clone()).unwrap();
+    let other = SessionKey::derive(&Key::from_bytes([9; 32]), &HOST_NONCE, &[0; 16]);
+    let forged = sign(&other, 5, learn.clone()).unwrap();
     io.rx.extend(wire(4, Message::Command(forged)));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert!(matches!(&answers(&mut io)[..], [Message::Nack(n)] if n.reason == NackReason::BadTag));
@@ -319,7 +336,7 @@ fn host_link_hello_signed_commands_and_refusals() {
     // Properly signed: Ack, Learning, the stop is lifted.
     io.rx.extend(wire(
         5,
-        Message::Command(sign(&KEY, 5, learn.clone()).unwrap()),
+        Message::Command(sign(&session, 5, learn.clone()).unwrap()),
     ));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert!(matches!(&answers(&mut io)[..], [Message::Ack(a)] if a.command_seq == 5));
@@ -328,7 +345,7 @@ fn host_link_hello_signed_commands_and_refusals() {
 
     // The same counter again: Replayed.
     io.rx
-        .extend(wire(6, Message::Command(sign(&KEY, 5, learn).unwrap())));
+        .extend(wire(6, Message::Command(sign(&session, 5, learn).unwrap())));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert!(
         matches!(&answers(&mut io)[..], [Message::Nack(n)] if n.reason == NackReason::Replayed)
@@ -340,7 +357,7 @@ fn host_link_hello_signed_commands_and_refusals() {
         steps: 5,
     });
     io.rx
-        .extend(wire(7, Message::Command(sign(&KEY, 6, bad).unwrap())));
+        .extend(wire(7, Message::Command(sign(&session, 6, bad).unwrap())));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert!(matches!(
         &answers(&mut io)[..],
@@ -354,7 +371,7 @@ fn host_link_hello_signed_commands_and_refusals() {
 fn undecodable_host_frames_are_reported_and_the_next_frame_is_served() {
     let mut mem = vec![0u8; 4 * CHUNK_BYTES];
     let mut robot = Robot::new(NoLearners, &mut mem, RobotConfig::default(), 0);
-    let mut port = HostPort::new(KEY);
+    let mut port = HostPort::new(KEY, BOOT_NONCE);
     let mut io = StreamDouble::default();
     let mut corrupted = wire(1, hello());
     corrupted[5] ^= 0x20;
@@ -376,15 +393,17 @@ fn undecodable_host_frames_are_reported_and_the_next_frame_is_served() {
 }
 
 /// Runs 2 s of ticks (10 ms each) with a host message every 100 ms; returns the last answer.
-fn two_seconds_with(keep_alive: impl Fn(u64) -> Message) -> (crate::robot::TickOutput, u32) {
+fn two_seconds_with(
+    keep_alive: impl Fn(&SessionKey, u64) -> Message,
+) -> (crate::robot::TickOutput, u32) {
     let mut mem = vec![0u8; 4 * CHUNK_BYTES];
     let mut robot = Robot::new(NoLearners, &mut mem, RobotConfig::default(), 0);
-    let mut port = HostPort::new(KEY);
+    let mut port = HostPort::new(KEY, BOOT_NONCE);
     let mut io = StreamDouble::default();
-    io.rx.extend(wire(1, hello()));
+    let session = open_session(&mut port, &mut robot, &mut io, &KEY);
     io.rx.extend(wire(
         2,
-        Message::Command(sign(&KEY, 1, Command::SetMode(WireMode::Learn)).unwrap()),
+        Message::Command(sign(&session, 1, Command::SetMode(WireMode::Learn)).unwrap()),
     ));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert_eq!(robot.mode(), Mode::Learning);
@@ -392,7 +411,8 @@ fn two_seconds_with(keep_alive: impl Fn(u64) -> Message) -> (crate::robot::TickO
     for tick in 0..200u32 {
         let now = u64::from(tick) * 10;
         if tick % 10 == 0 {
-            io.rx.extend(wire(3 + tick as u16, keep_alive(now)));
+            io.rx
+                .extend(wire(3 + tick as u16, keep_alive(&session, now)));
             port.poll(&mut io, &mut robot, now, usize::MAX).unwrap();
         }
         for f in tick_frames(tick) {
@@ -406,7 +426,7 @@ fn two_seconds_with(keep_alive: impl Fn(u64) -> Message) -> (crate::robot::TickO
 
 #[test]
 fn unsigned_heartbeats_do_not_keep_the_wheels_going() {
-    let (last, stops) = two_seconds_with(|now| {
+    let (last, stops) = two_seconds_with(|_, now| {
         Message::Heartbeat(critter_protocol::messages::Heartbeat {
             uptime_ms: now as u32,
         })
@@ -418,7 +438,7 @@ fn unsigned_heartbeats_do_not_keep_the_wheels_going() {
     assert_eq!(last.wheels, [0; 3]);
     assert_eq!(stops, 1);
     // Unsigned queries neither.
-    let (last, _) = two_seconds_with(|_| {
+    let (last, _) = two_seconds_with(|_, _| {
         Message::Command(Signed {
             counter: 0,
             body: Command::GetStatus,
@@ -433,8 +453,115 @@ fn unsigned_heartbeats_do_not_keep_the_wheels_going() {
 
 #[test]
 fn a_signed_query_every_100_ms_keeps_the_host_link_alive() {
-    let (last, stops) =
-        two_seconds_with(|now| Message::Command(sign(&KEY, 10 + now, Command::GetStatus).unwrap()));
+    let (last, stops) = two_seconds_with(|session, now| {
+        Message::Command(sign(session, 10 + now, Command::GetStatus).unwrap())
+    });
     assert_eq!(last.flags, 0, "no stop");
     assert_eq!(stops, 0);
+}
+
+/// The host link's wire bytes a recording attacker keeps: a signed SetMode(Learn) and the
+/// signed keep-alives after it, from one session of a robot booted with `boot_nonce`.
+fn recorded_session(boot_nonce: Nonce) -> Vec<Vec<u8>> {
+    let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut robot = Robot::new(NoLearners, &mut mem, RobotConfig::default(), 0);
+    let mut port = HostPort::new(KEY, boot_nonce);
+    let mut io = StreamDouble::default();
+    let session = open_session(&mut port, &mut robot, &mut io, &KEY);
+    let mut frames = vec![wire(
+        1,
+        Message::Command(sign(&session, 1, Command::SetMode(WireMode::Learn)).unwrap()),
+    )];
+    for counter in 2..32 {
+        frames.push(wire(
+            counter as u16,
+            Message::Command(sign(&session, counter, Command::GetStatus).unwrap()),
+        ));
+    }
+    for f in &frames {
+        io.rx.extend(f.iter().copied());
+    }
+    port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
+    // Recorded from a session the robot obeyed.
+    assert_eq!(robot.mode(), Mode::Learning);
+    frames
+}
+
+/// Replays `frames` behind a fresh Hello (the attacker's, with the recorded host nonce) and
+/// returns the robot's mode and the Nack reasons.
+fn replay_into(port: &mut HostPort, frames: &[Vec<u8>]) -> (Mode, Vec<NackReason>) {
+    let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut robot = Robot::new(NoLearners, &mut mem, RobotConfig::default(), 0);
+    let mut io = StreamDouble::default();
+    io.rx.extend(wire(0, hello()));
+    for f in frames {
+        io.rx.extend(f.iter().copied());
+    }
+    port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
+    let nacks = answers(&mut io)
+        .into_iter()
+        .filter_map(|m| match m {
+            Message::Nack(n) => Some(n.reason),
+            _ => None,
+        })
+        .collect();
+    (robot.mode(), nacks)
+}
+
+#[test]
+fn signed_frames_recorded_before_a_reboot_are_refused_after_it() {
+    let frames = recorded_session([1; 16]);
+    // The same robot after a reboot: a new boot nonce.
+    let mut rebooted = HostPort::new(KEY, [2; 16]);
+    let (mode, nacks) = replay_into(&mut rebooted, &frames);
+    assert_eq!(mode, Mode::Idle);
+    assert_eq!(nacks, vec![NackReason::BadTag; frames.len()]);
+}
+
+#[test]
+fn signed_frames_of_an_earlier_session_of_the_same_boot_are_refused() {
+    let boot = [1; 16];
+    let frames = recorded_session(boot);
+    // The recorded session was this boot's first; the replay's Hello opens its second.
+    let mut port = HostPort::new(KEY, boot);
+    let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut robot = Robot::new(NoLearners, &mut mem, RobotConfig::default(), 0);
+    let mut io = StreamDouble::default();
+    open_session(&mut port, &mut robot, &mut io, &KEY);
+    let (mode, nacks) = replay_into(&mut port, &frames);
+    assert_eq!(mode, Mode::Idle);
+    assert_eq!(nacks, vec![NackReason::BadTag; frames.len()]);
+}
+
+#[test]
+fn a_host_that_used_the_last_counter_gets_a_new_session_from_hello() {
+    let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut robot = Robot::new(NoLearners, &mut mem, RobotConfig::default(), 0);
+    let mut port = HostPort::new(KEY, BOOT_NONCE);
+    let mut io = StreamDouble::default();
+    let session = open_session(&mut port, &mut robot, &mut io, &KEY);
+    let learn = Command::SetMode(WireMode::Learn);
+    io.rx.extend(wire(
+        1,
+        Message::Command(sign(&session, u64::MAX, learn.clone()).unwrap()),
+    ));
+    io.rx.extend(wire(
+        2,
+        Message::Command(sign(&session, u64::MAX, Command::GetStatus).unwrap()),
+    ));
+    port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
+    match &answers(&mut io)[..] {
+        [Message::Ack(_), Message::Nack(n)] => assert_eq!(n.reason, NackReason::Replayed),
+        other => panic!("{other:?}"),
+    }
+    // Nothing above 2^64-1 exists in this session; Hello opens one where 1 is accepted.
+    let fresh = open_session(&mut port, &mut robot, &mut io, &KEY);
+    assert_ne!(fresh, session);
+    io.rx.extend(wire(
+        3,
+        Message::Command(sign(&fresh, 1, Command::SetMode(WireMode::Idle)).unwrap()),
+    ));
+    port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
+    assert!(matches!(&answers(&mut io)[..], [Message::Ack(a)] if a.command_seq == 3));
+    assert_eq!(robot.mode(), Mode::Idle);
 }

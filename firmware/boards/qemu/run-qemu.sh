@@ -6,7 +6,8 @@
 #
 # Defaults: the release image, host link on 7000, robot bus on 7001. The instruction counter
 # runs with -icount shift=0 (one instruction = 1 ns of virtual time), so SysTick counts are
-# repeatable; semihosting only passes an exit code out.
+# repeatable; semihosting passes the exit code out and reads the boot nonce of the
+# host-link sessions from the host's /dev/urandom (firmware/boards/qemu/src/entropy.rs).
 set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 root="$(cd "$here/../../.." && pwd)"

@@ -1,7 +1,18 @@
-"""Authenticated control, as ``protocol/src/auth.rs``.
+"""Authenticated control in sessions, as ``protocol/src/auth.rs`` (whose module documentation
+explains the design).
 
-tag = HMAC-SHA256(key, counter as 8 little-endian bytes ‖ postcard(body))[:16]. The key file
-is one line of 64 hex digits (32 bytes); blank lines and lines starting with '#' are ignored.
+Every accepted Hello starts a session: the host sends a fresh random ``host_nonce``, the robot
+answers its own fresh ``robot_nonce`` in the HelloAck, and
+
+    session_key = HMAC-SHA256(key, b"critter session v1" ‖ host_nonce ‖ robot_nonce)
+    tag         = HMAC-SHA256(session_key, counter as 8 little-endian bytes ‖ postcard(body))[:16]
+
+The counter restarts at 1 in every session and rises strictly within it. A frame recorded in one
+session (before a reboot, or before another Hello) never verifies in another, and a host that has
+used a session's last counter (2⁶⁴−1) sends Hello and continues in a new one.
+
+The key file is one line of 64 hex digits (32 bytes); blank lines and lines starting with '#'
+are ignored.
 """
 
 from __future__ import annotations
@@ -18,12 +29,15 @@ from critter_protocol.errors import (
     BadTagError,
     EncodeError,
     KeyFileError,
+    NoSessionError,
     ReplayedError,
+    SessionExhaustedError,
     UnsignedError,
 )
 from critter_protocol.messages import (
     COMMAND,
     CONTROL_DROP,
+    NONCE_LEN,
     TAG_LEN,
     Command,
     ControlDrop,
@@ -103,18 +117,59 @@ def _body_bytes(body: Any) -> bytes:
     return bytes(out)
 
 
-def tag(key: Key, counter: int, body: ControlDrop | Command) -> bytes:
-    """The truncated tag of `body` under `counter`."""
-    if not 0 <= counter < 1 << 64:
+SESSION_LABEL = b"critter session v1"
+ROBOT_NONCE_LABEL = b"critter robot nonce v1"
+COUNTER_MAX = (1 << 64) - 1
+
+
+def new_host_nonce() -> bytes:
+    """A fresh random host nonce for a Hello (never reuse one)."""
+    return os.urandom(NONCE_LEN)
+
+
+def _nonce(value: bytes, name: str) -> bytes:
+    if not isinstance(value, bytes | bytearray) or len(value) != NONCE_LEN:
+        raise EncodeError(f"{name} must be {NONCE_LEN} bytes")
+    return bytes(value)
+
+
+class SessionKey:
+    """The key one session signs with. Its repr never shows the key."""
+
+    __slots__ = ("_bytes",)
+
+    def __init__(self, key: Key, host_nonce: bytes, robot_nonce: bytes) -> None:
+        data = SESSION_LABEL + _nonce(host_nonce, "host_nonce") + _nonce(robot_nonce, "robot_nonce")
+        self._bytes = hmac.new(key.raw, data, hashlib.sha256).digest()
+
+    def __repr__(self) -> str:
+        return "SessionKey(..)"
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, SessionKey) and hmac.compare_digest(self._bytes, other._bytes)
+
+    def __hash__(self) -> int:
+        return hash(self._bytes)
+
+    @property
+    def raw(self) -> bytes:
+        return self._bytes
+
+
+def tag(session: SessionKey, counter: int, body: ControlDrop | Command) -> bytes:
+    """The truncated tag of `body` under `counter` in `session`."""
+    if not 0 <= counter <= COUNTER_MAX:
         raise EncodeError(f"counter {counter} is not a u64")
-    mac = hmac.new(key.raw, counter.to_bytes(8, "little") + _body_bytes(body), hashlib.sha256)
+    mac = hmac.new(session.raw, counter.to_bytes(8, "little") + _body_bytes(body), hashlib.sha256)
     return mac.digest()[:TAG_LEN]
 
 
-def sign(key: Key, counter: int, body: ControlDrop | Command) -> SignedControlDrop | SignedCommand:
-    """`body` signed under `counter`."""
+def sign(
+    session: SessionKey, counter: int, body: ControlDrop | Command
+) -> SignedControlDrop | SignedCommand:
+    """`body` signed in `session` under `counter`."""
     cls = SignedControlDrop if isinstance(body, ControlDrop) else SignedCommand
-    return cls(counter=counter, body=body, tag=tag(key, counter, body))
+    return cls(counter=counter, body=body, tag=tag(session, counter, body))
 
 
 def unsigned_command(body: Command) -> SignedCommand:
@@ -132,25 +187,50 @@ class Refusals:
 def nack_reason(error: AuthError) -> NackReason:
     if isinstance(error, UnsignedError):
         return NackReason.Unsigned
-    if isinstance(error, ReplayedError):
+    if isinstance(error, NoSessionError):
+        return NackReason.NoHello
+    if isinstance(error, ReplayedError | SessionExhaustedError):
         return NackReason.Replayed
     return NackReason.BadTag
 
 
 class Verifier:
-    """The robot's side: refuses unsigned, tampered and replayed messages and counts them."""
+    """The robot's side: sessions opened by Hello; refuses unsigned, tampered, other-session and
+    replayed messages and counts them."""
 
-    def __init__(self, key: Key, floor: int | None = None) -> None:
+    def __init__(self, key: Key, boot_nonce: bytes) -> None:
         self._key = key
-        self._last: int | None = floor
+        self._boot_nonce = _nonce(boot_nonce, "boot_nonce")
+        self._sessions_opened = 0
+        self._session: SessionKey | None = None
+        self._last: int | None = None
         self.refusals = Refusals()
 
+    def open_session(self, host_nonce: bytes) -> bytes:
+        """Start a session for a Hello; returns the robot nonce for the HelloAck."""
+        self._sessions_opened = (self._sessions_opened + 1) & COUNTER_MAX
+        robot_nonce = hashlib.sha256(
+            ROBOT_NONCE_LABEL + self._boot_nonce + self._sessions_opened.to_bytes(8, "little")
+        ).digest()[:NONCE_LEN]
+        self._session = SessionKey(self._key, host_nonce, robot_nonce)
+        self._last = None
+        return robot_nonce
+
+    def end_session(self) -> None:
+        self._session = None
+        self._last = None
+
     @property
-    def last_counter(self) -> int:
-        return self._last or 0
+    def in_session(self) -> bool:
+        return self._session is not None
+
+    @property
+    def last_counter(self) -> int | None:
+        """The last counter accepted in this session, if any."""
+        return self._last
 
     def verify(self, message: SignedControlDrop | SignedCommand) -> None:
-        """Raise an AuthError unless `message` is signed, intact and new."""
+        """Raise an AuthError unless `message` is signed, intact, of this session and new."""
         try:
             self._check(message)
         except UnsignedError:
@@ -159,19 +239,24 @@ class Verifier:
         except ReplayedError:
             self.refusals.replayed += 1
             raise
+        except NoSessionError:
+            self.refusals.bad_tag += 1
+            raise
         except (BadTagError, EncodeError):
             self.refusals.bad_tag += 1
-            raise BadTagError(
-                "control message tag does not match: wrong key or altered message"
-            ) from None
+            raise BadTagError(_BAD_TAG) from None
         self._last = message.counter
 
     def _check(self, message: SignedControlDrop | SignedCommand) -> None:
         if message.tag is None:
             raise UnsignedError("control message is not signed: sign it with the robot's key")
-        expected = tag(self._key, message.counter, message.body)
+        if self._session is None:
+            raise NoSessionError(
+                "no session on this link: send Hello, then sign with its session key"
+            )
+        expected = tag(self._session, message.counter, message.body)
         if not hmac.compare_digest(expected, bytes(message.tag)):
-            raise BadTagError("control message tag does not match: wrong key or altered message")
+            raise BadTagError(_BAD_TAG)
         if self._last is not None and message.counter <= self._last:
             raise ReplayedError(message.counter, self._last)
 
@@ -182,13 +267,30 @@ class Verifier:
         self.verify(message)
 
 
-class Signer:
-    """The host's side: signs with a counter that only goes up."""
+_BAD_TAG = (
+    "control message tag does not match: wrong key, altered message, or a message of an "
+    "earlier session (send Hello and sign with the new session key)"
+)
 
-    def __init__(self, key: Key, last_counter: int = 0) -> None:
-        self._key = key
-        self.counter = last_counter
+
+class Signer:
+    """The host's side of one session: signs with a counter that rises from 1."""
+
+    def __init__(self, key: Key, host_nonce: bytes, robot_nonce: bytes) -> None:
+        self._session = SessionKey(key, host_nonce, robot_nonce)
+        self.counter = 0
+
+    @property
+    def session_key(self) -> SessionKey:
+        """The session's key (to check or forge frames in tests; never print it)."""
+        return self._session
 
     def sign(self, body: ControlDrop | Command) -> SignedControlDrop | SignedCommand:
+        """Sign with the next counter; SessionExhaustedError after 2⁶⁴−1 (send Hello)."""
+        if self.counter >= COUNTER_MAX:
+            raise SessionExhaustedError(
+                "the session's counter reached 2^64-1: send Hello for a new session"
+            )
+        signed = sign(self._session, self.counter + 1, body)
         self.counter += 1
-        return sign(self._key, self.counter, body)
+        return signed

@@ -13,7 +13,7 @@ from collections import deque
 from collections.abc import Callable
 from typing import Any, Protocol
 
-from critter_protocol.auth import Key, Signer, unsigned_command
+from critter_protocol.auth import Key, Signer, new_host_nonce, unsigned_command
 from critter_protocol.errors import (
     EncodeError,
     FrameError,
@@ -21,6 +21,7 @@ from critter_protocol.errors import (
     LinkTimeoutError,
     NackError,
     ProtocolError,
+    SessionExhaustedError,
 )
 from critter_protocol.link import PROTOCOL_VERSION, FrameDecoder, encode_frame
 from critter_protocol.messages import (
@@ -84,11 +85,13 @@ class SocketTransport:
 class LinkClient:
     """Host side of one host link.
 
-    - `hello()` checks protocol version and configuration hash and continues the control
-      counter above the robot's last accepted one.
+    - `hello()` checks protocol version and configuration hash and starts a session: a fresh
+      random host nonce, the robot's nonce from the HelloAck, a signer whose counter starts at 1
+      (see `critter_protocol.auth`). A new Hello (a reconnect, a robot reboot) is a new session.
     - `command(body)` signs state-changing commands, sends, and returns the answer (Ack or the
       data message), raising NackError on a Nack.
     - `drive(ControlDrop...)` sends a signed ControlDrop without waiting.
+    - A session whose counter is spent (2⁶⁴−1) is replaced by a new Hello before signing.
     - Frames that are not the awaited answer (StateDrops, heartbeats) go to `on_frame`, or are
       kept in `unsolicited` (bounded).
     """
@@ -103,7 +106,9 @@ class LinkClient:
         on_frame: Callable[[Frame], None] | None = None,
     ) -> None:
         self.transport = transport
-        self.signer = Signer(key)
+        self.key = key
+        self.signer: Signer | None = None
+        self._expected_config_hash: int | None = None
         self.timeout = timeout
         self.host_version = host_version or Version(major=0, minor=1, patch=0)
         self.on_frame = on_frame
@@ -157,8 +162,10 @@ class LinkClient:
         )
 
     def hello(self, expected_config_hash: int | None = None) -> HelloAck:
-        """Handshake; raises HandshakeError with the reason on a mismatch."""
-        self.send(Hello(PROTOCOL_VERSION, self.host_version, expected_config_hash))
+        """Handshake and a new session; raises HandshakeError with the reason on a mismatch."""
+        self.signer = None
+        host_nonce = new_host_nonce()
+        self.send(Hello(PROTOCOL_VERSION, self.host_version, expected_config_hash, host_nonce))
         ack = self._await(lambda f: isinstance(f.message, HelloAck)).message
         if ack.verdict == HelloVerdict.ProtocolMismatch or ack.protocol_version != PROTOCOL_VERSION:
             raise HandshakeError(
@@ -170,7 +177,8 @@ class LinkClient:
                 f"robot runs configuration {ack.config_hash:#010x}, the host expects "
                 f"{expected_config_hash:#010x}: re-provision the robot or use its configuration"
             )
-        self.signer.counter = max(self.signer.counter, ack.last_counter)
+        self.signer = Signer(self.key, host_nonce, ack.robot_nonce)
+        self._expected_config_hash = expected_config_hash
         self.hello_ack = ack
         return ack
 
@@ -181,9 +189,7 @@ class LinkClient:
         """
         if not isinstance(body, Command):
             raise EncodeError(f"{type(body).__name__} is not a Command")
-        signed = (
-            self.signer.sign(body) if sign or body.requires_signature() else unsigned_command(body)
-        )
+        signed = self._sign(body) if sign or body.requires_signature() else unsigned_command(body)
         seq = self.send(signed)
         expected = _ANSWERS.get(type(body), Ack)
 
@@ -200,7 +206,19 @@ class LinkClient:
 
     def drive(self, control: ControlDrop) -> int:
         """Send a signed ControlDrop; returns its sequence number."""
-        return self.send(self.signer.sign(control))
+        return self.send(self._sign(control))
+
+    def _sign(self, body: Command | ControlDrop) -> Any:
+        if self.signer is None:
+            raise HandshakeError(
+                "no session with the robot: call hello() before sending signed messages"
+            )
+        try:
+            return self.signer.sign(body)
+        except SessionExhaustedError:
+            # A new session's counter starts at 1, so this recursion is one level deep.
+            self.hello(self._expected_config_hash)
+            return self._sign(body)
 
     def heartbeat(self, uptime_ms: int) -> int:
         return self.send(Heartbeat(uptime_ms=uptime_ms & 0xFFFFFFFF))

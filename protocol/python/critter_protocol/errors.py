@@ -64,6 +64,11 @@ class MalformedError(FrameError):
     """The CRC matched but the contents do not decode (a field out of bounds, bytes left over)."""
 
 
+class NonCanonicalError(FrameError):
+    """The contents decode but not in their one canonical encoding (a varint longer than its
+    value needs, such as ``80 00`` for 0): the peer's encoder is not postcard's."""
+
+
 class AuthError(ProtocolError):
     """A control message was refused by the verifier."""
 
@@ -73,16 +78,24 @@ class UnsignedError(AuthError):
 
 
 class BadTagError(AuthError):
-    """The tag does not match: a wrong key, or the message was altered."""
+    """The tag does not match: a wrong key, an altered message, or another session's message."""
+
+
+class NoSessionError(AuthError):
+    """A signed message arrived before any Hello was accepted: send Hello first."""
+
+
+class SessionExhaustedError(AuthError):
+    """The session's counter reached 2⁶⁴−1: send Hello for a new session."""
 
 
 class ReplayedError(AuthError):
-    """The counter is not above the last accepted one."""
+    """The counter is not above the last accepted one of this session."""
 
     def __init__(self, counter: int, last: int) -> None:
         super().__init__(
-            f"control counter {counter} is not above the last accepted {last}: a replay, "
-            "or continue above HelloAck.last_counter"
+            f"control counter {counter} is not above the last accepted {last} of this session: "
+            "a replay, or keep counting up"
         )
         self.counter = counter
         self.last = last

@@ -42,6 +42,8 @@ LOG_CHUNK_MAX = 128
 WEIGHTS_CHUNK_MAX = 32
 LOG_LIST_MAX = 4
 TAG_LEN = 16
+# Bytes of the host's and the robot's session nonces (protocol/src/auth.rs NONCE_LEN).
+NONCE_LEN = 16
 NO_ACTION = 0xFF
 
 
@@ -333,18 +335,24 @@ TAG = OptionOf(FixedBytes(TAG_LEN))
 SignedControlDrop = record(
     "SignedControlDrop",
     [("counter", U64), ("body", CONTROL_DROP), ("tag", TAG)],
-    "Signed<ControlDrop>: HMAC over (counter ‖ postcard(body)).",
+    "Signed<ControlDrop>: session-key HMAC over (counter ‖ postcard(body)).",
 )
 SignedCommand = record(
     "SignedCommand",
     [("counter", U64), ("body", COMMAND), ("tag", TAG)],
-    "Signed<Command>: HMAC over (counter ‖ postcard(body)); tag None for unsigned queries.",
+    "Signed<Command>: session-key HMAC over (counter ‖ postcard(body)); tag None for unsigned"
+    " queries.",
 )
 
 Hello = record(
     "Hello",
-    [("protocol_version", U8), ("host_version", VERSION), ("expected_config_hash", OptionOf(U32))],
-    "Host to robot, first on a link.",
+    [
+        ("protocol_version", U8),
+        ("host_version", VERSION),
+        ("expected_config_hash", OptionOf(U32)),
+        ("host_nonce", FixedBytes(NONCE_LEN)),
+    ],
+    "Host to robot, first on a link; starts a session (host_nonce fresh and random).",
 )
 HelloAck = record(
     "HelloAck",
@@ -353,9 +361,9 @@ HelloAck = record(
         ("firmware_version", VERSION),
         ("config_hash", U32),
         ("verdict", HELLO_VERDICT),
-        ("last_counter", U64),
+        ("robot_nonce", FixedBytes(NONCE_LEN)),
     ],
-    "Robot to host: versions, configuration hash, verdict, last accepted control counter.",
+    "Robot to host: versions, configuration hash, verdict, the robot's session nonce.",
 )
 Ack = record("Ack", [("command_seq", U16)], "A state-changing command was done.")
 Nack = record("Nack", [("command_seq", U16), ("reason", NACK_REASON)], "A command was refused.")

@@ -15,17 +15,28 @@ import enum
 import struct
 from typing import Any, ClassVar
 
-from critter_protocol.errors import EncodeError, MalformedError, TruncatedError
+from critter_protocol.errors import EncodeError, MalformedError, NonCanonicalError, TruncatedError
 
 
 class Reader:
-    """A cursor over bytes; running off the end is a TruncatedError."""
+    """A cursor over bytes; running off the end is a TruncatedError. `noncanonical` records a
+    varint read in more bytes than its value needs."""
 
-    __slots__ = ("data", "pos")
+    __slots__ = ("data", "noncanonical", "pos")
 
     def __init__(self, data: bytes) -> None:
         self.data = data
         self.pos = 0
+        self.noncanonical = False
+
+    def check_canonical(self) -> None:
+        """NonCanonicalError if any varint read was longer than needed: every value has one
+        encoding, the shortest, as postcard writes it."""
+        if self.noncanonical:
+            raise NonCanonicalError(
+                "frame is not in its canonical encoding (a varint longer than its value "
+                "needs): encode varints in their shortest form, as postcard does"
+            )
 
     def byte(self) -> int:
         if self.pos >= len(self.data):
@@ -47,6 +58,11 @@ class Reader:
             b = self.byte()
             value |= (b & 0x7F) << (7 * i)
             if b < 0x80:
+                if b == 0 and i > 0:
+                    # A final 0x00 after a continuation adds nothing: `80 00` for 0. Noted
+                    # here and refused by `check_canonical` once the whole value has decoded,
+                    # so that other errors are reported first, as the Rust decoder does.
+                    self.noncanonical = True
                 return value
         raise MalformedError("varint longer than its type allows")
 

@@ -20,7 +20,7 @@ use critter_app::host_port::HostPort;
 use critter_app::robot::{Robot, RobotConfig};
 use critter_app::thesis_bank::{BankConfig, ThesisLearners};
 use critter_learn::ThesisBank;
-use critter_protocol::auth::Key;
+use critter_protocol::auth::{Key, NONCE_LEN};
 use static_cell::ConstStaticCell;
 
 use tcp::TcpPort;
@@ -115,6 +115,13 @@ fn main() -> ExitCode {
             }
         }
     };
+    // The boot nonce of the host link's sessions: OS randomness, fresh on every start, so
+    // frames recorded before a restart never verify after it.
+    let mut boot_nonce = [0u8; NONCE_LEN];
+    if let Err(e) = getrandom::fill(&mut boot_nonce) {
+        eprintln!("error: the operating system gives no random bytes for the session nonce: {e}");
+        return ExitCode::from(2);
+    }
     let bind = |port| SocketAddr::new(args.bind, port);
     let (mut host_io, mut bus_io) = match (
         TcpPort::bind(bind(args.host_port)),
@@ -146,7 +153,7 @@ fn main() -> ExitCode {
         RobotConfig::default(),
         now_ms(),
     );
-    let mut fw = Firmware::new(robot, HostPort::new(key));
+    let mut fw = Firmware::new(robot, HostPort::new(key, boot_nonce));
     println!(
         "critter-native listening host={} bus={}",
         host_addr.port(),

@@ -5,10 +5,12 @@
 use cortex_m_semihosting::debug;
 
 pub mod clock;
+pub mod entropy;
 pub mod uart;
 
 /// Ends the program: semihosting SYS_EXIT_EXTENDED passes the verdict through to QEMU's exit
-/// status, which is what a test reads. Semihosting is used for nothing else.
+/// status, which is what a test reads. Semihosting is otherwise used only for the boot nonce
+/// ([`entropy`]).
 pub fn exit(success: bool) -> ! {
     debug::exit(if success {
         debug::EXIT_SUCCESS

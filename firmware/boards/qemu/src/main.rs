@@ -11,6 +11,7 @@ use critter_app::host_port::HostPort;
 use critter_app::robot::{Robot, RobotConfig};
 use critter_app::thesis_bank::{BankConfig, ThesisLearners};
 use critter_board_qemu::clock::SysTickClock;
+use critter_board_qemu::entropy::boot_nonce;
 use critter_board_qemu::uart::CmsdkUart;
 use critter_board_qemu::{exit, SYSCLK_HZ, UART0_BASE, UART1_BASE};
 use critter_learn::ThesisBank;
@@ -49,7 +50,7 @@ fn main() -> ! {
         exit(false)
     };
     let robot = Robot::new(learners, log_memory, RobotConfig::default(), clock.now_ms());
-    let mut fw = Firmware::new(robot, HostPort::new(key));
+    let mut fw = Firmware::new(robot, HostPort::new(key, boot_nonce()));
     loop {
         match fw.poll(&mut host_io, &mut bus_io, clock.now_ms()) {
             Ok(_) => {}
