@@ -17,6 +17,8 @@ pub mod auth;
 pub mod bus;
 pub mod link;
 pub mod messages;
+#[cfg(feature = "std")]
+pub mod schema;
 pub mod sensors;
 pub mod slcan;
 pub mod specimen;

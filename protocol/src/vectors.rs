@@ -6,7 +6,7 @@ use crate::auth::{sign, tag, Key, SessionKey, Verifier, NONCE_LEN};
 use crate::bus::{BusFrame, MotorStatus, SensorSample, TickMarker, WheelCommand, WHEEL_FLAG_BRAKE};
 use crate::link::{decode_frame, encode_frame_array, LinkError, CRC32, PROTOCOL_VERSION};
 use crate::messages::*;
-use crate::{slcan, specimen};
+use crate::{schema, slcan, specimen};
 use serde_json::{json, Value};
 
 /// The key of the signing vectors. A test key, published here: never provision a robot with it.
@@ -25,7 +25,69 @@ fn postcard_hex<T: serde::Serialize>(value: &T) -> String {
     hex(&postcard::to_allocvec(value).expect("specimens serialize"))
 }
 
+/// The variants of unit enum `T`, each as a value (built from the schema's names, so a new
+/// variant gets its vector without a list to extend).
+fn every_variant<T: serde::de::DeserializeOwned>() -> Vec<(&'static str, T)> {
+    let (_, names) = schema::variants_of::<T>().expect("an enum");
+    names
+        .iter()
+        .map(|&n| (n, serde_json::from_value(json!(n)).expect("a unit variant")))
+        .collect()
+}
+
+/// A frame for every variant of the enums that answers carry: NackReason, ErrorCode and
+/// HelloVerdict.
+fn every_answer_variant() -> Vec<(String, Frame)> {
+    let mut out = Vec::new();
+    for (i, (name, reason)) in every_variant::<NackReason>().into_iter().enumerate() {
+        let message = Message::Nack(Nack {
+            command_seq: 300 + i as u16,
+            reason,
+        });
+        out.push((format!("nack_{name}"), message));
+    }
+    for (i, (name, code)) in every_variant::<ErrorCode>().into_iter().enumerate() {
+        let message = Message::Error(ErrorReport {
+            code,
+            detail: i as u32,
+        });
+        out.push((format!("error_{name}"), message));
+    }
+    for (name, verdict) in every_variant::<HelloVerdict>() {
+        let message = Message::HelloAck(HelloAck {
+            protocol_version: PROTOCOL_VERSION,
+            firmware_version: Version::default(),
+            config_hash: 7,
+            verdict,
+            robot_nonce: [9; NONCE_LEN],
+        });
+        out.push((format!("hello_ack_{name}"), message));
+    }
+    out.into_iter()
+        .enumerate()
+        .map(|(i, (name, message))| {
+            (
+                format!("every_variant/{name}"),
+                Frame {
+                    seq: 400 + i as u16,
+                    message,
+                },
+            )
+        })
+        .collect()
+}
+
+/// The wire enums' variant names in wire order (see [`crate::schema`]).
+fn enums() -> Value {
+    let map: serde_json::Map<String, Value> = schema::wire_enums()
+        .into_iter()
+        .map(|(name, variants)| (name.to_string(), json!(variants)))
+        .collect();
+    json!({ "protocol_version": PROTOCOL_VERSION, "enums": map })
+}
+
 fn frames() -> Value {
+    let every = every_answer_variant();
     let entries: Vec<Value> = specimen::typical()
         .iter()
         .map(|(name, frame)| (format!("typical/{name}"), frame))
@@ -34,6 +96,7 @@ fn frames() -> Value {
                 .iter()
                 .map(|(name, frame)| (format!("largest/{name}"), frame)),
         )
+        .chain(every.iter().map(|(name, frame)| (name.clone(), frame)))
         .map(|(name, frame)| {
             json!({
                 "name": name,
@@ -385,5 +448,6 @@ pub fn generate() -> Vec<(&'static str, String)> {
         ("signing.json", pretty(signing())),
         ("can.json", pretty(can())),
         ("bad_input.json", pretty(bad_input())),
+        ("enums.json", pretty(enums())),
     ]
 }

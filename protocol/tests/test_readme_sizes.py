@@ -16,7 +16,7 @@ def test_readme_size_table_matches_the_vectors():
         n = len(bytes.fromhex(v["wire"]))
         if v["name"].startswith("typical/"):
             typical[v["message_id"]].append(n)
-        else:
+        elif v["name"].startswith("largest/"):
             largest[v["message_id"]] = n
     section = (ROOT / "README.md").read_text().split("## Wire protocol", 1)[1]
     rows = re.findall(r"^\| (\d+) \|.*\| ([\d–]+) \| (\d+) \|$", section, re.MULTILINE)

@@ -103,3 +103,48 @@ fn bad_input_vectors_give_their_typed_error_in_rust() {
         assert_eq!(kind, case["error"].as_str().unwrap(), "{}", case["name"]);
     }
 }
+
+#[test]
+fn the_enum_schema_names_every_enum_of_the_messages_module() {
+    // Every `pub enum` of messages.rs (all of them travel on the wire) is in the schema that
+    // the Python enums are checked against, so a new enum cannot be forgotten there.
+    let source = include_str!("../src/messages.rs");
+    let mut declared: Vec<&str> = source
+        .lines()
+        .filter_map(|l| l.strip_prefix("pub enum "))
+        .map(|rest| rest.split(|c: char| !c.is_alphanumeric()).next().unwrap())
+        .collect();
+    declared.sort_unstable();
+    let mut schema: Vec<&str> = critter_protocol::schema::wire_enums()
+        .into_iter()
+        .map(|(name, _)| name)
+        .collect();
+    schema.sort_unstable();
+    assert_eq!(schema, declared);
+}
+
+#[test]
+fn every_nack_reason_error_code_and_hello_verdict_has_a_frame_vector() {
+    let text = std::fs::read_to_string(vectors_dir().join("frames.json")).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let names: Vec<&str> = doc["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v["name"].as_str().unwrap())
+        .collect();
+    for (enum_name, prefix) in [
+        ("NackReason", "nack"),
+        ("ErrorCode", "error"),
+        ("HelloVerdict", "hello_ack"),
+    ] {
+        let (_, variants) = critter_protocol::schema::wire_enums()
+            .into_iter()
+            .find(|(n, _)| *n == enum_name)
+            .unwrap();
+        for v in variants {
+            let name = format!("every_variant/{prefix}_{v}");
+            assert!(names.contains(&name.as_str()), "{name} missing");
+        }
+    }
+}
