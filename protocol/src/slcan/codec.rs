@@ -1,0 +1,249 @@
+//! The SLCAN line format: host commands and CAN frames to and from text, and the bounded line
+//! buffer both ends read into.
+
+use super::{Bitrate, SlcanError, CR, SLCAN_MAX_LINE};
+use crate::bus::CanFrame;
+
+/// A parsed host → device command line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SlcanCommand {
+    /// `O`: open the channel.
+    Open,
+    /// `L`: open listen-only.
+    OpenListenOnly,
+    /// `C`: close the channel.
+    Close,
+    /// `Sn`: select a standard bitrate.
+    SetBitrate(Bitrate),
+    /// `sXXYY`: SJA1000 bit-timing registers BTR0, BTR1.
+    SetBitTiming {
+        /// BTR0.
+        btr0: u8,
+        /// BTR1.
+        btr1: u8,
+    },
+    /// An empty line (python-can sends one after `Sn` in place of a data bitrate).
+    Empty,
+    /// `t`, `T`, `r`, `R`: transmit a frame.
+    Transmit(CanFrame),
+    /// `V`: version query.
+    Version,
+    /// `N`: serial number query.
+    SerialNumber,
+    /// `F`: status flags query.
+    StatusFlags,
+}
+
+/// A bounded line buffer that drops over-long lines.
+#[derive(Clone, Debug)]
+pub(super) struct LineBuffer {
+    bytes: [u8; SLCAN_MAX_LINE],
+    pub(super) len: usize,
+    overflowed: bool,
+}
+
+pub(super) enum LineEvent<'a> {
+    Line(&'a [u8]),
+    Overflowed,
+}
+
+impl LineBuffer {
+    pub(super) const fn new() -> Self {
+        Self {
+            bytes: [0; SLCAN_MAX_LINE],
+            len: 0,
+            overflowed: false,
+        }
+    }
+
+    pub(super) fn clear(&mut self) {
+        self.len = 0;
+        self.overflowed = false;
+    }
+
+    /// Append a byte that is not a terminator.
+    pub(super) fn push(&mut self, byte: u8) {
+        if self.len < SLCAN_MAX_LINE {
+            self.bytes[self.len] = byte;
+            self.len += 1;
+        } else {
+            self.overflowed = true;
+        }
+    }
+
+    /// End the line; the caller must `clear()` after using it.
+    pub(super) fn finish(&self) -> LineEvent<'_> {
+        if self.overflowed {
+            LineEvent::Overflowed
+        } else {
+            LineEvent::Line(&self.bytes[..self.len])
+        }
+    }
+}
+
+fn hex_value(digit: u8) -> Result<u8, SlcanError> {
+    match digit {
+        b'0'..=b'9' => Ok(digit - b'0'),
+        b'a'..=b'f' => Ok(digit - b'a' + 10),
+        b'A'..=b'F' => Ok(digit - b'A' + 10),
+        _ => Err(SlcanError::BadHex),
+    }
+}
+
+pub(super) fn parse_hex(digits: &[u8]) -> Result<u32, SlcanError> {
+    digits
+        .iter()
+        .try_fold(0u32, |acc, &d| Ok((acc << 4) | u32::from(hex_value(d)?)))
+}
+
+/// Parse a `t`/`T`/`r`/`R` line (without `\r`) into a frame.
+pub(super) fn parse_frame(line: &[u8]) -> Result<CanFrame, SlcanError> {
+    let (extended, remote) = match line.first() {
+        Some(b't') => (false, false),
+        Some(b'T') => (true, false),
+        Some(b'r') => (false, true),
+        Some(b'R') => (true, true),
+        Some(&command) => return Err(SlcanError::UnknownCommand { command }),
+        None => return Err(SlcanError::WrongDataLength),
+    };
+    let id_digits = if extended { 8 } else { 3 };
+    if line.len() < 2 + id_digits {
+        return Err(SlcanError::WrongDataLength);
+    }
+    let id = parse_hex(&line[1..1 + id_digits])?;
+    let dlc = match line[1 + id_digits] {
+        d @ b'0'..=b'8' => d - b'0',
+        _ => return Err(SlcanError::BadLength),
+    };
+    let data_digits = &line[2 + id_digits..];
+    let frame = if remote {
+        if !data_digits.is_empty() {
+            return Err(SlcanError::WrongDataLength);
+        }
+        CanFrame::remote(id, extended, dlc)
+    } else {
+        if data_digits.len() != 2 * usize::from(dlc) {
+            return Err(SlcanError::WrongDataLength);
+        }
+        let mut data = [0u8; 8];
+        for (i, pair) in data_digits.chunks_exact(2).enumerate() {
+            data[i] = (hex_value(pair[0])? << 4) | hex_value(pair[1])?;
+        }
+        let data = &data[..usize::from(dlc)];
+        if extended {
+            CanFrame::extended(id, data)
+        } else {
+            u16::try_from(id)
+                .ok()
+                .and_then(|id| CanFrame::standard(id, data))
+        }
+    };
+    frame.ok_or(SlcanError::IdOutOfRange)
+}
+
+/// Parse one host → device line (without its `\r`).
+pub fn parse_command(line: &[u8]) -> Result<SlcanCommand, SlcanError> {
+    let Some(&first) = line.first() else {
+        return Ok(SlcanCommand::Empty);
+    };
+    let rest = &line[1..];
+    let bare = |command: SlcanCommand| {
+        if rest.is_empty() {
+            Ok(command)
+        } else {
+            Err(SlcanError::WrongDataLength)
+        }
+    };
+    match first {
+        b'O' => bare(SlcanCommand::Open),
+        b'L' => bare(SlcanCommand::OpenListenOnly),
+        b'C' => bare(SlcanCommand::Close),
+        b'V' => bare(SlcanCommand::Version),
+        b'N' => bare(SlcanCommand::SerialNumber),
+        b'F' => bare(SlcanCommand::StatusFlags),
+        b'S' => match rest {
+            [d @ b'0'..=b'9'] => Bitrate::from_code(d - b'0')
+                .map(SlcanCommand::SetBitrate)
+                .ok_or(SlcanError::BadBitrate),
+            _ => Err(SlcanError::BadBitrate),
+        },
+        b's' => {
+            if rest.len() != 4 {
+                return Err(SlcanError::WrongDataLength);
+            }
+            let btr = parse_hex(rest)?;
+            Ok(SlcanCommand::SetBitTiming {
+                btr0: (btr >> 8) as u8,
+                btr1: btr as u8,
+            })
+        }
+        b't' | b'T' | b'r' | b'R' => parse_frame(line).map(SlcanCommand::Transmit),
+        b'd' | b'D' | b'b' | b'B' | b'Y' => Err(SlcanError::FdUnsupported),
+        command => Err(SlcanError::UnknownCommand { command }),
+    }
+}
+
+/// Write a frame as an SLCAN line (`t`/`T`/`r`/`R`, uppercase hex, ending in `\r`) into `out`;
+/// returns the number of bytes written. The same text goes either way.
+pub fn encode_frame(frame: &CanFrame, out: &mut [u8]) -> Result<usize, SlcanError> {
+    const HEX: &[u8; 16] = b"0123456789ABCDEF";
+    let id_digits = if frame.is_extended_id() { 8 } else { 3 };
+    let data = frame.payload();
+    let len = 1 + id_digits + 1 + 2 * data.len() + 1;
+    let out = out.get_mut(..len).ok_or(SlcanError::BufferTooSmall)?;
+    out[0] = match (frame.is_extended_id(), frame.is_remote()) {
+        (false, false) => b't',
+        (true, false) => b'T',
+        (false, true) => b'r',
+        (true, true) => b'R',
+    };
+    let id = frame.raw_id();
+    for i in 0..id_digits {
+        out[1 + i] = HEX[((id >> (4 * (id_digits - 1 - i))) & 0xF) as usize];
+    }
+    out[1 + id_digits] = b'0' + frame.length_code();
+    for (i, byte) in data.iter().enumerate() {
+        out[2 + id_digits + 2 * i] = HEX[usize::from(byte >> 4)];
+        out[3 + id_digits + 2 * i] = HEX[usize::from(byte & 0xF)];
+    }
+    out[len - 1] = CR;
+    Ok(len)
+}
+
+/// Write a host → device command line (not a frame: use [`encode_frame`]) into `out`.
+pub fn encode_command(command: &SlcanCommand, out: &mut [u8]) -> Result<usize, SlcanError> {
+    let mut text = [0u8; 6];
+    let n = match *command {
+        SlcanCommand::Open => copy(&mut text, b"O"),
+        SlcanCommand::OpenListenOnly => copy(&mut text, b"L"),
+        SlcanCommand::Close => copy(&mut text, b"C"),
+        SlcanCommand::Version => copy(&mut text, b"V"),
+        SlcanCommand::SerialNumber => copy(&mut text, b"N"),
+        SlcanCommand::StatusFlags => copy(&mut text, b"F"),
+        SlcanCommand::Empty => 0,
+        SlcanCommand::SetBitrate(rate) => copy(&mut text, &[b'S', b'0' + rate.code()]),
+        SlcanCommand::SetBitTiming { btr0, btr1 } => {
+            const HEX: &[u8; 16] = b"0123456789ABCDEF";
+            copy(
+                &mut text,
+                &[
+                    b's',
+                    HEX[usize::from(btr0 >> 4)],
+                    HEX[usize::from(btr0 & 0xF)],
+                    HEX[usize::from(btr1 >> 4)],
+                    HEX[usize::from(btr1 & 0xF)],
+                ],
+            )
+        }
+        SlcanCommand::Transmit(ref frame) => return encode_frame(frame, out),
+    };
+    let out = out.get_mut(..n + 1).ok_or(SlcanError::BufferTooSmall)?;
+    out[..n].copy_from_slice(&text[..n]);
+    out[n] = CR;
+    Ok(n + 1)
+}
+
+fn copy(dst: &mut [u8; 6], src: &[u8]) -> usize {
+    dst[..src.len()].copy_from_slice(src);
+    src.len()
+}

@@ -1,0 +1,214 @@
+//! The device side of SLCAN: the firmware's end of the robot-bus UART or socket.
+
+use super::codec::{parse_command, LineBuffer, LineEvent};
+use super::{Bitrate, SlcanCommand, SlcanError, BELL, CR, SLCAN_SERIAL_REPLY, SLCAN_VERSION_REPLY};
+use crate::bus::CanFrame;
+
+/// Bytes the device writes back after a command.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Reply {
+    bytes: [u8; 6],
+    len: u8,
+}
+
+impl Reply {
+    fn of(text: &[u8]) -> Self {
+        let mut bytes = [0u8; 6];
+        let len = text.len().min(6);
+        bytes[..len].copy_from_slice(&text[..len]);
+        Self {
+            bytes,
+            len: len as u8,
+        }
+    }
+
+    /// `\r`: success.
+    pub fn ok() -> Self {
+        Self::of(b"\r")
+    }
+
+    /// `\x07`: error.
+    pub fn bell() -> Self {
+        Self::of(&[BELL])
+    }
+
+    /// The bytes to write to the host.
+    pub fn as_bytes(&self) -> &[u8] {
+        &self.bytes[..usize::from(self.len)]
+    }
+}
+
+/// What a complete host line means to the device.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DeviceEvent {
+    /// The host opened the channel (`O`, or `L` when `listen_only`).
+    Opened {
+        /// Opened with `L`.
+        listen_only: bool,
+    },
+    /// The host closed the channel.
+    Closed,
+    /// The host chose a bitrate.
+    BitrateSet(Bitrate),
+    /// The host transmitted a frame onto the bus: deliver it.
+    Frame(CanFrame),
+    /// A line that needs no action besides the reply (queries, empty lines, bit timing, and
+    /// refused lines: see [`DeviceStep::error`]).
+    ReplyOnly,
+}
+
+/// The outcome of one complete host line.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct DeviceStep {
+    /// What happened.
+    pub event: DeviceEvent,
+    /// Write these bytes back to the host.
+    pub reply: Reply,
+    /// Why the line was refused (the reply is then the bell).
+    pub error: Option<SlcanError>,
+}
+
+/// The device side of SLCAN: the firmware's end of the robot-bus UART or socket.
+#[derive(Clone, Debug)]
+pub struct SlcanDevice {
+    line: LineBuffer,
+    open: bool,
+    listen_only: bool,
+    bitrate: Option<Bitrate>,
+    refused: u32,
+}
+
+impl Default for SlcanDevice {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl SlcanDevice {
+    /// A closed channel with no bitrate chosen.
+    pub const fn new() -> Self {
+        Self {
+            line: LineBuffer::new(),
+            open: false,
+            listen_only: false,
+            bitrate: None,
+            refused: 0,
+        }
+    }
+
+    /// True after `O` (or `L`) and before `C`.
+    pub fn is_open(&self) -> bool {
+        self.open
+    }
+
+    /// The bitrate chosen with `Sn`, if any.
+    pub fn bitrate(&self) -> Option<Bitrate> {
+        self.bitrate
+    }
+
+    /// Lines refused so far (each answered with the bell).
+    pub fn refused(&self) -> u32 {
+        self.refused
+    }
+
+    /// Take one byte from the host; `Some` when it completed a line.
+    pub fn push(&mut self, byte: u8) -> Option<DeviceStep> {
+        match byte {
+            CR => {
+                let step = match self.line.finish() {
+                    LineEvent::Overflowed => Err(SlcanError::LineTooLong),
+                    LineEvent::Line(line) => parse_command(line),
+                };
+                self.line.clear();
+                Some(match step.and_then(|command| self.apply(command)) {
+                    Ok(step) => step,
+                    Err(error) => {
+                        self.refused = self.refused.wrapping_add(1);
+                        DeviceStep {
+                            event: DeviceEvent::ReplyOnly,
+                            reply: Reply::bell(),
+                            error: Some(error),
+                        }
+                    }
+                })
+            }
+            // Tolerate terminals that send \r\n.
+            b'\n' if self.line.len == 0 => None,
+            _ => {
+                self.line.push(byte);
+                None
+            }
+        }
+    }
+
+    fn apply(&mut self, command: SlcanCommand) -> Result<DeviceStep, SlcanError> {
+        let ok = |event| {
+            Ok(DeviceStep {
+                event,
+                reply: Reply::ok(),
+                error: None,
+            })
+        };
+        match command {
+            // Opening twice is harmless (python-can sends O twice when it sets a bitrate).
+            SlcanCommand::Open | SlcanCommand::OpenListenOnly => {
+                self.open = true;
+                self.listen_only = command == SlcanCommand::OpenListenOnly;
+                ok(DeviceEvent::Opened {
+                    listen_only: self.listen_only,
+                })
+            }
+            SlcanCommand::Close => {
+                self.open = false;
+                ok(DeviceEvent::Closed)
+            }
+            SlcanCommand::SetBitrate(rate) => {
+                if self.open {
+                    return Err(SlcanError::ChannelOpen);
+                }
+                self.bitrate = Some(rate);
+                ok(DeviceEvent::BitrateSet(rate))
+            }
+            SlcanCommand::SetBitTiming { .. } => {
+                if self.open {
+                    return Err(SlcanError::ChannelOpen);
+                }
+                ok(DeviceEvent::ReplyOnly)
+            }
+            SlcanCommand::Empty => ok(DeviceEvent::ReplyOnly),
+            SlcanCommand::Transmit(frame) => {
+                if !self.open {
+                    return Err(SlcanError::ChannelClosed);
+                }
+                if self.listen_only {
+                    return Err(SlcanError::ListenOnly);
+                }
+                let reply = Reply::of(if frame.is_extended_id() {
+                    b"Z\r"
+                } else {
+                    b"z\r"
+                });
+                Ok(DeviceStep {
+                    event: DeviceEvent::Frame(frame),
+                    reply,
+                    error: None,
+                })
+            }
+            SlcanCommand::Version => Ok(DeviceStep {
+                event: DeviceEvent::ReplyOnly,
+                reply: Reply::of(SLCAN_VERSION_REPLY),
+                error: None,
+            }),
+            SlcanCommand::SerialNumber => Ok(DeviceStep {
+                event: DeviceEvent::ReplyOnly,
+                reply: Reply::of(SLCAN_SERIAL_REPLY),
+                error: None,
+            }),
+            SlcanCommand::StatusFlags => Ok(DeviceStep {
+                event: DeviceEvent::ReplyOnly,
+                reply: Reply::of(b"F00\r"),
+                error: None,
+            }),
+        }
+    }
+}
