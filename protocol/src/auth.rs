@@ -34,7 +34,7 @@
 //! starting with `#` are ignored.
 
 use crate::link::MAX_PAYLOAD;
-use crate::messages::{Command, ControlDrop, NackReason, Signed, TAG_LEN};
+use crate::messages::{ControlDrop, NackReason, Request, Signed, REMEMBERED_REQUESTS, TAG_LEN};
 use hmac::{Hmac, Mac};
 use serde::Serialize;
 use sha2::Sha256;
@@ -309,10 +309,36 @@ pub struct Refusals {
     pub replayed: u32,
 }
 
+/// The answers to the last [`REMEMBERED_REQUESTS`] state-changing requests of a session, by
+/// [`Request::id`], so that a retry is answered the same and never applied twice.
+#[derive(Clone, Copy, Debug, Default)]
+struct Answered {
+    entries: [Option<(u32, Result<(), NackReason>)>; REMEMBERED_REQUESTS],
+    next: usize,
+}
+
+impl Answered {
+    fn recall(&self, id: u32) -> Option<Result<(), NackReason>> {
+        self.entries
+            .iter()
+            .flatten()
+            .find(|(known, _)| *known == id)
+            .map(|(_, outcome)| *outcome)
+    }
+
+    fn remember(&mut self, id: u32, outcome: Result<(), NackReason>) {
+        if let Some(slot) = self.entries.get_mut(self.next) {
+            *slot = Some((id, outcome));
+        }
+        self.next = (self.next + 1) % REMEMBERED_REQUESTS;
+    }
+}
+
 #[derive(Clone, Debug)]
 struct Session {
     key: SessionKey,
     last_counter: Option<u64>,
+    answered: Answered,
 }
 
 /// The robot's side of authenticated control.
@@ -353,6 +379,7 @@ impl Verifier {
         self.session = Some(Session {
             key: SessionKey::derive(&self.key, host_nonce, &robot_nonce),
             last_counter: None,
+            answered: Answered::default(),
         });
         robot_nonce
     }
@@ -376,6 +403,20 @@ impl Verifier {
     /// Refusals so far.
     pub fn refusals(&self) -> Refusals {
         self.refusals
+    }
+
+    /// The answer given in this session to the state-changing request `id`, if it is one of
+    /// the last [`REMEMBERED_REQUESTS`]: a retry gets it again instead of a second application.
+    pub fn recall(&self, id: u32) -> Option<Result<(), NackReason>> {
+        self.session.as_ref().and_then(|s| s.answered.recall(id))
+    }
+
+    /// Records the answer to the state-changing request `id` (after it was verified and
+    /// decided), for [`Verifier::recall`].
+    pub fn remember(&mut self, id: u32, outcome: Result<(), NackReason>) {
+        if let Some(s) = self.session.as_mut() {
+            s.answered.remember(id, outcome);
+        }
     }
 
     /// Check a message that must be signed; on success its counter becomes the session's floor.
@@ -426,8 +467,8 @@ impl Verifier {
 
     /// Check a Command: signed ones are verified (and advance the counter); unsigned ones pass
     /// only if they do not change state.
-    pub fn verify_command(&mut self, message: &Signed<Command>) -> Result<(), AuthError> {
-        if message.tag.is_none() && !message.body.requires_signature() {
+    pub fn verify_command(&mut self, message: &Signed<Request>) -> Result<(), AuthError> {
+        if message.tag.is_none() && !message.body.command.requires_signature() {
             return Ok(());
         }
         self.verify(message)

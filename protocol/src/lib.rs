@@ -4,7 +4,8 @@
 //!   and a TickMarker → one 46-sensor sample), [`slcan`] (the SLCAN text carrying them over a
 //!   UART or a socket).
 //! - Host link: [`messages`] (every message type), [`link`] (framing and the streaming
-//!   decoder), [`auth`] (signed control).
+//!   decoder), [`auth`] (signed control), [`step_log`] (the chunk and record format of the
+//!   robot's step log, read through `Command::ReadLog`).
 //!
 //! Everything is `no_std` without heap; the `std` feature adds the key-file loader and the
 //! golden-vector and benchmark tools.
@@ -22,5 +23,6 @@ pub mod schema;
 pub mod sensors;
 pub mod slcan;
 pub mod specimen;
+pub mod step_log;
 #[cfg(feature = "std")]
 pub mod vectors;

@@ -387,6 +387,26 @@ impl Command {
     }
 }
 
+/// A command with the host's id for it, which the Ack or Nack echoes.
+///
+/// Retries: a host that gets no answer sends the same request again, with the **same id**,
+/// re-signed under a fresh counter (so replay protection never refuses it). The robot
+/// remembers the ids of the last [`REMEMBERED_REQUESTS`] state-changing requests it decided in
+/// the session, and answers a repeated id with the same Ack or Nack without applying the
+/// command again: a retried command is never applied twice. Ids are per session (a new Hello
+/// forgets them); a host gives every new command a new id (counting up from 1, say). Queries
+/// are answered afresh on every retry (asking twice changes nothing).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Request {
+    /// The host's id for this command, echoed by its Ack or Nack.
+    pub id: u32,
+    /// The command.
+    pub command: Command,
+}
+
+/// State-changing requests whose answers the robot remembers per session (see [`Request`]).
+pub const REMEMBERED_REQUESTS: usize = 8;
+
 /// Host → robot, first message on a link.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Hello {
@@ -461,6 +481,8 @@ pub enum NackReason {
 pub struct Ack {
     /// Frame sequence number of the command.
     pub command_seq: u16,
+    /// [`Request::id`] of the command (the same for every retry of it).
+    pub request_id: u32,
 }
 
 /// Refusal of a command.
@@ -468,6 +490,8 @@ pub struct Ack {
 pub struct Nack {
     /// Frame sequence number of the command.
     pub command_seq: u16,
+    /// [`Request::id`] of the command (the same for every retry of it).
+    pub request_id: u32,
     /// Why.
     pub reason: NackReason,
 }
@@ -613,7 +637,7 @@ pub enum Message {
     /// 3: robot → host.
     HelloAck(HelloAck),
     /// 4: host → robot; signed when [`Command::requires_signature`].
-    Command(Signed<Command>),
+    Command(Signed<Request>),
     /// 5: robot → host.
     Ack(Ack),
     /// 6: robot → host.

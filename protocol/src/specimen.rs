@@ -61,6 +61,12 @@ fn signed<T>(counter: u64, body: T, tag_byte: Option<u8>) -> Signed<T> {
     }
 }
 
+fn request(counter: u64, command: Command, tag_byte: Option<u8>) -> Signed<Request> {
+    // The id a host would give: one per command, here derived from the counter.
+    let id = 7000 + counter as u32;
+    signed(counter, Request { id, command }, tag_byte)
+}
+
 /// Typical values of every message kind and of most enum variants.
 pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
     let f = |seq: u16, message: Message| Frame { seq, message };
@@ -148,14 +154,14 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_set_mode_learn",
             f(
                 10,
-                Message::Command(signed(42, Command::SetMode(Mode::Learn), Some(1))),
+                Message::Command(request(42, Command::SetMode(Mode::Learn), Some(1))),
             ),
         ),
         (
             "command_set_mode_evaluate",
             f(
                 11,
-                Message::Command(signed(
+                Message::Command(request(
                     43,
                     Command::SetMode(Mode::Evaluate {
                         learner: 3,
@@ -169,14 +175,14 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_set_mode_stop",
             f(
                 12,
-                Message::Command(signed(44, Command::SetMode(Mode::Stop), Some(3))),
+                Message::Command(request(44, Command::SetMode(Mode::Stop), Some(3))),
             ),
         ),
         (
             "command_set_learner",
             f(
                 13,
-                Message::Command(signed(
+                Message::Command(request(
                     45,
                     Command::SetParameter(Parameter::Learner {
                         learner: 2,
@@ -190,7 +196,7 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_set_behaviour",
             f(
                 14,
-                Message::Command(signed(
+                Message::Command(request(
                     46,
                     Command::SetParameter(Parameter::BehaviourPolicy(
                         BehaviourPolicy::UniformRandom {
@@ -205,7 +211,7 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_set_telemetry_rate",
             f(
                 15,
-                Message::Command(signed(
+                Message::Command(request(
                     47,
                     Command::SetParameter(Parameter::TelemetryRate { period_ticks: 2 }),
                     Some(6),
@@ -216,7 +222,7 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_set_safety_timeout",
             f(
                 16,
-                Message::Command(signed(
+                Message::Command(request(
                     48,
                     Command::SetParameter(Parameter::SafetyTimeout { ms: 500 }),
                     Some(7),
@@ -227,7 +233,7 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_set_calibration_range",
             f(
                 17,
-                Message::Command(signed(
+                Message::Command(request(
                     49,
                     Command::SetParameter(Parameter::CalibrationRange {
                         sensor: 38,
@@ -242,21 +248,21 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_set_mode_idle",
             f(
                 23,
-                Message::Command(signed(51, Command::SetMode(Mode::Idle), Some(10))),
+                Message::Command(request(51, Command::SetMode(Mode::Idle), Some(10))),
             ),
         ),
         (
             "command_set_mode_calibrate",
             f(
                 24,
-                Message::Command(signed(52, Command::SetMode(Mode::Calibrate), Some(11))),
+                Message::Command(request(52, Command::SetMode(Mode::Calibrate), Some(11))),
             ),
         ),
         (
             "command_set_behaviour_fixed",
             f(
                 25,
-                Message::Command(signed(
+                Message::Command(request(
                     53,
                     Command::SetParameter(Parameter::BehaviourPolicy(BehaviourPolicy::Fixed {
                         action: 0,
@@ -269,14 +275,14 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_get_learner_status",
             f(
                 26,
-                Message::Command(signed(0, Command::GetLearnerStatus { learner: 7 }, None)),
+                Message::Command(request(0, Command::GetLearnerStatus { learner: 7 }, None)),
             ),
         ),
         (
             "command_read_weights",
             f(
                 27,
-                Message::Command(signed(
+                Message::Command(request(
                     0,
                     Command::ReadWeights {
                         learner: 1,
@@ -292,7 +298,7 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_get_parameter_telemetry",
             f(
                 28,
-                Message::Command(signed(
+                Message::Command(request(
                     0,
                     Command::GetParameter(ParameterId::TelemetryRate),
                     None,
@@ -334,7 +340,7 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_get_parameter",
             f(
                 18,
-                Message::Command(signed(
+                Message::Command(request(
                     0,
                     Command::GetParameter(ParameterId::Learner(2)),
                     None,
@@ -343,17 +349,17 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
         ),
         (
             "command_get_status",
-            f(19, Message::Command(signed(0, Command::GetStatus, None))),
+            f(19, Message::Command(request(0, Command::GetStatus, None))),
         ),
         (
             "command_list_logs",
-            f(20, Message::Command(signed(0, Command::ListLogs, None))),
+            f(20, Message::Command(request(0, Command::ListLogs, None))),
         ),
         (
             "command_read_log",
             f(
                 21,
-                Message::Command(signed(
+                Message::Command(request(
                     0,
                     Command::ReadLog {
                         log: 0,
@@ -368,7 +374,7 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
             "command_write_weights",
             f(
                 22,
-                Message::Command(signed(
+                Message::Command(request(
                     50,
                     Command::WriteWeights(WeightsChunk {
                         learner: 1,
@@ -381,13 +387,23 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
                 )),
             ),
         ),
-        ("ack", f(30, Message::Ack(Ack { command_seq: 10 }))),
+        (
+            "ack",
+            f(
+                30,
+                Message::Ack(Ack {
+                    command_seq: 10,
+                    request_id: 7042,
+                }),
+            ),
+        ),
         (
             "nack_replayed",
             f(
                 31,
                 Message::Nack(Nack {
                     command_seq: 11,
+                    request_id: 7043,
                     reason: NackReason::Replayed,
                 }),
             ),
@@ -572,7 +588,10 @@ pub fn largest() -> [(&'static str, Frame); LARGEST_COUNT] {
             "command",
             f(Message::Command(Signed {
                 counter: u64::MAX,
-                body: Command::WriteWeights(weights.clone()),
+                body: Request {
+                    id: u32::MAX,
+                    command: Command::WriteWeights(weights.clone()),
+                },
                 tag,
             })),
         ),
@@ -580,12 +599,14 @@ pub fn largest() -> [(&'static str, Frame); LARGEST_COUNT] {
             "ack",
             f(Message::Ack(Ack {
                 command_seq: u16::MAX,
+                request_id: u32::MAX,
             })),
         ),
         (
             "nack",
             f(Message::Nack(Nack {
                 command_seq: u16::MAX,
+                request_id: u32::MAX,
                 reason: NackReason::LogUnavailable,
             })),
         ),

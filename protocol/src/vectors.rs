@@ -6,7 +6,7 @@ use crate::auth::{sign, tag, Key, SessionKey, Verifier, NONCE_LEN};
 use crate::bus::{BusFrame, MotorStatus, SensorSample, TickMarker, WheelCommand, WHEEL_FLAG_BRAKE};
 use crate::link::{decode_frame, encode_frame_array, LinkError, CRC32, PROTOCOL_VERSION};
 use crate::messages::*;
-use crate::{schema, slcan, specimen};
+use crate::{schema, slcan, specimen, step_log};
 use serde_json::{json, Value};
 
 /// The key of the signing vectors. A test key, published here: never provision a robot with it.
@@ -42,6 +42,7 @@ fn every_answer_variant() -> Vec<(String, Frame)> {
     for (i, (name, reason)) in every_variant::<NackReason>().into_iter().enumerate() {
         let message = Message::Nack(Nack {
             command_seq: 300 + i as u16,
+            request_id: 300 + i as u32,
             reason,
         });
         out.push((format!("nack_{name}"), message));
@@ -166,9 +167,13 @@ fn signing() -> Value {
             }),
         ),
     ];
-    for (i, (name, body)) in commands.into_iter().enumerate() {
-        // Large counters exercise the full u64 varint.
+    for (i, (name, command)) in commands.into_iter().enumerate() {
+        // Large counters and ids exercise the full varints.
         let counter = (1u64 << (20 * i + 10)) + 7;
+        let body = Request {
+            id: (1u32 << (10 * i + 3)) + 1,
+            command,
+        };
         let t = tag(&session, counter, &body).expect("small bodies sign");
         let body_postcard = postcard_hex(&body);
         let frame = Frame {
@@ -355,7 +360,7 @@ fn bad_input() -> Value {
         json!({"name": "fields_end_early", "wire": raw(PROTOCOL_VERSION, &[5, 13], false), "error": "Truncated"}),
         json!({"name": "too_short", "wire": "0003010200", "error": "Truncated"}),
         json!({"name": "trailing_byte", "wire": raw(PROTOCOL_VERSION, &long, false), "error": "Malformed"}),
-        json!({"name": "bad_enum_variant", "wire": raw(PROTOCOL_VERSION, &[5, 6, 1, 99], false), "error": "Malformed"}),
+        json!({"name": "bad_enum_variant", "wire": raw(PROTOCOL_VERSION, &[5, 6, 1, 0, 99], false), "error": "Malformed"}),
         json!({"name": "not_cobs", "wire": "0005010200", "error": "Garbage"}),
         json!({"name": "delimiters_only", "wire": "0000", "error": "Truncated"}),
         json!({"name": "one_code_byte", "wire": "0001", "error": "Truncated"}),
@@ -440,6 +445,129 @@ fn mutations() -> Vec<Value> {
     out
 }
 
+fn step_log_record_json(r: &step_log::Record) -> Value {
+    json!({"tick": r.tick, "action": r.action, "flags": r.flags, "mu_q15": r.mu_q15, "sensors": r.sensors.to_vec()})
+}
+
+fn step_log_header_json(h: &step_log::ChunkHeader) -> Value {
+    json!({"seq": h.seq, "epoch": h.epoch, "records": h.records, "first_decision": h.first_decision, "crc": h.crc})
+}
+
+/// Chunks of the step-log format (a partly filled and a full one, with sensors at their
+/// extremes), and chunks each reader must refuse with the same typed error.
+fn step_log_vectors() -> Value {
+    use step_log::{flag, seal, ChunkHeader, Record, CHUNK_BYTES, RECORDS_PER_CHUNK};
+    let record = |i: usize| Record {
+        tick: 9 + 10 * i as u32,
+        action: (i % 3) as u8,
+        flags: [
+            flag::EPISODE_START,
+            flag::LEARNED,
+            flag::EVALUATING,
+            flag::FAULTED,
+        ][i % 4]
+            | (((i + 2) % 3) as u8) << flag::LAST_ACTION_SHIFT,
+        mu_q15: [21845, 5461, 10922, 32768][i % 4],
+        sensors: core::array::from_fn(|s| match (i + s) % 5 {
+            0 => i16::MIN,
+            1 => i16::MAX,
+            2 => -(s as i16) * 7,
+            3 => 15000 + s as i16,
+            _ => (i * s) as i16,
+        }),
+    };
+    let mut chunks = Vec::new();
+    let mut first = 0;
+    for (seq, n) in [(0u32, 3usize), (1, RECORDS_PER_CHUNK)] {
+        let mut slot = [0u8; CHUNK_BYTES];
+        let records: Vec<Record> = (0..n).map(|i| record(first + i)).collect();
+        for (i, r) in records.iter().enumerate() {
+            r.write(&mut slot, i);
+        }
+        let header = seal(
+            &mut slot,
+            ChunkHeader {
+                seq,
+                epoch: 7,
+                records: n as u8,
+                first_decision: first as u32,
+                crc: 0,
+            },
+        );
+        chunks.push(json!({
+            "slot": hex(&slot),
+            "header": step_log_header_json(&header),
+            "records": records.iter().map(step_log_record_json).collect::<Vec<_>>(),
+        }));
+        first += n;
+    }
+    let good = |i: usize| -> Vec<u8> {
+        let text = chunks[i]["slot"].as_str().expect("hex").to_string();
+        (0..text.len())
+            .step_by(2)
+            .map(|k| u8::from_str_radix(&text[k..k + 2], 16).expect("hex"))
+            .collect()
+    };
+    let mut bad_crc = good(0);
+    bad_crc[step_log::CHUNK_HEADER_BYTES + 20] ^= 0x01;
+    let mut wrong_len = good(0);
+    wrong_len[6] = 24;
+    let mut too_many = good(0);
+    too_many[7] = RECORDS_PER_CHUNK as u8 + 1;
+    let truncated = good(1)[..step_log::CHUNK_HEADER_BYTES + 2 * step_log::RECORD_BYTES].to_vec();
+    let mut bad = Vec::new();
+    for (name, bytes) in [
+        ("flipped_sensor_bit", bad_crc),
+        ("record_len_of_another_format", wrong_len),
+        ("more_records_than_fit", too_many),
+        ("cut_off", truncated),
+    ] {
+        let error = match ChunkHeader::read(&bytes) {
+            Err(step_log::LogFormatError::Truncated) => "Truncated",
+            Err(step_log::LogFormatError::WrongRecordLen { .. }) => "WrongRecordLen",
+            Err(step_log::LogFormatError::TooManyRecords { .. }) => "TooManyRecords",
+            Err(step_log::LogFormatError::BadCrc { .. }) => "BadCrc",
+            Ok(_) => "accepted",
+        };
+        bad.push(json!({"name": name, "bytes": hex(&bytes), "error": error}));
+    }
+    json!({
+        "chunk_bytes": CHUNK_BYTES,
+        "chunk_header_bytes": step_log::CHUNK_HEADER_BYTES,
+        "record_bytes": step_log::RECORD_BYTES,
+        "records_per_chunk": RECORDS_PER_CHUNK,
+        "flags": {"LEARNED": flag::LEARNED, "EPISODE_START": flag::EPISODE_START, "EVALUATING": flag::EVALUATING, "FAULTED": flag::FAULTED, "last_action_shift": flag::LAST_ACTION_SHIFT},
+        "chunks": chunks,
+        "bad": bad,
+    })
+}
+
+/// The seeds of the host-link fuzz target (`protocol/fuzz/seeds/link_decoder`): every
+/// typical and largest specimen as wire bytes, and a stream of frames with noise between them.
+/// `protocol-vectors` writes them, so they follow every change of the wire format.
+pub fn fuzz_seeds() -> Vec<(String, Vec<u8>)> {
+    let wire = |f: &Frame| {
+        let (buf, n) = encode_frame_array(f).expect("specimens fit a frame");
+        buf[..n].to_vec()
+    };
+    let mut seeds: Vec<(String, Vec<u8>)> = specimen::typical()
+        .iter()
+        .map(|(name, f)| (format!("typical_{name}.bin"), wire(f)))
+        .chain(
+            specimen::largest()
+                .iter()
+                .map(|(name, f)| (format!("largest_{name}.bin"), wire(f))),
+        )
+        .collect();
+    let mut stream = vec![0x13, 0x37];
+    for (i, (_, f)) in specimen::typical().iter().take(6).enumerate() {
+        stream.extend(wire(f));
+        stream.extend([0x80, 0xFF, i as u8, 0x00]);
+    }
+    seeds.push(("stream_with_noise.bin".to_string(), stream));
+    seeds
+}
+
 /// Every vector file: (file name, contents).
 pub fn generate() -> Vec<(&'static str, String)> {
     let pretty = |v: Value| serde_json::to_string_pretty(&v).expect("JSON") + "\n";
@@ -449,5 +577,6 @@ pub fn generate() -> Vec<(&'static str, String)> {
         ("can.json", pretty(can())),
         ("bad_input.json", pretty(bad_input())),
         ("enums.json", pretty(enums())),
+        ("step_log.json", pretty(step_log_vectors())),
     ]
 }

@@ -98,17 +98,31 @@ fn commands_that_change_state_need_a_signature_and_queries_do_not() {
     let (mut verifier, session) = session();
     let query = Signed {
         counter: 0,
-        body: Command::GetStatus,
+        body: Request {
+            id: 1,
+            command: Command::GetStatus,
+        },
         tag: None,
     };
     assert_eq!(verifier.verify_command(&query), Ok(()));
     let set = Signed {
         counter: 1,
-        body: Command::SetMode(Mode::Learn),
+        body: Request {
+            id: 2,
+            command: Command::SetMode(Mode::Learn),
+        },
         tag: None,
     };
     assert_eq!(verifier.verify_command(&set), Err(AuthError::Unsigned));
-    let signed = sign(&session, 1, Command::SetMode(Mode::Learn)).unwrap();
+    let signed = sign(
+        &session,
+        1,
+        Request {
+            id: 3,
+            command: Command::SetMode(Mode::Learn),
+        },
+    )
+    .unwrap();
     assert_eq!(verifier.verify_command(&signed), Ok(()));
     assert_eq!(
         verifier.verify_command(&signed),
@@ -150,7 +164,17 @@ fn every_flipped_bit_of_a_signed_command_is_refused() {
     let (verifier, session) = session();
     let frame = Frame {
         seq: 3,
-        message: Message::Command(sign(&session, 77, body).unwrap()),
+        message: Message::Command(
+            sign(
+                &session,
+                77,
+                Request {
+                    id: 501,
+                    command: body,
+                },
+            )
+            .unwrap(),
+        ),
     };
     let (wire, n) = encode_frame_array(&frame).unwrap();
     let mut payload = [0u8; 300];
@@ -262,7 +286,15 @@ fn every_session_has_its_own_key_and_a_message_of_another_session_is_refused() {
     assert_eq!(verifier.verify_control(&stray), Err(AuthError::NoSession));
     let first = verifier.open_session(&HOST_NONCE);
     let old = SessionKey::derive(&key(), &HOST_NONCE, &first);
-    let recorded = sign(&old, 1, Command::SetMode(Mode::Learn)).unwrap();
+    let recorded = sign(
+        &old,
+        1,
+        Request {
+            id: 1,
+            command: Command::SetMode(Mode::Learn),
+        },
+    )
+    .unwrap();
     assert_eq!(verifier.verify_command(&recorded), Ok(()));
     // The same host nonce again (a replayed Hello) still gets a fresh robot nonce.
     let second = verifier.open_session(&HOST_NONCE);

@@ -160,7 +160,7 @@ fn each_kind_of_bad_frame_has_its_typed_error() {
     );
     // An invalid enum variant inside a message.
     assert_eq!(
-        decode_frame(&raw_wire(PROTOCOL_VERSION, &[5, 6, 1, 99], false)),
+        decode_frame(&raw_wire(PROTOCOL_VERSION, &[5, 6, 1, 0, 99], false)),
         Err(LinkError::Malformed)
     );
     assert_eq!(decode_frame(&[0, 3, 1, 2, 0]), Err(LinkError::Truncated));
@@ -324,5 +324,7 @@ fn decoder_and_frame_sizes_fit_a_small_firmware_stack() {
     println!("{sizes:?}");
     assert!(size_of::<Frame>() <= 256, "{sizes:?}");
     assert!(size_of::<FrameDecoder>() <= MAX_ENCODED + 32, "{sizes:?}");
-    assert!(sizes[2..].iter().all(|(_, n)| *n <= 128), "{sizes:?}");
+    assert!(sizes[2..4].iter().all(|(_, n)| *n <= 128), "{sizes:?}");
+    // The verifier holds the key, the session key and the answers of the last requests.
+    assert!(sizes[4].1 <= 256, "{sizes:?}");
 }

@@ -46,6 +46,7 @@ from critter_protocol.messages import (
     Nack,
     NackReason,
     Parameter,
+    Request,
     SignedCommand,
     SignedControlDrop,
     Status,
@@ -109,7 +110,7 @@ def test_every_flipped_bit_of_a_signed_command_is_refused():
         parameter=Parameter.CalibrationRange(sensor=38, min=14592, max=15101)
     )
     verifier, key = session()
-    wire = encode_frame(Frame(seq=3, message=sign(key, 77, body)))
+    wire = encode_frame(Frame(seq=3, message=sign(key, 77, Request(id=501, command=body))))
     payload = cobs.decode(wire[1:-1])
     accepted = refused = 0
     for byte in range(2, len(payload) - 4):
@@ -141,7 +142,11 @@ def test_a_message_of_another_session_is_refused():
     with pytest.raises(errors.NoSessionError):
         verifier.verify(stray)
     first = verifier.open_session(HOST_NONCE)
-    recorded = sign(SessionKey(KEY, HOST_NONCE, first), 1, Command.SetMode(mode=Mode.Learn()))
+    recorded = sign(
+        SessionKey(KEY, HOST_NONCE, first),
+        1,
+        Request(id=1, command=Command.SetMode(mode=Mode.Learn())),
+    )
     verifier.verify_command(recorded)
     # A replayed Hello (the same host nonce) still gets a fresh robot nonce.
     second = verifier.open_session(HOST_NONCE)
@@ -234,6 +239,8 @@ class RobotStandIn(threading.Thread):
         self.config_hash = config_hash
         self.mode = ModeKind.Idle
         self.seq = 0
+        self.applied: list[int] = []
+        self.lose_first_answer: set[int] = set()
 
     def reply(self, message):
         self.seq += 1
@@ -263,16 +270,24 @@ class RobotStandIn(threading.Thread):
                         )
                     )
                 elif isinstance(m, SignedCommand):
+                    request = m.body
                     try:
                         self.verifier.verify_command(m)
                     except errors.AuthError as e:
-                        self.reply(Nack(frame.seq, nack_reason(e)))
+                        self.reply(Nack(frame.seq, request.id, nack_reason(e)))
                         continue
-                    if isinstance(m.body, Command.GetStatus):
+                    if isinstance(request.command, Command.GetStatus):
                         self.reply(Status(self.mode, 0, 0, 0, 0, 2, 500, *([0] * 10)))
-                    elif isinstance(m.body, Command.SetMode):
-                        self.mode = ModeKind.Learning
-                        self.reply(Ack(frame.seq))
+                    elif isinstance(request.command, Command.SetMode):
+                        # As the firmware: a retry of a decided request gets the same answer.
+                        if self.verifier.recall(request.id) is None:
+                            self.applied.append(request.id)
+                            self.mode = ModeKind.Learning
+                            self.verifier.remember(request.id, True)
+                        if request.id in self.lose_first_answer:
+                            self.lose_first_answer.discard(request.id)
+                            continue
+                        self.reply(Ack(frame.seq, request.id))
 
 
 @pytest.fixture
@@ -302,6 +317,28 @@ def test_client_signs_state_changes_in_a_session(linked):
     with pytest.raises(errors.NackError, match="Replayed"):
         client.command(Command.SetMode(mode=Mode.Stop()))
     assert robot.verifier.refusals.replayed == 1
+
+
+def test_a_retried_command_is_resigned_and_applied_once(linked):
+    client, robot = linked
+    client.hello(expected_config_hash=0xC0FFEE)
+    client.timeout = 0.3
+    # The robot applies request 1 but its Ack is lost: without retries the client gives up.
+    robot.lose_first_answer.add(1)
+    with pytest.raises(errors.LinkTimeoutError):
+        client.command(Command.SetMode(mode=Mode.Learn()))
+    assert robot.applied == [1]
+    # With retries: request 2's first Ack is lost, the retry carries the same id under a fresh
+    # counter (no Replayed), and the robot answers it without applying it again.
+    robot.lose_first_answer.add(2)
+    counter = client.signer.counter
+    ack = client.command(Command.SetMode(mode=Mode.Learn()), retries=2)
+    assert isinstance(ack, Ack) and ack.request_id == 2
+    assert robot.applied == [1, 2]
+    assert client.signer.counter == counter + 2
+    assert robot.verifier.refusals.replayed == 0
+    with pytest.raises(errors.EncodeError, match="retries"):
+        client.command(Command.GetStatus(), retries=-1)
 
 
 def test_the_client_opens_a_new_session_when_its_counter_is_spent(linked):

@@ -12,9 +12,9 @@ from critter_protocol import bus, errors
 from critter_protocol.auth import Key, SessionKey, tag
 from critter_protocol.link import PROTOCOL_VERSION, FrameDecoder, decode_frame, encode_frame
 from critter_protocol.messages import (
-    COMMAND,
     CONTROL_DROP,
     FRAME,
+    REQUEST,
     frame_from_json,
     frame_to_json,
     message_id,
@@ -69,7 +69,7 @@ def test_signing_vector_both_directions(vector):
     assert frame == FRAME.from_json(vector["frame"])
     signed = frame.message
     assert signed.counter == vector["counter"]
-    body_type = CONTROL_DROP if vector["name"].startswith("control") else COMMAND
+    body_type = CONTROL_DROP if vector["name"].startswith("control") else REQUEST
     body = bytearray()
     body_type.encode(signed.body, body)
     assert body.hex() == vector["body_postcard"]

@@ -23,6 +23,18 @@ fn committed_vectors_match_a_fresh_generation() {
     }
 }
 
+#[test]
+fn committed_fuzz_seeds_match_a_fresh_generation() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz/seeds/link_decoder");
+    for (name, bytes) in critter_protocol::vectors::fuzz_seeds() {
+        let committed = std::fs::read(dir.join(&name)).unwrap_or_default();
+        assert!(
+            committed == bytes,
+            "fuzz seed {name} is stale: run `cargo run -p critter-protocol --features std --bin protocol-vectors`"
+        );
+    }
+}
+
 fn unhex(s: &str) -> Vec<u8> {
     (0..s.len())
         .step_by(2)
@@ -146,5 +158,42 @@ fn every_nack_reason_error_code_and_hello_verdict_has_a_frame_vector() {
             let name = format!("every_variant/{prefix}_{v}");
             assert!(names.contains(&name.as_str()), "{name} missing");
         }
+    }
+}
+
+#[test]
+fn step_log_vectors_parse_in_rust() {
+    use critter_protocol::step_log::{ChunkHeader, LogFormatError, Record};
+    let text = std::fs::read_to_string(vectors_dir().join("step_log.json")).unwrap();
+    let doc: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for v in doc["chunks"].as_array().unwrap() {
+        let slot = unhex(v["slot"].as_str().unwrap());
+        let h = ChunkHeader::read(&slot).unwrap();
+        assert_eq!(u64::from(h.seq), v["header"]["seq"].as_u64().unwrap());
+        assert_eq!(u64::from(h.crc), v["header"]["crc"].as_u64().unwrap());
+        for (i, r) in v["records"].as_array().unwrap().iter().enumerate() {
+            let rec = Record::read(&slot, &h, i).unwrap();
+            assert_eq!(u64::from(rec.tick), r["tick"].as_u64().unwrap());
+            assert_eq!(u64::from(rec.flags), r["flags"].as_u64().unwrap());
+            let sensors: Vec<i64> = rec.sensors.iter().map(|&x| i64::from(x)).collect();
+            let expected: Vec<i64> = r["sensors"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|x| x.as_i64().unwrap())
+                .collect();
+            assert_eq!(sensors, expected);
+        }
+        assert_eq!(Record::read(&slot, &h, usize::from(h.records)), None);
+    }
+    for case in doc["bad"].as_array().unwrap() {
+        let kind = match ChunkHeader::read(&unhex(case["bytes"].as_str().unwrap())) {
+            Err(LogFormatError::Truncated) => "Truncated",
+            Err(LogFormatError::WrongRecordLen { .. }) => "WrongRecordLen",
+            Err(LogFormatError::TooManyRecords { .. }) => "TooManyRecords",
+            Err(LogFormatError::BadCrc { .. }) => "BadCrc",
+            Ok(_) => "accepted",
+        };
+        assert_eq!(kind, case["error"].as_str().unwrap(), "{}", case["name"]);
     }
 }

@@ -17,6 +17,9 @@ import subprocess
 import sys
 from pathlib import Path
 
+from critter_protocol import step_log
+from critter_protocol.sensors import SENSOR_COUNT
+
 ROOT = Path(__file__).resolve().parents[2]
 THUMB = "thumbv7em-none-eabihf"
 ON_CHIP_RAM_BUDGET = 512 * 1024
@@ -83,6 +86,7 @@ def memory_report(elf: Path) -> dict[str, int]:
         "on_chip_ram": static_ram + stack_reserve,
         "on_chip_ram_budget": ON_CHIP_RAM_BUDGET,
         "log_region": s.get(".log", 0),
+        "log_decisions": s.get(".log", 0) // step_log.CHUNK_BYTES * step_log.RECORDS_PER_CHUNK,
     }
 
 
@@ -113,7 +117,12 @@ def main() -> int:
         f"512 KiB) = .data {report['data']} + .bss {report['bss']} + .uninit {report['uninit']}"
         f" + stack reserve {report['stack_reserve']}"
     )
-    print(f"step-log region (PSRAM, not counted): {report['log_region']} bytes")
+    print(
+        f"step-log region (PSRAM, not counted): {report['log_region']} bytes = "
+        f"{report['log_decisions']} decisions ({step_log.RECORDS_PER_CHUNK} records of "
+        f"{step_log.RECORD_BYTES} bytes, all {SENSOR_COUNT} sensors, per "
+        f"{step_log.CHUNK_BYTES}-byte chunk)"
+    )
     print("largest statics in RAM:")
     for name, size in largest_statics(elf):
         print(f"  {size:>8}  {name}")

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 
+from critter_protocol import step_log as step_log_format
 from critter_protocol.auth import Key
 from critter_protocol.client import LinkClient, SocketTransport
 from critter_protocol.messages import (
@@ -39,12 +40,6 @@ from critter_protocol.messages import (
 
 ROOT = Path(__file__).resolve().parents[2]
 THUMB = "thumbv7em-none-eabihf"
-CHUNK_BYTES = 512
-CHUNK_HEADER_BYTES = 16
-FLAG_LEARNED = 1 << 0
-FLAG_EPISODE_START = 1 << 1
-FLAG_EVALUATING = 1 << 2
-FLAG_FAULTED = 1 << 3
 DEV_KEY_FILE = ROOT / "firmware" / "app" / "dev-key.txt"
 
 
@@ -175,59 +170,6 @@ class Robot:
         return values
 
 
-@dataclass
-class LogRecord:
-    tick: int
-    action: int
-    flags: int
-    mu_q15: int
-    sensors: tuple[int, ...]
-
-    @property
-    def last_action(self) -> int:
-        return self.flags >> 4
-
-
-def parse_log(data: bytes) -> tuple[list[dict], list[LogRecord]]:
-    """Split the pulled bytes into chunks, check each chunk's CRC and sequence, and parse the
-    records (layout in firmware/app/src/step_log.rs)."""
-    assert len(data) % CHUNK_BYTES == 0
-    headers, records = [], []
-    for i in range(0, len(data), CHUNK_BYTES):
-        chunk = data[i : i + CHUNK_BYTES]
-        seq = int.from_bytes(chunk[0:4], "little")
-        epoch = int.from_bytes(chunk[4:6], "little")
-        record_len, count = chunk[6], chunk[7]
-        first = int.from_bytes(chunk[8:12], "little")
-        crc = int.from_bytes(chunk[12:16], "little")
-        used = CHUNK_HEADER_BYTES + count * record_len
-        assert zlib.crc32(chunk[:12] + chunk[CHUNK_HEADER_BYTES:used]) & 0xFFFFFFFF == crc, (
-            f"chunk {seq} CRC"
-        )
-        headers.append(
-            dict(seq=seq, epoch=epoch, record_len=record_len, records=count, first=first)
-        )
-        n_sensors = (record_len - 8) // 2
-        for r in range(count):
-            rec = chunk[
-                CHUNK_HEADER_BYTES + r * record_len : CHUNK_HEADER_BYTES + (r + 1) * record_len
-            ]
-            sensors = tuple(
-                int.from_bytes(rec[8 + 2 * j : 10 + 2 * j], "little", signed=True)
-                for j in range(n_sensors)
-            )
-            records.append(
-                LogRecord(
-                    tick=int.from_bytes(rec[0:4], "little"),
-                    action=rec[4],
-                    flags=rec[5],
-                    mu_q15=int.from_bytes(rec[6:8], "little"),
-                    sensors=sensors,
-                )
-            )
-    return headers, records
-
-
 def start_sim(
     bus_port: int, ticks: int | None = None, seed: int = 1, control_port: int | None = None
 ) -> subprocess.Popen:
@@ -327,11 +269,11 @@ def native_robot(native_binary: Path) -> Iterator[tuple[Robot, subprocess.Popen]
 def step_log() -> types.SimpleNamespace:
     """The step-log format helpers, for the test modules."""
     return types.SimpleNamespace(
-        parse=parse_log,
-        LEARNED=FLAG_LEARNED,
-        EPISODE_START=FLAG_EPISODE_START,
-        EVALUATING=FLAG_EVALUATING,
-        FAULTED=FLAG_FAULTED,
+        parse=step_log_format.parse_log,
+        LEARNED=step_log_format.Flag.LEARNED,
+        EPISODE_START=step_log_format.Flag.EPISODE_START,
+        EVALUATING=step_log_format.Flag.EVALUATING,
+        FAULTED=step_log_format.Flag.FAULTED,
     )
 
 

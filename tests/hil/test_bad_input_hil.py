@@ -29,6 +29,7 @@ from critter_protocol.messages import (
     Nack,
     NackReason,
     Parameter,
+    Request,
     StateDrop,
 )
 
@@ -87,8 +88,9 @@ def test_bad_frames_and_commands_get_nacks_and_are_counted(native_robot, harness
     nack = await_message(robot, lambda m: isinstance(m, Nack) and m.command_seq == seq)
     assert nack.reason == NackReason.Unsigned
     wrong = SessionKey(Key(b"\x55" * 32), bytes(16), robot.client.hello_ack.robot_nonce)
-    forged = sign(wrong, robot.client.signer.counter + 1, Command.GetStatus())
-    forged_set = sign(wrong, robot.client.signer.counter + 1, Command.SetMode(mode=Mode.Learn()))
+    counter = robot.client.signer.counter + 1
+    forged = sign(wrong, counter, Request(id=901, command=Command.GetStatus()))
+    forged_set = sign(wrong, counter, Request(id=902, command=Command.SetMode(mode=Mode.Learn())))
     seq = robot.client.send(forged_set)
     nack = await_message(robot, lambda m: isinstance(m, Nack) and m.command_seq == seq)
     assert nack.reason == NackReason.BadTag
@@ -98,7 +100,7 @@ def test_bad_frames_and_commands_get_nacks_and_are_counted(native_robot, harness
     replay = sign(
         robot.client.signer.session_key,
         robot.client.signer.counter,
-        Command.SetMode(mode=Mode.Learn()),
+        Request(id=903, command=Command.SetMode(mode=Mode.Learn())),
     )
     seq = robot.client.send(replay)
     nack = await_message(robot, lambda m: isinstance(m, Nack) and m.command_seq == seq)

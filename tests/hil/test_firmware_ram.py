@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from critter_protocol import step_log
+
 ROOT = Path(__file__).resolve().parents[2]
 _spec = importlib.util.spec_from_file_location(
     "firmware_memory", ROOT / "tests" / "bench" / "firmware_memory.py"
@@ -41,6 +43,6 @@ def test_step_log_lives_in_its_own_region_and_holds_100k_decisions(elf: Path) ->
     start = sections["__slog"][0]
     end = sections["__elog"][0]
     assert start == 0x2100_0000, "PSRAM of mps2-an386"
-    # Thesis bank: 8 logged sensors, 24-byte records, 20 per 512-byte chunk.
-    decisions = (end - start) // 512 * 20
+    # Every record holds all 46 raw sensors (critter_protocol.step_log).
+    decisions = (end - start) // step_log.CHUNK_BYTES * step_log.RECORDS_PER_CHUNK
     assert decisions >= 100_000, decisions

@@ -36,7 +36,7 @@ def cl_formats():
     return cl.FORMATS
 
 
-def replay_bank(robot, records, logged, step_log):
+def replay_bank(robot, records, step_log):
     """Rebuild the robot's bank from its parameters and ranges, and replay the log."""
     import critter_learn as cl
 
@@ -68,9 +68,8 @@ def replay_bank(robot, records, logged, step_log):
     bank = cl.Bank(tc, learners=learners, scalar="fixed", trace_capacity=128)
 
     def full(rec):
-        sensors = np.zeros(SENSOR_COUNT, dtype=np.int32)
-        sensors[list(logged)] = rec.sensors
-        return sensors
+        # Every record holds all 46 raw sensors.
+        return np.array(rec.sensors, dtype=np.int32)
 
     prev = None
     updates = 0
@@ -139,22 +138,20 @@ def test_calibrate_learn_evaluate_pull_log_read_weights_and_replay(native_robot,
     info = logs.logs[0]
     assert info.overwritten == 0 and info.start == 0
     headers, records = step_log.parse(data)
-    assert [h["seq"] for h in headers] == list(range(len(headers)))
+    assert [h.seq for h in headers] == list(range(len(headers)))
     first = 0
     for h in headers:
-        assert h["first"] == first, "no gap between chunks"
-        first += h["records"]
+        assert h.first_decision == first, "no gap between chunks"
+        first += h.records
     t_pull = time.monotonic() - t2
     learn_records = [r for r in records if r.flags & (step_log.LEARNED | step_log.EPISODE_START)]
     eval_records = [r for r in records if r.flags & step_log.EVALUATING]
     assert len(eval_records) == 50
     # The robot's evaluation reward is the sum of normalized MagX after each of the 50 actions:
     # the states of records 1..49 and the final state (not logged), each in [0, 1].
-    logged_order = sorted({0, 13, 16, 18, 23, 25, 30, 38})
     lo, hi = mag.min, max(mag.max, mag.min + 1)
-    mag_col = logged_order.index(MAG_X)
     logged_sum = sum(
-        min(max((r.sensors[mag_col] - lo) / (hi - lo), 0.0), 1.0) for r in eval_records[1:]
+        min(max((r.sensors[MAG_X] - lo) / (hi - lo), 0.0), 1.0) for r in eval_records[1:]
     )
     assert logged_sum - 0.01 <= eval_reward <= logged_sum + 1.0 + 0.01, (eval_reward, logged_sum)
     assert len(learn_records) >= DECISIONS
@@ -177,8 +174,7 @@ def test_calibrate_learn_evaluate_pull_log_read_weights_and_replay(native_robot,
         raw = np.array(theta[k] + w[k], dtype="<i4").tobytes()
         assert zlib.crc32(raw) & 0xFFFFFFFF == learned[k].weights_crc, f"learner {k} CRC"
 
-    logged = sorted({MAG_X, IR_DISTANCE_2, WHEEL_SPEED_0, 0, 13, 16, 18, 23, 25, 30, 38})
-    bank, updates = replay_bank(robot, records, logged, step_log)
+    bank, updates = replay_bank(robot, records, step_log)
     assert updates == learned[0].steps
     for k in range(8):
         # Bit for bit: the raw fixed-point words of both weight vectors.
@@ -189,9 +185,7 @@ def test_calibrate_learn_evaluate_pull_log_read_weights_and_replay(native_robot,
     # Evaluating ran learner 1's greedy policy: at every evaluated state the robot's action is
     # the replayed learner's greedy action.
     for rec in eval_records:
-        sensors = np.zeros(SENSOR_COUNT, dtype=np.int32)
-        sensors[logged] = rec.sensors
-        bank.start(sensors, rec.last_action)
+        bank.start(np.array(rec.sensors, dtype=np.int32), rec.last_action)
         assert bank.greedy_action(1) == rec.action, rec
     print(
         f"HIL native: calibrate {t_cal:.1f} s, learn {DECISIONS} decisions {t_learn:.1f} s, "

@@ -21,7 +21,7 @@ use critter_protocol::messages::{
     fault, Ack, Algorithm as WireAlgorithm, BehaviourPolicy as WireBehaviour, Command, ControlDrop,
     ErrorCode, ErrorReport, Frame, HelloAck, HelloVerdict, LearnerConfig as WireLearnerConfig,
     LearnerStatus, LogChunk, LogInfo, LogList, Message, Mode as WireMode, ModeKind, Nack,
-    NackReason, Parameter, ParameterId, RawSensors, Signed, StateDrop, Status,
+    NackReason, Parameter, ParameterId, RawSensors, Request, Signed, StateDrop, Status,
     TraceKind as WireTrace, Version, WeightVector, WeightsChunk, LOG_CHUNK_MAX, NO_ACTION,
     WEIGHTS_CHUNK_MAX,
 };
@@ -261,7 +261,7 @@ impl HostPort {
     fn nack<B: LearnerBank>(
         &mut self,
         robot: &mut Robot<'_, B>,
-        seq: u16,
+        (seq, request_id): (u16, u32),
         reason: NackReason,
         stops: bool,
     ) -> Message {
@@ -272,6 +272,7 @@ impl HostPort {
         }
         Message::Nack(Nack {
             command_seq: seq,
+            request_id,
             reason,
         })
     }
@@ -323,10 +324,10 @@ impl HostPort {
         now_ms: u64,
     ) -> Option<Message> {
         if !self.verifier.in_session() {
-            return Some(self.nack(robot, seq, NackReason::NoHello, false));
+            return Some(self.nack(robot, (seq, 0), NackReason::NoHello, false));
         }
         if let Err(e) = self.verifier.verify_control(&signed) {
-            return Some(self.nack(robot, seq, e.into(), true));
+            return Some(self.nack(robot, (seq, 0), e.into(), true));
         }
         robot.on_valid_command();
         robot.on_authenticated_frame(now_ms);
@@ -339,7 +340,7 @@ impl HostPort {
             Ok(()) => None,
             Err(e) => {
                 let stops = e == CommandError::InvalidArgument;
-                Some(self.nack(robot, seq, nack_reason(e), stops))
+                Some(self.nack(robot, (seq, 0), nack_reason(e), stops))
             }
         }
     }
@@ -347,16 +348,17 @@ impl HostPort {
     fn command<B: LearnerBank>(
         &mut self,
         seq: u16,
-        signed: Signed<Command>,
+        signed: Signed<Request>,
         robot: &mut Robot<'_, B>,
         now_ms: u64,
     ) -> Message {
+        let ids = (seq, signed.body.id);
         if !self.verifier.in_session() {
-            return self.nack(robot, seq, NackReason::NoHello, false);
+            return self.nack(robot, ids, NackReason::NoHello, false);
         }
-        let changes_state = signed.body.requires_signature();
+        let changes_state = signed.body.command.requires_signature();
         if let Err(e) = self.verifier.verify_command(&signed) {
-            return self.nack(robot, seq, e.into(), true);
+            return self.nack(robot, ids, e.into(), true);
         }
         if signed.tag.is_some() {
             // Passed the verifier with a valid tag: the host is there (a signed query such
@@ -366,8 +368,16 @@ impl HostPort {
         if changes_state {
             robot.on_valid_command();
         }
-        let ack = Message::Ack(Ack { command_seq: seq });
-        let result: Result<Message, NackReason> = match signed.body {
+        let ack = Message::Ack(Ack {
+            command_seq: seq,
+            request_id: ids.1,
+        });
+        // A retry of a state-changing request decided before in this session: the same
+        // answer again, the command not applied a second time.
+        let recalled = self.verifier.recall(ids.1).filter(|_| changes_state);
+        let result: Result<Message, NackReason> = match signed.body.command {
+            // (the remembered answer, without applying the command again)
+            _ if recalled.is_some() => recalled.unwrap_or(Ok(())).map(|()| ack),
             Command::SetMode(mode) => {
                 let r = match mode {
                     WireMode::Idle => {
@@ -449,6 +459,10 @@ impl HostPort {
                 }
             }
         };
+        if changes_state && recalled.is_none() {
+            self.verifier
+                .remember(ids.1, result.as_ref().map(|_| ()).map_err(|r| *r));
+        }
         match result {
             Ok(reply) => reply,
             Err(reason) => {
@@ -458,7 +472,7 @@ impl HostPort {
                         | NackReason::OutOfBudget
                         | NackReason::UnknownParameter
                 );
-                self.nack(robot, seq, reason, changes_state && invalid)
+                self.nack(robot, ids, reason, changes_state && invalid)
             }
         }
     }

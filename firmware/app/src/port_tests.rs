@@ -228,9 +228,14 @@ fn a_can_controller_driver_drives_the_same_loop() {
 use critter_protocol::auth::{sign, Key, Nonce, SessionKey};
 use critter_protocol::link::{encode_frame as encode_link, FrameDecoder, MAX_WIRE_FRAME};
 use critter_protocol::messages::{
-    Command, ErrorCode, Frame, Hello, HelloVerdict, Message, Mode as WireMode, NackReason, Signed,
-    Version,
+    Command, ErrorCode, Frame, Hello, HelloVerdict, Message, Mode as WireMode, NackReason, Request,
+    Signed, Version,
 };
+
+/// A request with the host's id for it.
+fn req(id: u32, command: Command) -> Request {
+    Request { id, command }
+}
 
 use crate::host_port::HostPort;
 use crate::robot::Mode;
@@ -298,7 +303,7 @@ fn host_link_hello_signed_commands_and_refusals() {
         1,
         Message::Command(Signed {
             counter: 0,
-            body: Command::GetStatus,
+            body: req(1, Command::GetStatus),
             tag: None,
         }),
     ));
@@ -314,7 +319,7 @@ fn host_link_hello_signed_commands_and_refusals() {
         3,
         Message::Command(Signed {
             counter: 1,
-            body: learn.clone(),
+            body: req(2, learn.clone()),
             tag: None,
         }),
     ));
@@ -328,7 +333,7 @@ fn host_link_hello_signed_commands_and_refusals() {
 
     // Signed with another key: BadTag.
     let other = SessionKey::derive(&Key::from_bytes([9; 32]), &HOST_NONCE, &[0; 16]);
-    let forged = sign(&other, 5, learn.clone()).unwrap();
+    let forged = sign(&other, 5, req(3, learn.clone())).unwrap();
     io.rx.extend(wire(4, Message::Command(forged)));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert!(matches!(&answers(&mut io)[..], [Message::Nack(n)] if n.reason == NackReason::BadTag));
@@ -336,7 +341,7 @@ fn host_link_hello_signed_commands_and_refusals() {
     // Properly signed: Ack, Learning, the stop is lifted.
     io.rx.extend(wire(
         5,
-        Message::Command(sign(&session, 5, learn.clone()).unwrap()),
+        Message::Command(sign(&session, 5, req(4, learn.clone())).unwrap()),
     ));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert!(matches!(&answers(&mut io)[..], [Message::Ack(a)] if a.command_seq == 5));
@@ -344,8 +349,10 @@ fn host_link_hello_signed_commands_and_refusals() {
     assert_eq!(robot.safety.flags() & FAULT_BAD_COMMAND, 0);
 
     // The same counter again: Replayed.
-    io.rx
-        .extend(wire(6, Message::Command(sign(&session, 5, learn).unwrap())));
+    io.rx.extend(wire(
+        6,
+        Message::Command(sign(&session, 5, req(5, learn)).unwrap()),
+    ));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert!(
         matches!(&answers(&mut io)[..], [Message::Nack(n)] if n.reason == NackReason::Replayed)
@@ -356,8 +363,10 @@ fn host_link_hello_signed_commands_and_refusals() {
         learner: 200,
         steps: 5,
     });
-    io.rx
-        .extend(wire(7, Message::Command(sign(&session, 6, bad).unwrap())));
+    io.rx.extend(wire(
+        7,
+        Message::Command(sign(&session, 6, req(6, bad)).unwrap()),
+    ));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert!(matches!(
         &answers(&mut io)[..],
@@ -403,7 +412,7 @@ fn two_seconds_with(
     let session = open_session(&mut port, &mut robot, &mut io, &KEY);
     io.rx.extend(wire(
         2,
-        Message::Command(sign(&session, 1, Command::SetMode(WireMode::Learn)).unwrap()),
+        Message::Command(sign(&session, 1, req(1, Command::SetMode(WireMode::Learn))).unwrap()),
     ));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert_eq!(robot.mode(), Mode::Learning);
@@ -441,7 +450,7 @@ fn unsigned_heartbeats_do_not_keep_the_wheels_going() {
     let (last, _) = two_seconds_with(|_, _| {
         Message::Command(Signed {
             counter: 0,
-            body: Command::GetStatus,
+            body: req(1, Command::GetStatus),
             tag: None,
         })
     });
@@ -454,7 +463,7 @@ fn unsigned_heartbeats_do_not_keep_the_wheels_going() {
 #[test]
 fn a_signed_query_every_100_ms_keeps_the_host_link_alive() {
     let (last, stops) = two_seconds_with(|session, now| {
-        Message::Command(sign(session, 10 + now, Command::GetStatus).unwrap())
+        Message::Command(sign(session, 10 + now, req(2, Command::GetStatus)).unwrap())
     });
     assert_eq!(last.flags, 0, "no stop");
     assert_eq!(stops, 0);
@@ -470,12 +479,14 @@ fn recorded_session(boot_nonce: Nonce) -> Vec<Vec<u8>> {
     let session = open_session(&mut port, &mut robot, &mut io, &KEY);
     let mut frames = vec![wire(
         1,
-        Message::Command(sign(&session, 1, Command::SetMode(WireMode::Learn)).unwrap()),
+        Message::Command(sign(&session, 1, req(1, Command::SetMode(WireMode::Learn))).unwrap()),
     )];
     for counter in 2..32 {
         frames.push(wire(
             counter as u16,
-            Message::Command(sign(&session, counter, Command::GetStatus).unwrap()),
+            Message::Command(
+                sign(&session, counter, req(counter as u32, Command::GetStatus)).unwrap(),
+            ),
         ));
     }
     for f in &frames {
@@ -543,11 +554,11 @@ fn a_host_that_used_the_last_counter_gets_a_new_session_from_hello() {
     let learn = Command::SetMode(WireMode::Learn);
     io.rx.extend(wire(
         1,
-        Message::Command(sign(&session, u64::MAX, learn.clone()).unwrap()),
+        Message::Command(sign(&session, u64::MAX, req(1, learn.clone())).unwrap()),
     ));
     io.rx.extend(wire(
         2,
-        Message::Command(sign(&session, u64::MAX, Command::GetStatus).unwrap()),
+        Message::Command(sign(&session, u64::MAX, req(2, Command::GetStatus)).unwrap()),
     ));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     match &answers(&mut io)[..] {
@@ -559,9 +570,97 @@ fn a_host_that_used_the_last_counter_gets_a_new_session_from_hello() {
     assert_ne!(fresh, session);
     io.rx.extend(wire(
         3,
-        Message::Command(sign(&fresh, 1, Command::SetMode(WireMode::Idle)).unwrap()),
+        Message::Command(sign(&fresh, 1, req(1, Command::SetMode(WireMode::Idle))).unwrap()),
     ));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
     assert!(matches!(&answers(&mut io)[..], [Message::Ack(a)] if a.command_seq == 3));
+    assert_eq!(robot.mode(), Mode::Idle);
+}
+
+#[test]
+fn a_retried_command_is_answered_again_and_never_applied_twice() {
+    let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut robot = Robot::new(NoLearners, &mut mem, RobotConfig::default(), 0);
+    let mut port = HostPort::new(KEY, BOOT_NONCE);
+    let mut io = StreamDouble::default();
+    let session = open_session(&mut port, &mut robot, &mut io, &KEY);
+    let send = |port: &mut HostPort,
+                robot: &mut Robot<'_, NoLearners>,
+                io: &mut StreamDouble,
+                seq,
+                counter,
+                r| {
+        io.rx.extend(wire(
+            seq,
+            Message::Command(sign(&session, counter, r).unwrap()),
+        ));
+        port.poll(io, robot, 0, usize::MAX).unwrap();
+        answers(io)
+    };
+    // Request 7 (Learn) is applied and acked ...
+    let got = send(
+        &mut port,
+        &mut robot,
+        &mut io,
+        1,
+        1,
+        req(7, Command::SetMode(WireMode::Learn)),
+    );
+    assert!(matches!(&got[..], [Message::Ack(a)] if (a.command_seq, a.request_id) == (1, 7)));
+    assert_eq!(robot.mode(), Mode::Learning);
+    // ... the host stops the robot with request 8 ...
+    let got = send(
+        &mut port,
+        &mut robot,
+        &mut io,
+        2,
+        2,
+        req(8, Command::SetMode(WireMode::Idle)),
+    );
+    assert!(matches!(&got[..], [Message::Ack(a)] if a.request_id == 8));
+    assert_eq!(robot.mode(), Mode::Idle);
+    // ... and a late retry of request 7 (its Ack was lost), re-signed with a fresh counter, is
+    // not refused as a replay and not applied again: the same Ack, the robot stays Idle.
+    let got = send(
+        &mut port,
+        &mut robot,
+        &mut io,
+        3,
+        3,
+        req(7, Command::SetMode(WireMode::Learn)),
+    );
+    assert!(matches!(&got[..], [Message::Ack(a)] if (a.command_seq, a.request_id) == (3, 7)));
+    assert_eq!(robot.mode(), Mode::Idle);
+    // A refused request is refused again on retry, with the same reason.
+    let bad = Command::SetMode(WireMode::Evaluate {
+        learner: 200,
+        steps: 5,
+    });
+    let first = send(&mut port, &mut robot, &mut io, 4, 4, req(9, bad.clone()));
+    let again = send(&mut port, &mut robot, &mut io, 5, 5, req(9, bad));
+    for got in [first, again] {
+        assert!(
+            matches!(&got[..], [Message::Nack(n)] if n.request_id == 9 && n.reason == NackReason::InvalidArgument)
+        );
+    }
+    // A new id is a new command: applied.
+    let got = send(
+        &mut port,
+        &mut robot,
+        &mut io,
+        6,
+        6,
+        req(10, Command::SetMode(WireMode::Learn)),
+    );
+    assert!(matches!(&got[..], [Message::Ack(a)] if a.request_id == 10));
+    assert_eq!(robot.mode(), Mode::Learning);
+    // A new session forgets the ids: request 7 there is a new command.
+    let fresh = open_session(&mut port, &mut robot, &mut io, &KEY);
+    io.rx.extend(wire(
+        7,
+        Message::Command(sign(&fresh, 1, req(8, Command::SetMode(WireMode::Idle))).unwrap()),
+    ));
+    port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
+    assert!(matches!(&answers(&mut io)[..], [Message::Ack(a)] if a.request_id == 8));
     assert_eq!(robot.mode(), Mode::Idle);
 }

@@ -12,9 +12,7 @@ use crate::bank::{LearnerBank, MAX_ACTIONS};
 use crate::behaviour::{BehaviourPolicy, PROB_ONE_Q15};
 use crate::calibration::{Calibration, SensorRanges};
 use crate::safety::{Safety, SafetyConfig};
-use crate::step_log::{
-    StepLog, FLAG_EPISODE_START, FLAG_EVALUATING, FLAG_FAULTED, FLAG_LEARNED, MAX_LOGGED_SENSORS,
-};
+use crate::step_log::{StepLog, FLAG_EPISODE_START, FLAG_EVALUATING, FLAG_FAULTED, FLAG_LEARNED};
 use crate::TICKS_PER_DECISION;
 
 /// The discrete actions: wheel commands for the three omni wheels.
@@ -202,7 +200,7 @@ pub struct Robot<'a, B: LearnerBank> {
 impl<'a, B: LearnerBank> Robot<'a, B> {
     /// A robot in Idle over `bank`, with its step log in `log_memory`.
     pub fn new(bank: B, log_memory: &'a mut [u8], config: RobotConfig, now_ms: u64) -> Self {
-        let log = StepLog::new(log_memory, bank.logged_sensors().len());
+        let log = StepLog::new(log_memory);
         let mut safety = Safety::new(config.safety);
         safety.reset_host_timer(now_ms);
         Self {
@@ -403,21 +401,12 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         }
     }
 
-    fn logged_values(&self) -> [i16; MAX_LOGGED_SENSORS] {
-        let mut values = [0i16; MAX_LOGGED_SENSORS];
-        for (v, &i) in values.iter_mut().zip(self.bank.logged_sensors()) {
-            *v = self.last_sample[usize::from(i).min(SENSOR_COUNT - 1)];
-        }
-        values
-    }
-
     fn a_prev_feature(&self) -> u8 {
         self.a_prev.or(self.actions.stop_action()).unwrap_or(0)
     }
 
     fn log_decision(&mut self, tick: u32, a_t: u8, flags: u8, mu_q15: u32) {
-        let values = self.logged_values();
-        let n = self.bank.logged_sensors().len().min(MAX_LOGGED_SENSORS);
+        // Every raw sensor is logged, so any demon can be learned offline from the log.
         // The last-action feature rides in the flags' high nibble (actions < 16).
         let flags = flags | (self.a_prev_feature() << 4);
         self.log.append(
@@ -425,7 +414,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             a_t,
             flags,
             mu_q15.min(u32::from(u16::MAX)) as u16,
-            &values[..n],
+            &self.last_sample,
         );
     }
 
@@ -688,8 +677,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     /// and one set of ranges, so a change of either empties it.
     pub fn new_log_epoch(&mut self) {
         self.log_epoch = self.log_epoch.wrapping_add(1);
-        let n = self.bank.logged_sensors().len();
-        self.log.start_epoch(self.log_epoch, n);
+        self.log.start_epoch(self.log_epoch);
         self.episode_running = false;
     }
 

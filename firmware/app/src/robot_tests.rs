@@ -17,9 +17,18 @@ use crate::safety::{
     FAULT_BAD_COMMAND, FAULT_HOST_SILENCE, FAULT_MOTOR_FLAGGED, FAULT_MOTOR_STATUS_MISSING,
 };
 use crate::step_log::{
-    CHUNK_BYTES, CHUNK_HEADER_BYTES, FLAG_EPISODE_START, FLAG_EVALUATING, FLAG_FAULTED,
-    FLAG_LEARNED,
+    CHUNK_BYTES, FLAG_EPISODE_START, FLAG_EVALUATING, FLAG_FAULTED, FLAG_LEARNED,
 };
+use critter_protocol::step_log::{ChunkHeader, Record};
+
+/// The records of sealed chunk `seq`, read with the protocol's format.
+fn log_records<B: LearnerBank>(r: &mut Robot<'_, B>, seq: u32) -> Vec<Record> {
+    let chunk = r.log.read_chunk(seq).unwrap();
+    let h = ChunkHeader::read(chunk).unwrap();
+    (0..usize::from(h.records))
+        .map(|i| Record::read(chunk, &h, i).unwrap())
+        .collect()
+}
 
 #[derive(Debug, Clone, PartialEq)]
 enum Call {
@@ -294,20 +303,17 @@ fn learning_starts_an_episode_then_learns_each_decision_and_logs_it() {
     );
     assert!(calls[1..].iter().all(|c| matches!(c, Call::Learn(_))));
     r.idle();
-    let chunk = r.log.read_chunk(0).unwrap().to_vec();
-    let rec_len = usize::from(chunk[6]);
-    assert_eq!(rec_len, 8 + 2 * 2);
-    let records: Vec<&[u8]> = chunk[CHUNK_HEADER_BYTES..].chunks(rec_len).collect();
+    let records = log_records(&mut r, 0);
     assert_eq!(records.len(), 5);
     let mut prev_action = None;
     for (i, rec) in records.iter().enumerate() {
-        let tick = u32::from_le_bytes([rec[0], rec[1], rec[2], rec[3]]);
+        let tick = rec.tick;
         assert_eq!(
             tick,
             9 + 10 * i as u32,
             "decision on every 10th complete sample"
         );
-        let flags = rec[5];
+        let flags = rec.flags;
         let expect = if i == 0 {
             FLAG_EPISODE_START
         } else {
@@ -319,11 +325,13 @@ fn learning_starts_an_episode_then_learns_each_decision_and_logs_it() {
             assert_eq!(calls[i], Call::Learn(a));
             assert_eq!(flags >> 4, a, "last-action feature is the previous action");
         }
-        prev_action = Some(rec[4]);
-        let mag_x = i16::from_le_bytes([rec[8], rec[9]]);
-        let ir2 = i16::from_le_bytes([rec[10], rec[11]]);
-        assert_eq!((mag_x, ir2), (tick as i16, -(tick as i16)));
-        let mu = u16::from_le_bytes([rec[6], rec[7]]);
+        prev_action = Some(rec.action);
+        // Every raw sensor is in the record, not only those the bank reads.
+        let mut expected = [0i16; SENSOR_COUNT];
+        expected[13] = tick as i16;
+        expected[18] = -(tick as i16);
+        assert_eq!(rec.sensors, expected);
+        let mu = rec.mu_q15;
         assert!(mu == 21845 || mu == 5461 || mu == 10922, "mu {mu}");
     }
 }
@@ -350,8 +358,7 @@ fn evaluation_runs_the_greedy_policy_for_n_steps_and_sums_reward() {
     assert_eq!(e.steps_done, 4);
     assert_eq!(e.reward_sum_q16, 4 * (250 * 65536 / 1000));
     assert!(r.bank.calls.iter().all(|c| matches!(c, Call::Observe(_))));
-    let chunk = r.log.read_chunk(0).unwrap();
-    assert_eq!(chunk[CHUNK_HEADER_BYTES + 5] & 0x0F, FLAG_EVALUATING);
+    assert_eq!(log_records(&mut r, 0)[0].flags & 0x0F, FLAG_EVALUATING);
 }
 
 #[test]
@@ -383,14 +390,8 @@ fn host_silence_stops_the_wheels_pauses_learning_and_is_counted() {
     assert!(r.bank.calls[learned..].contains(&Call::Start(0)));
     r.idle();
     let faulted_records = (0..r.log.info().next_seq)
-        .flat_map(|s| {
-            let c = r.log.read_chunk(s).unwrap().to_vec();
-            c[CHUNK_HEADER_BYTES..]
-                .chunks(12)
-                .map(|rec| rec[5])
-                .collect::<Vec<u8>>()
-        })
-        .filter(|f| f & FLAG_FAULTED != 0)
+        .flat_map(|s| log_records(&mut r, s))
+        .filter(|rec| rec.flags & FLAG_FAULTED != 0)
         .count();
     assert!(
         faulted_records >= 4,

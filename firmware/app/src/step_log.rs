@@ -1,47 +1,21 @@
-//! The step log: per decision, what an offline replay needs to recompute features and rewards
-//! (the tick, the raw sensors the bank reads, the action and its behaviour probability), kept
-//! in a ring of fixed-size chunks in a memory region of its own (external PSRAM or flash on a
-//! real board).
+//! The step log's ring: per decision one record of the protocol's step-log format
+//! (`critter_protocol::step_log`: the tick, all 46 raw sensors, the action, its behaviour
+//! probability and flags), kept in chunks in a memory region of its own (external PSRAM or
+//! flash on a real board). The format (chunk header, record layout, CRC) is defined there,
+//! once for the robot and the host; this module keeps the ring and its bookkeeping.
 //!
-//! Chunk layout, little-endian (`CHUNK_BYTES` per slot, `CHUNK_HEADER_BYTES` of header):
-//!
-//! | offset | field | |
-//! |---|---|---|
-//! | 0 | `seq: u32` | chunk sequence number, from 0 per epoch, never reused |
-//! | 4 | `epoch: u16` | log epoch: a new one starts when the bank's config or ranges change |
-//! | 6 | `record_len: u8` | bytes per record = 8 + 2 × logged sensors |
-//! | 7 | `records: u8` | records in this chunk |
-//! | 8 | `first_decision: u32` | decision index (from 0 per epoch) of the first record |
-//! | 12 | `crc: u32` | CRC-32 (ISO-HDLC) over bytes 0..12 and the records |
-//! | 16 | records | |
-//!
-//! Record: `tick: u32, action: u8, flags: u8, mu_q15: u16`, then the logged sensors as i16 in
-//! the order the log's sensor list gives. When the ring is full the oldest chunk is
-//! overwritten and counted, so a reader sees the loss (`overwritten_chunks`, and sequence
-//! numbers below `first_seq`), never a silent gap.
+//! When the ring is full the oldest chunk is overwritten and counted, so a reader sees the
+//! loss (`overwritten_chunks`, and sequence numbers below `first_seq`), never a silent gap.
 
-use crc::{Crc, CRC_32_ISO_HDLC};
-
-/// Bytes per chunk slot.
-pub const CHUNK_BYTES: usize = 512;
-/// Bytes of chunk header.
-pub const CHUNK_HEADER_BYTES: usize = 16;
-/// Bytes of a record before its sensors.
-pub const RECORD_HEADER_BYTES: usize = 8;
-/// Most sensors one record may hold.
-pub const MAX_LOGGED_SENSORS: usize = 32;
-
-/// Record flag: this decision completed a transition that every learner was updated with.
-pub const FLAG_LEARNED: u8 = 1 << 0;
-/// Record flag: an episode starts here (first decision after start, resume or fault): no
-/// transition ends at this record and the traces were cleared.
-pub const FLAG_EPISODE_START: u8 = 1 << 1;
-/// Record flag: the action came from an evaluated greedy policy, not the behaviour policy.
-pub const FLAG_EVALUATING: u8 = 1 << 2;
-/// Record flag: the robot was in a fault state (wheels stopped, learning paused).
-pub const FLAG_FAULTED: u8 = 1 << 3;
-
-const CRC32: Crc<u32> = Crc::<u32>::new(&CRC_32_ISO_HDLC);
+use critter_protocol::sensors::SENSOR_COUNT;
+pub use critter_protocol::step_log::flag::{
+    EPISODE_START as FLAG_EPISODE_START, EVALUATING as FLAG_EVALUATING, FAULTED as FLAG_FAULTED,
+    LEARNED as FLAG_LEARNED,
+};
+pub use critter_protocol::step_log::{
+    chunk_crc, CHUNK_BYTES, CHUNK_HEADER_BYTES, RECORDS_PER_CHUNK, RECORD_BYTES,
+};
+use critter_protocol::step_log::{seal, ChunkHeader, Record};
 
 /// Why a chunk cannot be served.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -72,11 +46,8 @@ pub struct LogInfo {
 
 /// The ring of chunks over a borrowed memory region.
 pub struct StepLog<'a> {
-    storage: &'a mut [u8],
-    capacity_chunks: u32,
+    slots: &'a mut [[u8; CHUNK_BYTES]],
     epoch: u16,
-    record_len: u8,
-    records_per_chunk: u8,
     /// Sequence number of the open (being filled) chunk.
     open_seq: u32,
     open_records: u8,
@@ -86,33 +57,25 @@ pub struct StepLog<'a> {
 }
 
 impl<'a> StepLog<'a> {
-    /// A log over `storage` (its length rounded down to whole chunks), empty, epoch 0, holding
-    /// records of `logged_sensors` sensors.
-    pub fn new(storage: &'a mut [u8], logged_sensors: usize) -> Self {
-        let capacity_chunks = (storage.len() / CHUNK_BYTES) as u32;
+    /// A log over `storage` (its length rounded down to whole chunks), empty, epoch 0.
+    pub fn new(storage: &'a mut [u8]) -> Self {
+        let (slots, _) = storage.as_chunks_mut::<CHUNK_BYTES>();
         let mut log = Self {
-            storage,
-            capacity_chunks,
+            slots,
             epoch: 0,
-            record_len: 0,
-            records_per_chunk: 0,
             open_seq: 0,
             open_records: 0,
             first_seq: 0,
             overwritten_chunks: 0,
             records: 0,
         };
-        log.start_epoch(0, logged_sensors);
+        log.start_epoch(0);
         log
     }
 
-    /// Empties the log and starts `epoch` with records of `logged_sensors` sensors.
-    pub fn start_epoch(&mut self, epoch: u16, logged_sensors: usize) {
-        let n = logged_sensors.min(MAX_LOGGED_SENSORS);
+    /// Empties the log and starts `epoch`.
+    pub fn start_epoch(&mut self, epoch: u16) {
         self.epoch = epoch;
-        self.record_len = (RECORD_HEADER_BYTES + 2 * n) as u8;
-        self.records_per_chunk =
-            ((CHUNK_BYTES - CHUNK_HEADER_BYTES) / usize::from(self.record_len)) as u8;
         self.open_seq = 0;
         self.open_records = 0;
         self.first_seq = 0;
@@ -124,8 +87,8 @@ impl<'a> StepLog<'a> {
         self.epoch
     }
 
-    pub fn record_len(&self) -> usize {
-        usize::from(self.record_len)
+    fn capacity_chunks(&self) -> u32 {
+        self.slots.len().min(u32::MAX as usize) as u32
     }
 
     pub fn info(&self) -> LogInfo {
@@ -135,53 +98,62 @@ impl<'a> StepLog<'a> {
             next_seq: self.open_seq,
             overwritten_chunks: self.overwritten_chunks,
             records: self.records,
-            record_len: self.record_len,
-            capacity_chunks: self.capacity_chunks,
+            record_len: RECORD_BYTES as u8,
+            capacity_chunks: self.capacity_chunks(),
         }
     }
 
-    fn slot(&mut self, seq: u32) -> &mut [u8] {
-        let start = (seq % self.capacity_chunks.max(1)) as usize * CHUNK_BYTES;
-        &mut self.storage[start..start + CHUNK_BYTES]
+    /// The slot of chunk `seq`; `None` only for a log without memory.
+    fn slot(&mut self, seq: u32) -> Option<&mut [u8; CHUNK_BYTES]> {
+        let n = self.capacity_chunks();
+        if n == 0 {
+            return None;
+        }
+        self.slots.get_mut((seq % n) as usize)
     }
 
-    /// Appends one record: `tick, action, flags, mu_q15` and `sensors` (as many as the epoch
-    /// logs; extra values are ignored, missing ones are 0).
-    pub fn append(&mut self, tick: u32, action: u8, flags: u8, mu_q15: u16, sensors: &[i16]) {
-        if self.capacity_chunks == 0 {
+    /// Appends one decision: `tick, action, flags, mu_q15` and all raw `sensors` of the tick.
+    pub fn append(
+        &mut self,
+        tick: u32,
+        action: u8,
+        flags: u8,
+        mu_q15: u16,
+        sensors: &[i16; SENSOR_COUNT],
+    ) {
+        if self.capacity_chunks() == 0 {
             self.overwritten_chunks = self.overwritten_chunks.saturating_add(1);
             return;
         }
         if self.open_records == 0 {
             // Opening the slot of `open_seq`: whatever it held (seq - capacity) is lost now.
-            if self.open_seq >= self.capacity_chunks + self.first_seq {
+            if self.open_seq >= self.capacity_chunks() + self.first_seq {
                 self.first_seq += 1;
                 self.overwritten_chunks += 1;
             }
         }
-        let record_len = usize::from(self.record_len);
-        let offset = CHUNK_HEADER_BYTES + usize::from(self.open_records) * record_len;
-        let n_sensors = (record_len - RECORD_HEADER_BYTES) / 2;
-        let first_decision = self.records - u32::from(self.open_records);
-        let (seq, epoch, records) = (self.open_seq, self.epoch, self.open_records + 1);
-        let chunk = self.slot(seq);
-        let rec = &mut chunk[offset..offset + record_len];
-        rec[0..4].copy_from_slice(&tick.to_le_bytes());
-        rec[4] = action;
-        rec[5] = flags;
-        rec[6..8].copy_from_slice(&mu_q15.to_le_bytes());
-        for i in 0..n_sensors {
-            let x = sensors.get(i).copied().unwrap_or(0);
-            rec[8 + 2 * i..10 + 2 * i].copy_from_slice(&x.to_le_bytes());
+        let index = usize::from(self.open_records);
+        let header = ChunkHeader {
+            seq: self.open_seq,
+            epoch: self.epoch,
+            records: self.open_records + 1,
+            first_decision: self.records - u32::from(self.open_records),
+            crc: 0,
+        };
+        let record = Record {
+            tick,
+            action,
+            flags,
+            mu_q15,
+            sensors: *sensors,
+        };
+        if let Some(chunk) = self.slot(header.seq) {
+            record.write(chunk, index);
+            header.write(chunk);
         }
-        chunk[0..4].copy_from_slice(&seq.to_le_bytes());
-        chunk[4..6].copy_from_slice(&epoch.to_le_bytes());
-        chunk[6] = record_len as u8;
-        chunk[7] = records;
-        chunk[8..12].copy_from_slice(&first_decision.to_le_bytes());
-        self.open_records = records;
+        self.open_records = header.records;
         self.records = self.records.wrapping_add(1);
-        if self.open_records >= self.records_per_chunk {
+        if usize::from(self.open_records) >= RECORDS_PER_CHUNK {
             self.close_open_chunk();
         }
     }
@@ -191,12 +163,16 @@ impl<'a> StepLog<'a> {
         if self.open_records == 0 {
             return;
         }
-        let used =
-            CHUNK_HEADER_BYTES + usize::from(self.open_records) * usize::from(self.record_len);
-        let seq = self.open_seq;
-        let chunk = self.slot(seq);
-        let crc = chunk_crc(&chunk[..used]);
-        chunk[12..16].copy_from_slice(&crc.to_le_bytes());
+        let header = ChunkHeader {
+            seq: self.open_seq,
+            epoch: self.epoch,
+            records: self.open_records,
+            first_decision: self.records - u32::from(self.open_records),
+            crc: 0,
+        };
+        if let Some(chunk) = self.slot(header.seq) {
+            seal(chunk, header);
+        }
         self.open_seq += 1;
         self.open_records = 0;
     }
@@ -209,26 +185,19 @@ impl<'a> StepLog<'a> {
         if seq < self.first_seq {
             return Err(LogReadError::Overwritten);
         }
-        let chunk = self.slot(seq);
-        let records = usize::from(chunk[7]);
-        let record_len = usize::from(chunk[6]);
-        let used = CHUNK_HEADER_BYTES + records * record_len;
-        let stored_seq = u32::from_le_bytes([chunk[0], chunk[1], chunk[2], chunk[3]]);
-        if used > CHUNK_BYTES || stored_seq != seq {
-            return Err(LogReadError::Corrupt);
+        let chunk = self.slot(seq).ok_or(LogReadError::NotYetWritten)?;
+        match ChunkHeader::read(chunk) {
+            Ok(h) if h.seq == seq => Ok(&chunk[..h.used_bytes()]),
+            _ => Err(LogReadError::Corrupt),
         }
-        let stored_crc = u32::from_le_bytes([chunk[12], chunk[13], chunk[14], chunk[15]]);
-        if chunk_crc(&chunk[..used]) != stored_crc {
-            return Err(LogReadError::Corrupt);
-        }
-        Ok(&chunk[..used])
     }
 }
 
 impl StepLog<'_> {
-    /// The log as a byte stream of whole chunk slots: byte `offset` is byte `offset % 512` of
-    /// chunk `offset / 512`, the unused tail of a chunk reads as 0. Copies at most up to the
-    /// end of that chunk; returns the bytes copied. The chunk is CRC-checked first.
+    /// The log as a byte stream of whole chunk slots: byte `offset` is byte
+    /// `offset % CHUNK_BYTES` of chunk `offset / CHUNK_BYTES`, the unused tail of a chunk reads
+    /// as 0. Copies at most up to the end of that chunk; returns the bytes copied. The chunk is
+    /// CRC-checked first.
     pub fn read_bytes(&mut self, offset: u32, out: &mut [u8]) -> Result<usize, LogReadError> {
         let seq = offset / CHUNK_BYTES as u32;
         let within = (offset % CHUNK_BYTES as u32) as usize;
@@ -241,55 +210,61 @@ impl StepLog<'_> {
     }
 }
 
-/// The CRC of a chunk: over its first 12 header bytes and its records (the CRC field excluded).
-pub fn chunk_crc(chunk: &[u8]) -> u32 {
-    let mut digest = CRC32.digest();
-    digest.update(&chunk[..12]);
-    digest.update(&chunk[CHUNK_HEADER_BYTES..]);
-    digest.finalize()
-}
-
 #[cfg(test)]
 mod tests {
     extern crate std;
     use super::*;
     use std::vec;
+    use std::vec::Vec;
 
-    fn parse_ticks(chunk: &[u8]) -> std::vec::Vec<u32> {
-        let record_len = usize::from(chunk[6]);
-        chunk[CHUNK_HEADER_BYTES..]
-            .chunks(record_len)
-            .map(|r| u32::from_le_bytes([r[0], r[1], r[2], r[3]]))
+    fn records(chunk: &[u8]) -> Vec<Record> {
+        let h = ChunkHeader::read(chunk).expect("a valid chunk");
+        (0..usize::from(h.records))
+            .map(|i| Record::read(chunk, &h, i).unwrap())
             .collect()
     }
 
+    fn ticks(chunk: &[u8]) -> Vec<u32> {
+        records(chunk).iter().map(|r| r.tick).collect()
+    }
+
+    fn sensors(fill: i16) -> [i16; SENSOR_COUNT] {
+        core::array::from_fn(|i| fill.wrapping_add(i as i16))
+    }
+
     #[test]
-    fn records_round_trip_with_crc() {
+    fn records_round_trip_with_crc_and_hold_every_sensor() {
         let mut mem = vec![0u8; 4 * CHUNK_BYTES];
-        let mut log = StepLog::new(&mut mem, 8);
-        assert_eq!(log.record_len(), 24);
-        log.append(10, 2, FLAG_EPISODE_START, 5461, &[1, -2, 3, 4, 5, 6, 7, -8]);
-        log.append(20, 1, FLAG_LEARNED, 21845, &[9; 8]);
+        let mut log = StepLog::new(&mut mem);
+        assert_eq!(log.info().record_len as usize, 8 + 2 * SENSOR_COUNT);
+        log.append(10, 2, FLAG_EPISODE_START, 5461, &sensors(-3));
+        log.append(20, 1, FLAG_LEARNED | (2 << 4), 21845, &sensors(100));
         assert_eq!(log.read_chunk(0), Err(LogReadError::NotYetWritten));
         log.close_open_chunk();
         let chunk = log.read_chunk(0).expect("sealed");
-        assert_eq!(chunk.len(), CHUNK_HEADER_BYTES + 2 * 24);
-        assert_eq!(parse_ticks(chunk), [10, 20]);
-        let r0 = &chunk[CHUNK_HEADER_BYTES..CHUNK_HEADER_BYTES + 24];
-        assert_eq!((r0[4], r0[5]), (2, FLAG_EPISODE_START));
-        assert_eq!(u16::from_le_bytes([r0[6], r0[7]]), 5461);
-        assert_eq!(i16::from_le_bytes([r0[10], r0[11]]), -2);
-        assert_eq!(i16::from_le_bytes([r0[22], r0[23]]), -8);
+        assert_eq!(chunk.len(), CHUNK_HEADER_BYTES + 2 * RECORD_BYTES);
+        let r = records(chunk);
+        assert_eq!(
+            (r[0].tick, r[0].action, r[0].flags),
+            (10, 2, FLAG_EPISODE_START)
+        );
+        assert_eq!(r[0].mu_q15, 5461);
+        assert_eq!(r[0].sensors, sensors(-3));
+        assert_eq!(
+            r[1].sensors[SENSOR_COUNT - 1],
+            100 + SENSOR_COUNT as i16 - 1
+        );
+        assert_eq!(r[1].last_action(), 2);
     }
 
     #[test]
     fn wraparound_counts_every_overwritten_chunk_and_keeps_sequence() {
         let mut mem = vec![0u8; 4 * CHUNK_BYTES];
-        let mut log = StepLog::new(&mut mem, 8);
-        let per_chunk = (CHUNK_BYTES - CHUNK_HEADER_BYTES) / 24; // 20
+        let mut log = StepLog::new(&mut mem);
+        let per_chunk = RECORDS_PER_CHUNK;
         let total = per_chunk * 10 + 3; // 10 full chunks and an open one
         for t in 0..total as u32 {
-            log.append(t, 0, 0, 0, &[t as i16; 8]);
+            log.append(t, 0, 0, 0, &sensors(t as i16));
         }
         let info = log.info();
         assert_eq!(info.next_seq, 10);
@@ -301,18 +276,19 @@ mod tests {
         for seq in 7..10u32 {
             let chunk = log.read_chunk(seq).expect("held");
             let first = seq * per_chunk as u32;
-            let expect: std::vec::Vec<u32> = (first..first + per_chunk as u32).collect();
-            assert_eq!(parse_ticks(chunk), expect, "chunk {seq}");
-            assert_eq!(
-                u32::from_le_bytes([chunk[8], chunk[9], chunk[10], chunk[11]]),
-                first
-            );
+            let expect: Vec<u32> = (first..first + per_chunk as u32).collect();
+            assert_eq!(ticks(chunk), expect, "chunk {seq}");
+            assert_eq!(ChunkHeader::read(chunk).unwrap().first_decision, first);
         }
         log.close_open_chunk();
-        assert_eq!(parse_ticks(log.read_chunk(10).unwrap()), [200, 201, 202]);
+        let last = total as u32 - 3;
+        assert_eq!(
+            ticks(log.read_chunk(10).unwrap()),
+            [last, last + 1, last + 2]
+        );
         // Sequence numbers and decision indices run on: nothing lost silently.
         let held: u32 = (7..11)
-            .map(|s| parse_ticks(log.read_chunk(s).unwrap()).len() as u32)
+            .map(|s| ticks(log.read_chunk(s).unwrap()).len() as u32)
             .sum();
         let lost = log.info().overwritten_chunks * per_chunk as u32;
         assert_eq!(held + lost, total as u32);
@@ -322,13 +298,13 @@ mod tests {
     fn corrupted_memory_is_reported_not_served() {
         let mut mem = vec![0u8; 2 * CHUNK_BYTES];
         {
-            let mut log = StepLog::new(&mut mem, 2);
-            log.append(1, 0, 0, 0, &[1, 2]);
+            let mut log = StepLog::new(&mut mem);
+            log.append(1, 0, 0, 0, &sensors(1));
             log.close_open_chunk();
         }
         mem[CHUNK_HEADER_BYTES + 9] ^= 0x40;
-        // Rebuild the bookkeeping over the flipped memory by replaying the same appends.
-        let mut log = StepLog::new(&mut mem, 2);
+        // Rebuild the bookkeeping over the flipped memory.
+        let mut log = StepLog::new(&mut mem);
         log.open_seq = 1;
         assert_eq!(log.read_chunk(0), Err(LogReadError::Corrupt));
     }
@@ -336,12 +312,13 @@ mod tests {
     #[test]
     fn byte_view_serves_whole_chunks_with_zero_tails() {
         let mut mem = vec![0xAAu8; 3 * CHUNK_BYTES];
-        let mut log = StepLog::new(&mut mem, 8);
-        for t in 0..25u32 {
-            log.append(t, 1, 0, 0, &[t as i16; 8]);
+        let mut log = StepLog::new(&mut mem);
+        let n = RECORDS_PER_CHUNK as u32 + 5;
+        for t in 0..n {
+            log.append(t, 1, 0, 0, &sensors(t as i16));
         }
         log.close_open_chunk();
-        let mut whole = std::vec::Vec::new();
+        let mut whole = Vec::new();
         let mut offset = 0u32;
         while offset < 2 * CHUNK_BYTES as u32 {
             let mut buf = [0u8; 128];
@@ -350,21 +327,12 @@ mod tests {
             offset += n as u32;
         }
         assert_eq!(whole.len(), 2 * CHUNK_BYTES);
-        let first = &whole[..CHUNK_BYTES];
-        let second = &whole[CHUNK_BYTES..];
-        assert_eq!(
-            parse_ticks(&first[..CHUNK_HEADER_BYTES + 20 * 24]).len(),
-            20
-        );
-        assert_eq!(second[7], 5, "second chunk holds 5 records");
-        assert!(second[CHUNK_HEADER_BYTES + 5 * 24..]
+        let (first, second) = whole.split_at(CHUNK_BYTES);
+        assert_eq!(ticks(first).len(), RECORDS_PER_CHUNK);
+        assert_eq!(ticks(second), [10, 11, 12, 13, 14]);
+        assert!(second[CHUNK_HEADER_BYTES + 5 * RECORD_BYTES..]
             .iter()
             .all(|b| *b == 0));
-        let used = CHUNK_HEADER_BYTES + 5 * 24;
-        assert_eq!(
-            chunk_crc(&second[..used]),
-            u32::from_le_bytes([second[12], second[13], second[14], second[15]])
-        );
         let mut buf = [0u8; 16];
         assert_eq!(
             log.read_bytes(2 * CHUNK_BYTES as u32, &mut buf),
@@ -375,15 +343,12 @@ mod tests {
     #[test]
     fn new_epoch_empties_the_log() {
         let mut mem = vec![0u8; 2 * CHUNK_BYTES];
-        let mut log = StepLog::new(&mut mem, 8);
-        log.append(1, 0, 0, 0, &[0; 8]);
+        let mut log = StepLog::new(&mut mem);
+        log.append(1, 0, 0, 0, &sensors(0));
         log.close_open_chunk();
-        log.start_epoch(3, 4);
+        log.start_epoch(3);
         let info = log.info();
-        assert_eq!(
-            (info.epoch, info.next_seq, info.records, info.record_len),
-            (3, 0, 0, 16)
-        );
+        assert_eq!((info.epoch, info.next_seq, info.records), (3, 0, 0));
         assert_eq!(log.read_chunk(0), Err(LogReadError::NotYetWritten));
     }
 }

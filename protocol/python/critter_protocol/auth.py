@@ -35,13 +35,15 @@ from critter_protocol.errors import (
     UnsignedError,
 )
 from critter_protocol.messages import (
-    COMMAND,
     CONTROL_DROP,
     NONCE_LEN,
+    REMEMBERED_REQUESTS,
+    REQUEST,
     TAG_LEN,
     Command,
     ControlDrop,
     NackReason,
+    Request,
     SignedCommand,
     SignedControlDrop,
 )
@@ -110,10 +112,13 @@ def _body_bytes(body: Any) -> bytes:
     out = bytearray()
     if isinstance(body, ControlDrop):
         CONTROL_DROP.encode(body, out)
-    elif isinstance(body, Command):
-        COMMAND.encode(body, out)
+    elif isinstance(body, Request):
+        REQUEST.encode(body, out)
     else:
-        raise EncodeError(f"only ControlDrop and Command are signed, not {type(body).__name__}")
+        raise EncodeError(
+            f"only ControlDrop and Request are signed, not {type(body).__name__}: wrap a "
+            "Command in Request(id, command)"
+        )
     return bytes(out)
 
 
@@ -156,7 +161,7 @@ class SessionKey:
         return self._bytes
 
 
-def tag(session: SessionKey, counter: int, body: ControlDrop | Command) -> bytes:
+def tag(session: SessionKey, counter: int, body: ControlDrop | Request) -> bytes:
     """The truncated tag of `body` under `counter` in `session`."""
     if not 0 <= counter <= COUNTER_MAX:
         raise EncodeError(f"counter {counter} is not a u64")
@@ -165,16 +170,16 @@ def tag(session: SessionKey, counter: int, body: ControlDrop | Command) -> bytes
 
 
 def sign(
-    session: SessionKey, counter: int, body: ControlDrop | Command
+    session: SessionKey, counter: int, body: ControlDrop | Request
 ) -> SignedControlDrop | SignedCommand:
     """`body` signed in `session` under `counter`."""
     cls = SignedControlDrop if isinstance(body, ControlDrop) else SignedCommand
     return cls(counter=counter, body=body, tag=tag(session, counter, body))
 
 
-def unsigned_command(body: Command) -> SignedCommand:
+def unsigned_command(command: Command, request_id: int = 0) -> SignedCommand:
     """A query that needs no signature (GetStatus, ReadLog, ...)."""
-    return SignedCommand(counter=0, body=body, tag=None)
+    return SignedCommand(counter=0, body=Request(id=request_id, command=command), tag=None)
 
 
 @dataclass
@@ -204,6 +209,7 @@ class Verifier:
         self._sessions_opened = 0
         self._session: SessionKey | None = None
         self._last: int | None = None
+        self._answered: dict[int, NackReason | bool] = {}
         self.refusals = Refusals()
 
     def open_session(self, host_nonce: bytes) -> bytes:
@@ -214,11 +220,13 @@ class Verifier:
         ).digest()[:NONCE_LEN]
         self._session = SessionKey(self._key, host_nonce, robot_nonce)
         self._last = None
+        self._answered = {}
         return robot_nonce
 
     def end_session(self) -> None:
         self._session = None
         self._last = None
+        self._answered = {}
 
     @property
     def in_session(self) -> bool:
@@ -262,9 +270,23 @@ class Verifier:
 
     def verify_command(self, message: SignedCommand) -> None:
         """Unsigned queries pass; state-changing commands must verify."""
-        if message.tag is None and not message.body.requires_signature():
+        if message.tag is None and not message.body.command.requires_signature():
             return
         self.verify(message)
+
+    def recall(self, request_id: int) -> NackReason | bool | None:
+        """The answer given in this session to state-changing request `request_id` (True for
+        an Ack, the NackReason of a Nack), if it is one of the last REMEMBERED_REQUESTS."""
+        return self._answered.get(request_id) if self._session is not None else None
+
+    def remember(self, request_id: int, outcome: NackReason | bool) -> None:
+        """Record the answer to a verified state-changing request, for `recall`."""
+        if self._session is None:
+            return
+        self._answered.pop(request_id, None)
+        self._answered[request_id] = outcome
+        while len(self._answered) > REMEMBERED_REQUESTS:
+            self._answered.pop(next(iter(self._answered)))
 
 
 _BAD_TAG = (
@@ -285,7 +307,7 @@ class Signer:
         """The session's key (to check or forge frames in tests; never print it)."""
         return self._session
 
-    def sign(self, body: ControlDrop | Command) -> SignedControlDrop | SignedCommand:
+    def sign(self, body: ControlDrop | Request) -> SignedControlDrop | SignedCommand:
         """Sign with the next counter; SessionExhaustedError after 2⁶⁴−1 (send Hello)."""
         if self.counter >= COUNTER_MAX:
             raise SessionExhaustedError(

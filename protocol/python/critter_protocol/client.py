@@ -38,6 +38,7 @@ from critter_protocol.messages import (
     LogList,
     Nack,
     Parameter,
+    Request,
     Status,
     Version,
     WeightsChunk,
@@ -117,6 +118,7 @@ class LinkClient:
         self.link_errors: list[FrameError] = []
         self.hello_ack: HelloAck | None = None
         self._seq = 0
+        self._request_id = 0
 
     def _next_seq(self) -> int:
         self._seq = (self._seq + 1) & 0xFFFF
@@ -182,33 +184,51 @@ class LinkClient:
         self.hello_ack = ack
         return ack
 
-    def command(self, body: Command, *, sign: bool | None = None) -> Any:
+    def command(self, body: Command, *, sign: bool | None = None, retries: int = 0) -> Any:
         """Send a command and return the answer's message; NackError on a Nack.
 
-        State-changing commands are always signed; `sign=True` signs a query too.
+        State-changing commands are always signed; `sign=True` signs a query too. Every
+        command gets a new request id, which its Ack or Nack echoes. With `retries`, a command
+        whose answer does not arrive within the timeout is sent again up to that many times:
+        the same request id, re-signed under a fresh counter, so the robot's replay protection
+        does not refuse it and the robot, which remembers the answers to its last requests in
+        the session, answers a retry of a command it already applied with the same Ack instead
+        of applying it twice. A late answer to an earlier attempt counts as the answer.
         """
         if not isinstance(body, Command):
             raise EncodeError(f"{type(body).__name__} is not a Command")
-        signed = self._sign(body) if sign or body.requires_signature() else unsigned_command(body)
-        seq = self.send(signed)
+        if retries < 0:
+            raise EncodeError(f"retries must be 0 or more, not {retries}")
+        self._request_id = (self._request_id + 1) & 0xFFFFFFFF
+        request = Request(id=self._request_id, command=body)
+        signs = bool(sign) or body.requires_signature()
         expected = _ANSWERS.get(type(body), Ack)
 
         def answers(frame: Frame) -> bool:
             m = frame.message
             if isinstance(m, Ack | Nack):
-                return m.command_seq == seq
+                return m.request_id == request.id
             return isinstance(m, expected)
 
-        answer = self._await(answers).message
-        if isinstance(answer, Nack):
-            raise NackError(seq, answer.reason.name)
-        return answer
+        retries_left = retries
+        while True:
+            self.send(self._sign(request) if signs else unsigned_command(body, request.id))
+            try:
+                answer = self._await(answers).message
+            except LinkTimeoutError:
+                if retries_left == 0:
+                    raise
+                retries_left -= 1
+                continue
+            if isinstance(answer, Nack):
+                raise NackError(answer.command_seq, answer.reason.name)
+            return answer
 
     def drive(self, control: ControlDrop) -> int:
         """Send a signed ControlDrop; returns its sequence number."""
         return self.send(self._sign(control))
 
-    def _sign(self, body: Command | ControlDrop) -> Any:
+    def _sign(self, body: Request | ControlDrop) -> Any:
         if self.signer is None:
             raise HandshakeError(
                 "no session with the robot: call hello() before sending signed messages"

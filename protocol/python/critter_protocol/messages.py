@@ -331,6 +331,16 @@ COMMAND = union(
     ],
 )
 
+Request = record(
+    "Request",
+    [("id", U32), ("command", COMMAND)],
+    "A command with the host's id for it, echoed by the Ack or Nack; a retry keeps the id and "
+    "is answered again without being applied twice (protocol/src/messages.rs Request).",
+)
+REQUEST = StructType(Request)
+# State-changing requests whose answers the robot remembers per session.
+REMEMBERED_REQUESTS = 8
+
 TAG = OptionOf(FixedBytes(TAG_LEN))
 SignedControlDrop = record(
     "SignedControlDrop",
@@ -339,8 +349,8 @@ SignedControlDrop = record(
 )
 SignedCommand = record(
     "SignedCommand",
-    [("counter", U64), ("body", COMMAND), ("tag", TAG)],
-    "Signed<Command>: session-key HMAC over (counter ‖ postcard(body)); tag None for unsigned"
+    [("counter", U64), ("body", REQUEST), ("tag", TAG)],
+    "Signed<Request>: session-key HMAC over (counter ‖ postcard(body)); tag None for unsigned"
     " queries.",
 )
 
@@ -365,8 +375,14 @@ HelloAck = record(
     ],
     "Robot to host: versions, configuration hash, verdict, the robot's session nonce.",
 )
-Ack = record("Ack", [("command_seq", U16)], "A state-changing command was done.")
-Nack = record("Nack", [("command_seq", U16), ("reason", NACK_REASON)], "A command was refused.")
+Ack = record(
+    "Ack", [("command_seq", U16), ("request_id", U32)], "A state-changing command was done."
+)
+Nack = record(
+    "Nack",
+    [("command_seq", U16), ("request_id", U32), ("reason", NACK_REASON)],
+    "A command was refused.",
+)
 Status = record(
     "Status",
     [

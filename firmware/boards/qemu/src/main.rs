@@ -17,9 +17,10 @@ use critter_board_qemu::{exit, SYSCLK_HZ, UART0_BASE, UART1_BASE};
 use critter_learn::ThesisBank;
 use critter_protocol::auth::Key;
 
-/// The step log's share of the 16 MiB PSRAM: 4 MiB, 8192 chunks, about 163,000 decisions of
-/// the thesis bank (24-byte records, 20 per chunk).
-const LOG_BYTES: usize = 4 * 1024 * 1024;
+/// The step log's share of the 16 MiB PSRAM: 12 MiB of 1 KiB chunks, each holding 10
+/// decisions with all 46 raw sensors (`critter_protocol::step_log`); `make bench`
+/// (tests/bench/firmware_memory.py) reports the capacity in decisions from the ELF.
+const LOG_BYTES: usize = 12 * 1024 * 1024;
 
 #[link_section = ".log"]
 static mut LOG_MEMORY: [u8; LOG_BYTES] = [0; LOG_BYTES];
