@@ -3,7 +3,9 @@
 //! order (which is the order of the variant indices postcard writes), so a deserializer that
 //! records them and stops is an exact reflection of the type. `protocol-vectors` writes the
 //! result to `protocol/vectors/enums.json`, against which the Python enums are checked: a
-//! reordered, renamed, added or removed variant on either side fails a test.
+//! reordered, renamed, added or removed variant on either side fails a test. The fault bits
+//! (constants, which serde cannot see) are listed by [`fault_bits`], and a test checks that the
+//! list names every constant of the `fault` module.
 
 use serde::de::{self, DeserializeOwned, Deserializer, Visitor};
 
@@ -60,6 +62,21 @@ pub fn variants_of<T: DeserializeOwned>() -> Option<(&'static str, &'static [&'s
     let mut captured = None;
     let _ = T::deserialize(Capture(&mut captured));
     captured
+}
+
+/// The [`crate::messages::fault`] bits by name: the flags StateDrop and Status carry.
+pub fn fault_bits() -> Vec<(&'static str, u8)> {
+    use crate::messages::fault;
+    vec![
+        ("MOTOR", fault::MOTOR),
+        ("LINK_TIMEOUT", fault::LINK_TIMEOUT),
+        ("INVALID_COMMAND", fault::INVALID_COMMAND),
+        ("SAMPLE_INCOMPLETE", fault::SAMPLE_INCOMPLETE),
+        ("BUS_TIMEOUT", fault::BUS_TIMEOUT),
+        ("LEARNER_SATURATION", fault::LEARNER_SATURATION),
+        ("AUTH_REFUSED", fault::AUTH_REFUSED),
+        ("LOG_OVERWRITTEN", fault::LOG_OVERWRITTEN),
+    ]
 }
 
 /// Every enum of [`crate::messages`], by name, with its variants in wire order.

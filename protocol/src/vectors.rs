@@ -84,7 +84,11 @@ fn enums() -> Value {
         .into_iter()
         .map(|(name, variants)| (name.to_string(), json!(variants)))
         .collect();
-    json!({ "protocol_version": PROTOCOL_VERSION, "enums": map })
+    let faults: serde_json::Map<String, Value> = schema::fault_bits()
+        .into_iter()
+        .map(|(name, bit)| (name.to_string(), json!(bit)))
+        .collect();
+    json!({ "protocol_version": PROTOCOL_VERSION, "enums": map, "fault_bits": faults })
 }
 
 fn frames() -> Value {

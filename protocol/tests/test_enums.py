@@ -23,6 +23,7 @@ def python_enums() -> dict[str, list[str]]:
         if (
             isinstance(value, type)
             and issubclass(value, enum.IntEnum)
+            and not issubclass(value, enum.IntFlag)
             and value.__module__ == messages.__name__
         ):
             members = sorted(value, key=int)
@@ -40,6 +41,10 @@ def test_the_python_enums_are_the_rust_enums_variant_for_variant():
     assert sorted(python) == sorted(SCHEMA["enums"]), "an enum is missing on one side"
     for name, variants in SCHEMA["enums"].items():
         assert python[name] == variants, f"{name}: Python {python[name]} != Rust {variants}"
+
+
+def test_the_fault_bits_are_the_rust_fault_bits():
+    assert {f.name: int(f) for f in messages.Fault} == SCHEMA["fault_bits"]
 
 
 def test_a_reordered_variant_would_be_caught():

@@ -197,3 +197,25 @@ fn step_log_vectors_parse_in_rust() {
         assert_eq!(kind, case["error"].as_str().unwrap(), "{}", case["name"]);
     }
 }
+
+#[test]
+fn the_fault_bit_list_names_every_fault_constant() {
+    let source = include_str!("../src/messages.rs");
+    let module = source
+        .split("pub mod fault {")
+        .nth(1)
+        .and_then(|rest| rest.split("\n}").next())
+        .unwrap();
+    let mut declared: Vec<&str> = module
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("pub const "))
+        .map(|rest| rest.split(':').next().unwrap())
+        .collect();
+    declared.sort_unstable();
+    let mut listed: Vec<&str> = critter_protocol::schema::fault_bits()
+        .into_iter()
+        .map(|(name, _)| name)
+        .collect();
+    listed.sort_unstable();
+    assert_eq!(listed, declared);
+}
