@@ -22,6 +22,8 @@ from critter_protocol.messages import (
     NackReason,
 )
 
+pytestmark = pytest.mark.hil
+
 KEEP_ALIVES = 30
 
 
