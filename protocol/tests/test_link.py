@@ -2,6 +2,7 @@
 anything but the protocol's own errors."""
 
 import contextlib
+import dataclasses
 import json
 import pathlib
 
@@ -168,3 +169,34 @@ def test_mutated_frames_with_valid_crc_decode_or_raise_frame_errors(index, edits
     # Compared as bytes: a mutated f32 may be NaN, which equals nothing.
     wire = encode_frame(frame)
     assert encode_frame(decode_frame(wire)) == wire
+
+
+def _lengthen_varint(payload: bytes, start: int) -> bytes:
+    """The payload with the varint at `start` written one byte longer than it needs (its last
+    byte given a continuation bit, then 0x00): the same value, a non-canonical encoding."""
+    end = start
+    while payload[end] & 0x80:
+        end += 1
+    return payload[:end] + bytes([payload[end] | 0x80, 0x00]) + payload[end + 1 :]
+
+
+@given(index=st.integers(min_value=0, max_value=len(FRAMES) - 1), which=st.sampled_from([0, 1]))
+def test_a_longer_varint_than_needed_is_refused(index, which):
+    """As the Rust proptest: the seq or the message id lengthened is NonCanonical, while the
+    frame with its canonical varints decodes."""
+    frame = FRAMES[index]
+    body = bytearray()
+    FRAME.encode(dataclasses.replace(frame, seq=frame.seq & 0x3FFF), body)
+    start = 0
+    if which == 1:
+        while body[start] & 0x80:  # skip the seq varint to the message id
+            start += 1
+        start += 1
+    payload = bytes([PROTOCOL_VERSION]) + _lengthen_varint(bytes(body), start)
+    wire = b"\x00" + cobs.encode(payload + crc32(payload).to_bytes(4, "little")) + b"\x00"
+    with pytest.raises(errors.NonCanonicalError, match="shortest form"):
+        decode_frame(wire)
+    canonical = bytes([PROTOCOL_VERSION]) + bytes(body)
+    decode_frame(
+        b"\x00" + cobs.encode(canonical + crc32(canonical).to_bytes(4, "little")) + b"\x00"
+    )
