@@ -172,11 +172,12 @@ pub enum ControlDrop {
     Action(u8),
 }
 
-/// A message with its authentication: a truncated HMAC-SHA256 over
+/// A message with its authentication: a truncated HMAC-SHA256 with the session key over
 /// (`counter` as 8 little-endian bytes ‖ postcard(`body`)); see [`crate::auth`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Signed<T> {
-    /// Strictly increasing per key; a counter not above the last accepted one is a replay.
+    /// Strictly increasing within a session (from 1 after each Hello); a counter not above the
+    /// last accepted one of the session is a replay.
     pub counter: u64,
     /// The message.
     pub body: T,
@@ -386,6 +387,26 @@ impl Command {
     }
 }
 
+/// A command with the host's id for it, which the Ack or Nack echoes.
+///
+/// Retries: a host that gets no answer sends the same request again, with the **same id**,
+/// re-signed under a fresh counter (so replay protection never refuses it). The robot
+/// remembers the ids of the last [`REMEMBERED_REQUESTS`] state-changing requests it decided in
+/// the session, and answers a repeated id with the same Ack or Nack without applying the
+/// command again: a retried command is never applied twice. Ids are per session (a new Hello
+/// forgets them); a host gives every new command a new id (counting up from 1, say). Queries
+/// are answered afresh on every retry (asking twice changes nothing).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Request {
+    /// The host's id for this command, echoed by its Ack or Nack.
+    pub id: u32,
+    /// The command.
+    pub command: Command,
+}
+
+/// State-changing requests whose answers the robot remembers per session (see [`Request`]).
+pub const REMEMBERED_REQUESTS: usize = 8;
+
 /// Host → robot, first message on a link.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Hello {
@@ -395,6 +416,9 @@ pub struct Hello {
     pub host_version: Version,
     /// The configuration hash the host expects, or `None` to accept any.
     pub expected_config_hash: Option<u32>,
+    /// A fresh random nonce of the host for the session this Hello starts (see
+    /// [`crate::auth`]): never reuse one.
+    pub host_nonce: [u8; crate::auth::NONCE_LEN],
 }
 
 /// The robot's verdict on a Hello.
@@ -420,8 +444,10 @@ pub struct HelloAck {
     pub config_hash: u32,
     /// Accepted, or why not.
     pub verdict: HelloVerdict,
-    /// The last control counter the robot accepted, so a host continues above it.
-    pub last_counter: u64,
+    /// The robot's nonce for the session this Hello started, fresh for every session of every
+    /// boot; with [`Hello::host_nonce`] it gives the session key (see [`crate::auth`]). All
+    /// zero when the verdict is not Accepted (no session).
+    pub robot_nonce: [u8; crate::auth::NONCE_LEN],
 }
 
 /// Why a command was refused.
@@ -431,8 +457,8 @@ pub enum NackReason {
     Unsigned,
     /// The tag does not match the message: wrong key, or the message was altered.
     BadTag,
-    /// The counter is not above the last accepted one: a replay, or a host restarted with an
-    /// old counter (continue above HelloAck::last_counter).
+    /// The counter is not above the last accepted one of this session: a replay (a host keeps
+    /// counting up, or sends Hello for a new session).
     Replayed,
     /// The command needs the robot idle first.
     Busy,
@@ -455,6 +481,8 @@ pub enum NackReason {
 pub struct Ack {
     /// Frame sequence number of the command.
     pub command_seq: u16,
+    /// [`Request::id`] of the command (the same for every retry of it).
+    pub request_id: u32,
 }
 
 /// Refusal of a command.
@@ -462,6 +490,8 @@ pub struct Ack {
 pub struct Nack {
     /// Frame sequence number of the command.
     pub command_seq: u16,
+    /// [`Request::id`] of the command (the same for every retry of it).
+    pub request_id: u32,
     /// Why.
     pub reason: NackReason,
 }
@@ -607,7 +637,7 @@ pub enum Message {
     /// 3: robot → host.
     HelloAck(HelloAck),
     /// 4: host → robot; signed when [`Command::requires_signature`].
-    Command(Signed<Command>),
+    Command(Signed<Request>),
     /// 5: robot → host.
     Ack(Ack),
     /// 6: robot → host.

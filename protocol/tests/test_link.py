@@ -2,6 +2,7 @@
 anything but the protocol's own errors."""
 
 import contextlib
+import dataclasses
 import json
 import pathlib
 
@@ -16,6 +17,7 @@ from critter_protocol.link import (
     DEFAULT_TELEMETRY_PERIOD_TICKS,
     MAX_ENCODED,
     MAX_WIRE_FRAME,
+    PROTOCOL_VERSION,
     STATE_DROP_MAX_WIRE,
     FrameDecoder,
     crc32,
@@ -75,10 +77,10 @@ def test_default_telemetry_rate_keeps_a_quarter_of_the_link_free():
 
 def test_hello_verdicts():
     v = Version(major=0, minor=1, patch=0)
-    assert hello_verdict(Hello(9, v, None), 5) == HelloVerdict.ProtocolMismatch
-    assert hello_verdict(Hello(1, v, 4), 5) == HelloVerdict.ConfigMismatch
-    assert hello_verdict(Hello(1, v, 5), 5) == HelloVerdict.Accepted
-    assert hello_verdict(Hello(1, v, None), 5) == HelloVerdict.Accepted
+    assert hello_verdict(Hello(9, v, None, bytes(16)), 5) == HelloVerdict.ProtocolMismatch
+    assert hello_verdict(Hello(PROTOCOL_VERSION, v, 4, bytes(16)), 5) == HelloVerdict.ConfigMismatch
+    assert hello_verdict(Hello(PROTOCOL_VERSION, v, 5, bytes(16)), 5) == HelloVerdict.Accepted
+    assert hello_verdict(Hello(PROTOCOL_VERSION, v, None, bytes(16)), 5) == HelloVerdict.Accepted
 
 
 def test_oversized_and_truncated_streams():
@@ -167,3 +169,34 @@ def test_mutated_frames_with_valid_crc_decode_or_raise_frame_errors(index, edits
     # Compared as bytes: a mutated f32 may be NaN, which equals nothing.
     wire = encode_frame(frame)
     assert encode_frame(decode_frame(wire)) == wire
+
+
+def _lengthen_varint(payload: bytes, start: int) -> bytes:
+    """The payload with the varint at `start` written one byte longer than it needs (its last
+    byte given a continuation bit, then 0x00): the same value, a non-canonical encoding."""
+    end = start
+    while payload[end] & 0x80:
+        end += 1
+    return payload[:end] + bytes([payload[end] | 0x80, 0x00]) + payload[end + 1 :]
+
+
+@given(index=st.integers(min_value=0, max_value=len(FRAMES) - 1), which=st.sampled_from([0, 1]))
+def test_a_longer_varint_than_needed_is_refused(index, which):
+    """As the Rust proptest: the seq or the message id lengthened is NonCanonical, while the
+    frame with its canonical varints decodes."""
+    frame = FRAMES[index]
+    body = bytearray()
+    FRAME.encode(dataclasses.replace(frame, seq=frame.seq & 0x3FFF), body)
+    start = 0
+    if which == 1:
+        while body[start] & 0x80:  # skip the seq varint to the message id
+            start += 1
+        start += 1
+    payload = bytes([PROTOCOL_VERSION]) + _lengthen_varint(bytes(body), start)
+    wire = b"\x00" + cobs.encode(payload + crc32(payload).to_bytes(4, "little")) + b"\x00"
+    with pytest.raises(errors.NonCanonicalError, match="shortest form"):
+        decode_frame(wire)
+    canonical = bytes([PROTOCOL_VERSION]) + bytes(body)
+    decode_frame(
+        b"\x00" + cobs.encode(canonical + crc32(canonical).to_bytes(4, "little")) + b"\x00"
+    )

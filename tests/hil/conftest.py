@@ -22,6 +22,7 @@ from pathlib import Path
 
 import pytest
 
+from critter_protocol import step_log as step_log_format
 from critter_protocol.auth import Key
 from critter_protocol.client import LinkClient, SocketTransport
 from critter_protocol.messages import (
@@ -39,12 +40,6 @@ from critter_protocol.messages import (
 
 ROOT = Path(__file__).resolve().parents[2]
 THUMB = "thumbv7em-none-eabihf"
-CHUNK_BYTES = 512
-CHUNK_HEADER_BYTES = 16
-FLAG_LEARNED = 1 << 0
-FLAG_EPISODE_START = 1 << 1
-FLAG_EVALUATING = 1 << 2
-FLAG_FAULTED = 1 << 3
 DEV_KEY_FILE = ROOT / "firmware" / "app" / "dev-key.txt"
 
 
@@ -175,59 +170,6 @@ class Robot:
         return values
 
 
-@dataclass
-class LogRecord:
-    tick: int
-    action: int
-    flags: int
-    mu_q15: int
-    sensors: tuple[int, ...]
-
-    @property
-    def last_action(self) -> int:
-        return self.flags >> 4
-
-
-def parse_log(data: bytes) -> tuple[list[dict], list[LogRecord]]:
-    """Split the pulled bytes into chunks, check each chunk's CRC and sequence, and parse the
-    records (layout in firmware/app/src/step_log.rs)."""
-    assert len(data) % CHUNK_BYTES == 0
-    headers, records = [], []
-    for i in range(0, len(data), CHUNK_BYTES):
-        chunk = data[i : i + CHUNK_BYTES]
-        seq = int.from_bytes(chunk[0:4], "little")
-        epoch = int.from_bytes(chunk[4:6], "little")
-        record_len, count = chunk[6], chunk[7]
-        first = int.from_bytes(chunk[8:12], "little")
-        crc = int.from_bytes(chunk[12:16], "little")
-        used = CHUNK_HEADER_BYTES + count * record_len
-        assert zlib.crc32(chunk[:12] + chunk[CHUNK_HEADER_BYTES:used]) & 0xFFFFFFFF == crc, (
-            f"chunk {seq} CRC"
-        )
-        headers.append(
-            dict(seq=seq, epoch=epoch, record_len=record_len, records=count, first=first)
-        )
-        n_sensors = (record_len - 8) // 2
-        for r in range(count):
-            rec = chunk[
-                CHUNK_HEADER_BYTES + r * record_len : CHUNK_HEADER_BYTES + (r + 1) * record_len
-            ]
-            sensors = tuple(
-                int.from_bytes(rec[8 + 2 * j : 10 + 2 * j], "little", signed=True)
-                for j in range(n_sensors)
-            )
-            records.append(
-                LogRecord(
-                    tick=int.from_bytes(rec[0:4], "little"),
-                    action=rec[4],
-                    flags=rec[5],
-                    mu_q15=int.from_bytes(rec[6:8], "little"),
-                    sensors=sensors,
-                )
-            )
-    return headers, records
-
-
 def start_sim(
     bus_port: int, ticks: int | None = None, seed: int = 1, control_port: int | None = None
 ) -> subprocess.Popen:
@@ -252,13 +194,43 @@ def wait_for_simulator(robot: Robot, timeout: float = 30.0) -> None:
     robot.wait_for(lambda s: s.tick > 0, timeout, "the simulator's first ticks")
 
 
-def handshake(host_port: int, process: subprocess.Popen, timeout: float = 2.0) -> Robot:
+class RecordingTransport(SocketTransport):
+    """A SocketTransport that keeps every write: what an eavesdropper on the link records."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        super().__init__(sock)
+        self.written: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        self.written.append(bytes(data))
+        super().write(data)
+
+
+def handshake(
+    host_port: int, process: subprocess.Popen, timeout: float = 2.0, record: bool = False
+) -> Robot:
+    """Connect and say Hello (a new session). With `record`, the transport keeps every write
+    (`robot.client.transport.written`)."""
     sock = connect(host_port)
     key = Key.from_file(DEV_KEY_FILE)
     robot = Robot(client=None, process=process, host_port=host_port, bus_port=0)  # type: ignore[arg-type]
-    robot.client = LinkClient(SocketTransport(sock), key, timeout=timeout, on_frame=robot.on_frame)
+    transport = RecordingTransport(sock) if record else SocketTransport(sock)
+    robot.client = LinkClient(transport, key, timeout=timeout, on_frame=robot.on_frame)
     robot.client.hello()
     return robot
+
+
+def start_qemu(image: Path) -> tuple[subprocess.Popen, int, int]:
+    """Boot the QEMU image with its UARTs on two free loopback ports (host link, robot bus)."""
+    host_port, bus_port = free_port(), free_port()
+    ports = [str(host_port), str(bus_port)]
+    proc = subprocess.Popen(
+        [str(ROOT / "firmware" / "boards" / "qemu" / "run-qemu.sh"), str(image), *ports],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    return proc, host_port, bus_port
 
 
 @pytest.fixture(scope="session")
@@ -307,11 +279,11 @@ def native_robot(native_binary: Path) -> Iterator[tuple[Robot, subprocess.Popen]
 def step_log() -> types.SimpleNamespace:
     """The step-log format helpers, for the test modules."""
     return types.SimpleNamespace(
-        parse=parse_log,
-        LEARNED=FLAG_LEARNED,
-        EPISODE_START=FLAG_EPISODE_START,
-        EVALUATING=FLAG_EVALUATING,
-        FAULTED=FLAG_FAULTED,
+        parse=step_log_format.parse_log,
+        LEARNED=step_log_format.Flag.LEARNED,
+        EPISODE_START=step_log_format.Flag.EPISODE_START,
+        EVALUATING=step_log_format.Flag.EVALUATING,
+        FAULTED=step_log_format.Flag.FAULTED,
     )
 
 
@@ -320,6 +292,7 @@ def harness() -> types.SimpleNamespace:
     """Process and socket helpers, for the test modules."""
     return types.SimpleNamespace(
         start_native=start_native,
+        start_qemu=start_qemu,
         start_sim=start_sim,
         connect=connect,
         stop_process=stop_process,

@@ -42,6 +42,8 @@ LOG_CHUNK_MAX = 128
 WEIGHTS_CHUNK_MAX = 32
 LOG_LIST_MAX = 4
 TAG_LEN = 16
+# Bytes of the host's and the robot's session nonces (protocol/src/auth.rs NONCE_LEN).
+NONCE_LEN = 16
 NO_ACTION = 0xFF
 
 
@@ -329,22 +331,38 @@ COMMAND = union(
     ],
 )
 
+Request = record(
+    "Request",
+    [("id", U32), ("command", COMMAND)],
+    "A command with the host's id for it, echoed by the Ack or Nack; a retry keeps the id and "
+    "is answered again without being applied twice (protocol/src/messages.rs Request).",
+)
+REQUEST = StructType(Request)
+# State-changing requests whose answers the robot remembers per session.
+REMEMBERED_REQUESTS = 8
+
 TAG = OptionOf(FixedBytes(TAG_LEN))
 SignedControlDrop = record(
     "SignedControlDrop",
     [("counter", U64), ("body", CONTROL_DROP), ("tag", TAG)],
-    "Signed<ControlDrop>: HMAC over (counter ‖ postcard(body)).",
+    "Signed<ControlDrop>: session-key HMAC over (counter ‖ postcard(body)).",
 )
 SignedCommand = record(
     "SignedCommand",
-    [("counter", U64), ("body", COMMAND), ("tag", TAG)],
-    "Signed<Command>: HMAC over (counter ‖ postcard(body)); tag None for unsigned queries.",
+    [("counter", U64), ("body", REQUEST), ("tag", TAG)],
+    "Signed<Request>: session-key HMAC over (counter ‖ postcard(body)); tag None for unsigned"
+    " queries.",
 )
 
 Hello = record(
     "Hello",
-    [("protocol_version", U8), ("host_version", VERSION), ("expected_config_hash", OptionOf(U32))],
-    "Host to robot, first on a link.",
+    [
+        ("protocol_version", U8),
+        ("host_version", VERSION),
+        ("expected_config_hash", OptionOf(U32)),
+        ("host_nonce", FixedBytes(NONCE_LEN)),
+    ],
+    "Host to robot, first on a link; starts a session (host_nonce fresh and random).",
 )
 HelloAck = record(
     "HelloAck",
@@ -353,12 +371,18 @@ HelloAck = record(
         ("firmware_version", VERSION),
         ("config_hash", U32),
         ("verdict", HELLO_VERDICT),
-        ("last_counter", U64),
+        ("robot_nonce", FixedBytes(NONCE_LEN)),
     ],
-    "Robot to host: versions, configuration hash, verdict, last accepted control counter.",
+    "Robot to host: versions, configuration hash, verdict, the robot's session nonce.",
 )
-Ack = record("Ack", [("command_seq", U16)], "A state-changing command was done.")
-Nack = record("Nack", [("command_seq", U16), ("reason", NACK_REASON)], "A command was refused.")
+Ack = record(
+    "Ack", [("command_seq", U16), ("request_id", U32)], "A state-changing command was done."
+)
+Nack = record(
+    "Nack",
+    [("command_seq", U16), ("request_id", U32), ("reason", NACK_REASON)],
+    "A command was refused.",
+)
 Status = record(
     "Status",
     [
