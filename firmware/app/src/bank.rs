@@ -111,8 +111,18 @@ pub trait LearnerBank {
     /// Writes learner `k`'s weights at `offset` from `values`; returns how many were written.
     fn write_weights(&mut self, k: usize, offset: usize, values: &[i32]) -> usize;
 
-    /// Learner `k`'s status.
+    /// Learner `k`'s counters, kept current as the bank learns: cheap enough for every
+    /// StateDrop.
     fn status(&self, k: usize) -> LearnerHealth;
+
+    /// Saturations summed over every learner, kept current by `learn` (no pass over the
+    /// weights): the StateDrop's saturation bit compares it with the last report.
+    fn saturations(&self) -> u64;
+
+    /// CRC-32 of learner `k`'s weights (θ then w as little-endian i32), so a host can compare
+    /// with a replay without pulling them. A pass over every weight: computed only when a host
+    /// asks (GetLearnerStatus), never per telemetry drop.
+    fn weights_crc(&self, k: usize) -> u32;
 
     /// Zeroes every weight and trace, keeping the configuration.
     fn reset(&mut self);
@@ -128,7 +138,7 @@ pub trait LearnerBank {
     fn config_hash(&self) -> u32;
 }
 
-/// A learner's health, reported in LearnerStatus.
+/// A learner's counters, reported in LearnerStatus (with [`LearnerBank::weights_crc`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct LearnerHealth {
     pub updates: u64,
@@ -139,7 +149,4 @@ pub struct LearnerHealth {
     pub recent_abs_delta_q16: u32,
     /// Steps the bank refused (a feature or parameter error; counted, never a panic).
     pub step_errors: u32,
-    /// CRC-32 of the weights (θ then w as little-endian i32), so a host can compare with a
-    /// replay without pulling them.
-    pub weights_crc: u32,
 }

@@ -239,9 +239,7 @@ impl HostPort {
         if now_ms.saturating_sub(robot.last_tick_ms()) > BUS_TIMEOUT_MS {
             bits |= fault::BUS_TIMEOUT;
         }
-        let saturations: u64 = (0..robot.bank.learners())
-            .map(|k| robot.bank.status(k).saturations)
-            .sum();
+        let saturations = robot.bank.saturations();
         if saturations != self.reported_saturations {
             bits |= fault::LEARNER_SATURATION;
             self.reported_saturations = saturations;
@@ -398,7 +396,7 @@ impl HostPort {
                         recent_abs_delta_q16: h.recent_abs_delta_q16,
                         saturations: h.saturations.min(u64::from(u32::MAX)) as u32,
                         trace_len: h.trace_len.min(u32::from(u16::MAX)) as u16,
-                        weights_crc: h.weights_crc,
+                        weights_crc: robot.bank.weights_crc(k),
                     }))
                 }
             }

@@ -77,6 +77,12 @@ impl LearnerBank for BankDouble {
     fn status(&self, _: usize) -> LearnerHealth {
         LearnerHealth::default()
     }
+    fn saturations(&self) -> u64 {
+        0
+    }
+    fn weights_crc(&self, _: usize) -> u32 {
+        0
+    }
     fn apply_ranges(&mut self, _: &SensorRanges) -> Result<(), BankError> {
         Ok(())
     }

@@ -129,6 +129,9 @@ pub struct ThesisLearners<'b> {
     /// Running mean of |δ_t| per learner, Q16: m ← m + (|δ| − m)/64, about the last 64
     /// decisions (6.4 s).
     recent_abs_delta_q16: [u32; LEARNERS],
+    /// Saturations of every learner together, refreshed after each step (a sum of eight
+    /// counters, not a pass over the weights).
+    saturations: u64,
 }
 
 /// Weight of a new |δ_t| in the running mean: 1/2^6.
@@ -147,6 +150,7 @@ impl<'b> ThesisLearners<'b> {
             n_logged,
             step_errors: [0; LEARNERS],
             recent_abs_delta_q16: [0; LEARNERS],
+            saturations: 0,
         };
         learners.configure()?;
         Ok(learners)
@@ -226,7 +230,9 @@ impl<'b> ThesisLearners<'b> {
         });
         self.bank
             .configure(&tiles, &learners)
-            .map_err(|_| BankError::InvalidConfig)
+            .map_err(|_| BankError::InvalidConfig)?;
+        self.saturations = self.bank.saturations().total();
+        Ok(())
     }
 
     fn count_error(&mut self) {
@@ -279,6 +285,7 @@ impl LearnerBank for ThesisLearners<'_> {
             self.count_error();
             return;
         }
+        self.saturations = self.bank.saturations().total();
         for (mean, slot) in self.recent_abs_delta_q16.iter_mut().zip(self.bank.slots()) {
             // δ_t is Q40 (WIDE_FRAC); |δ| in Q16, saturated to u32.
             let abs_delta =
@@ -362,8 +369,17 @@ impl LearnerBank for ThesisLearners<'_> {
             trace_evictions: c.trace_evictions,
             step_errors: self.step_errors[k],
             recent_abs_delta_q16: self.recent_abs_delta_q16[k],
-            weights_crc: weights_crc(l.theta(), l.w()),
         }
+    }
+
+    fn saturations(&self) -> u64 {
+        self.saturations
+    }
+
+    fn weights_crc(&self, k: usize) -> u32 {
+        self.bank.slots().get(k).map_or(0, |slot| {
+            weights_crc(slot.learner.theta(), slot.learner.w())
+        })
     }
 
     fn reset(&mut self) {
@@ -485,13 +501,13 @@ mod tests {
         let mut w = std::vec![0i32; l.weights_len()];
         assert_eq!(l.read_weights(0, 0, &mut w), l.weights_len());
         assert!(w.iter().any(|v| *v != 0), "learner 0 learned");
-        let crc = status.weights_crc;
+        let crc = l.weights_crc(0);
         let mut changed = w.clone();
         changed[5] += 1;
         assert_eq!(l.write_weights(0, 0, &changed), l.weights_len());
-        assert_ne!(l.status(0).weights_crc, crc);
+        assert_ne!(l.weights_crc(0), crc);
         l.write_weights(0, 0, &w);
-        assert_eq!(l.status(0).weights_crc, crc);
+        assert_eq!(l.weights_crc(0), crc);
         // Past the end nothing is written.
         assert_eq!(l.write_weights(0, l.weights_len(), &[1, 2]), 0);
         assert!(l.greedy_action(0) < 3);

@@ -30,6 +30,8 @@ fn panic(_info: &core::panic::PanicInfo) -> ! {
 pub const UART0_BASE: usize = 0x4000_4000;
 /// Base address of the CMSDK APB UART that carries the robot bus as SLCAN text (second `-serial`).
 pub const UART1_BASE: usize = 0x4000_5000;
+/// UART2 of mps2-an386 (the bench writes the host link's output there, unconnected).
+pub const UART2_BASE: usize = 0x4000_6000;
 /// The board's system clock, which drives SysTick (QEMU's mps2 SYSCLK_FRQ).
 pub const SYSCLK_HZ: u32 = 25_000_000;
 

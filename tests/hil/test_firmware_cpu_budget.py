@@ -1,0 +1,72 @@
+"""Instruction budgets of the firmware at its default settings, under QEMU `-icount`.
+
+With `-icount shift=0` every instruction advances virtual time by 1 ns, so the counts the bench
+image reports (firmware/boards/qemu/src/bin/bench.rs, the same run as `make bench`) are the
+same on every machine: a budget on them is a deterministic test. The budgets leave headroom
+over today's counts; a change that breaks one has made the robot's hot path slower.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import shutil
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+_spec = importlib.util.spec_from_file_location(
+    "firmware_cpu", ROOT / "tests" / "bench" / "firmware_cpu.py"
+)
+assert _spec is not None and _spec.loader is not None
+firmware_cpu = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(firmware_cpu)
+
+pytestmark = [
+    pytest.mark.hil,
+    pytest.mark.skipif(
+        shutil.which("qemu-system-arm") is None, reason="needs qemu-system-arm (make setup)"
+    ),
+]
+
+# Instructions per StateDrop: encoding, COBS, CRC and the UART writes of one 120-byte frame,
+# plus the fault bits from counters the bank keeps current. A pass over the weights (about
+# 2.7 M instructions for the thesis bank's 394 KB) breaks it by far.
+STATE_DROP_BUDGET = 8_000
+# A plain tick: 20 frames of SLCAN text parsed, assembled, checked; 3 WheelCommands written.
+PLAIN_TICK_BUDGET = 30_000
+# A decision tick: the above, 8 Greedy-GQ(lambda) updates, the behaviour policy, the step log.
+DECISION_TICK_BUDGET = 80_000
+# The whole firmware, all parts together, as a share of a 168 MHz Cortex-M4.
+WHOLE_SHARE_BUDGET_PERCENT = 2.0
+
+
+@pytest.fixture(scope="module")
+def bench() -> dict[str, int]:
+    elf = firmware_cpu.firmware_memory.build("critter-qemu-bench")
+    return firmware_cpu.run_bench(elf)
+
+
+def test_the_run_is_the_default_one(bench: dict[str, int]) -> None:
+    # 10,000 ticks at the default period of 2 ticks: 5,000 StateDrops, all measured.
+    assert bench["measured_ticks"] == 10_000
+    assert bench["state_drops"] == bench["measured_ticks"] // 2
+    assert bench["updates"] > 1000, "the bank learned on every decision"
+
+
+def test_a_state_drop_costs_no_pass_over_the_weights(bench: dict[str, int]) -> None:
+    per_drop = bench["plain_tick_with_drop_median"] - bench["plain_tick_median"]
+    assert 0 < per_drop <= STATE_DROP_BUDGET, per_drop
+
+
+def test_tick_budgets(bench: dict[str, int]) -> None:
+    assert bench["plain_tick_median"] <= PLAIN_TICK_BUDGET, bench["plain_tick_median"]
+    assert bench["decision_tick_median"] <= DECISION_TICK_BUDGET, bench["decision_tick_median"]
+
+
+def test_whole_firmware_share_of_a_168_mhz_m4(bench: dict[str, int]) -> None:
+    share = firmware_cpu.shares(bench)
+    assert share["whole"] <= WHOLE_SHARE_BUDGET_PERCENT, share
+    parts = share["bus"] + share["decisions"] + share["telemetry"] + share["host_keep_alive"]
+    # The parts, from medians, account for the whole, from the sum of every tick.
+    assert abs(parts - share["whole"]) <= 0.1 * share["whole"], share
