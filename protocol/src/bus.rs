@@ -35,6 +35,10 @@ pub const TICK_MARKER_LEN: usize = 6;
 pub const WHEEL_FLAG_BRAKE: u8 = 1 << 0;
 /// WheelCommand flag: the firmware's safety stop is active.
 pub const WHEEL_FLAG_SAFETY_STOP: u8 = 1 << 1;
+/// TickMarker flag: the sender runs in lockstep, holding its world until this tick's
+/// WheelCommands arrive (a simulator). Its silence is then the world pausing, not a dead bus
+/// under a moving robot: the firmware flags it but does not stop or pause on it.
+pub const TICK_FLAG_LOCKSTEP: u8 = 1 << 0;
 /// MotorStatus fault: the controller is limiting current (pushing against a wall, appendix A).
 pub const MOTOR_FAULT_CURRENT_LIMIT: u8 = 1 << 0;
 /// MotorStatus fault: motor over temperature.
@@ -290,7 +294,7 @@ pub struct TickMarker {
     pub sample_counter: u32,
     /// How many sample frames were sent (16).
     pub frame_count: u8,
-    /// Sensor-node flags (reserved, 0).
+    /// Sensor-node flags: [`TICK_FLAG_LOCKSTEP`]; the other bits are reserved, 0.
     pub flags: u8,
 }
 

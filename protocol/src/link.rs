@@ -15,7 +15,7 @@ use crate::messages::{Frame, MESSAGE_KINDS};
 use crc::{Crc, CRC_32_ISO_HDLC};
 
 /// The protocol version; bump it on any change of the wire format.
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;
 /// Largest `version ‖ postcard(frame) ‖ CRC` any message produces (checked by a test that
 /// encodes the largest value of every message).
 pub const MAX_PAYLOAD: usize = 220;

@@ -19,6 +19,11 @@ pub const LOG_LIST_MAX: usize = 4;
 pub const TAG_LEN: usize = 16;
 /// `StateDrop::action` when no discrete action is running.
 pub const NO_ACTION: u8 = 0xFF;
+/// The range [`Parameter::SafetyTimeout`] accepts, ms: above the host tools' 100 ms
+/// keep-alive period, and short enough that a lost host stops the robot within 10 s.
+pub const SAFETY_TIMEOUT_MS_RANGE: core::ops::RangeInclusive<u16> = 200..=10_000;
+/// The range [`Parameter::BusSilence`] accepts, ms: at least five 10 ms ticks, at most 10 s.
+pub const BUS_SILENCE_MS_RANGE: core::ops::RangeInclusive<u16> = 50..=10_000;
 
 /// Fault flag bits of [`StateDrop::faults`] and [`Status::faults`].
 pub mod fault {
@@ -30,7 +35,9 @@ pub mod fault {
     pub const INVALID_COMMAND: u8 = 1 << 2;
     /// A robot-bus sample was incomplete (missing or mismatched sample frames).
     pub const SAMPLE_INCOMPLETE: u8 = 1 << 3;
-    /// The robot bus has been silent (no TickMarker) for longer than expected.
+    /// The robot bus has been silent (no TickMarker) for longer than the bus-silence
+    /// threshold ([`super::Parameter::BusSilence`]): learning pauses, and the first tick after
+    /// the bus returns is answered with a braked stop.
     pub const BUS_TIMEOUT: u8 = 1 << 4;
     /// A learner saturated a fixed-point value since the last drop.
     pub const LEARNER_SATURATION: u8 = 1 << 5;
@@ -273,6 +280,8 @@ pub enum ParameterId {
     SafetyTimeout,
     /// Sensor k's calibration range.
     CalibrationRange(u8),
+    /// The robot-bus silence threshold.
+    BusSilence,
 }
 
 /// A parameter value (SetParameter, and the answer to GetParameter).
@@ -293,9 +302,10 @@ pub enum Parameter {
         /// Ticks (10 ms) between drops.
         period_ticks: u16,
     },
-    /// Stop the wheels after this much host-link silence.
+    /// Stop the wheels after this much host-link silence (no signed message). Accepted in
+    /// Idle only, within [`SAFETY_TIMEOUT_MS_RANGE`] (0 would disable the stop: refused).
     SafetyTimeout {
-        /// Milliseconds.
+        /// Milliseconds of the robot's clock.
         ms: u16,
     },
     /// Sensor `sensor`'s calibrated range, used to normalize tile-coder inputs and rewards.
@@ -306,6 +316,15 @@ pub enum Parameter {
         min: i16,
         /// Raw maximum.
         max: i16,
+    },
+    /// Flag the robot bus as silent, pause learning and brake on its return, after this long
+    /// without a TickMarker on the robot's own clock. Accepted in Idle only, within
+    /// [`BUS_SILENCE_MS_RANGE`]. A bus peer that runs in lockstep (it sets
+    /// [`crate::bus::TICK_FLAG_LOCKSTEP`]) holds its world while it is silent: its silence is
+    /// flagged but stops nothing, so a slow simulator cannot change what a lockstep run learns.
+    BusSilence {
+        /// Milliseconds of the robot's clock.
+        ms: u16,
     },
 }
 
@@ -464,6 +483,62 @@ pub struct Nack {
     pub command_seq: u16,
     /// Why.
     pub reason: NackReason,
+    /// Which argument, mode or fault it was; `None` when the reason says it all (an
+    /// authentication refusal, no Hello yet).
+    pub detail: Option<NackDetail>,
+}
+
+/// What exactly a Nack refers to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum NackDetail {
+    /// The robot is in this mode, which the command cannot run in (Busy: send
+    /// `SetMode(Idle)` first; or the command needs another mode).
+    Mode(ModeKind),
+    /// This argument is out of range or names something that does not exist.
+    Argument(Argument),
+    /// These [`fault`] bits are active; clear their cause first.
+    Faults(u8),
+}
+
+/// An argument of a command, as a Nack names it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Argument {
+    /// A learner index (at most the bank's learners).
+    Learner,
+    /// An evaluation's step count (at least 1).
+    Steps,
+    /// An action index (below the action set's size).
+    Action,
+    /// A wheel command (each in -25..=25).
+    WheelCommand,
+    /// A learner's reward sensor (a sensor index below 46).
+    RewardSensor,
+    /// γ (in [0, 1]).
+    Gamma,
+    /// λ (in [0, 1]).
+    Lambda,
+    /// α_θ (finite, at least 0).
+    AlphaTheta,
+    /// α_w (finite, at least 0).
+    AlphaW,
+    /// A learner configuration the bank cannot build (its parameters are each valid).
+    LearnerConfig,
+    /// A sensor index (below 46).
+    Sensor,
+    /// A calibration range (min above max, or one the bank refuses).
+    CalibrationRange,
+    /// The behaviour policy's repeat bias (at most 32768 = 1.0).
+    RepeatBias,
+    /// [`Parameter::SafetyTimeout`] (within [`SAFETY_TIMEOUT_MS_RANGE`]).
+    SafetyTimeout,
+    /// [`Parameter::BusSilence`] (within [`BUS_SILENCE_MS_RANGE`]).
+    BusSilence,
+    /// A log index (from LogList).
+    Log,
+    /// A log byte offset (from LogList's start..end).
+    LogOffset,
+    /// A weight offset and length (within the vector's total).
+    WeightsRange,
 }
 
 /// The robot's status (answer to GetStatus).
@@ -504,6 +579,14 @@ pub struct Status {
     pub evaluation_reward_sum_q16: u64,
     /// Steps done of the running or last evaluation.
     pub evaluation_steps_done: u32,
+    /// Robot-bus frames refused: unknown ids, wrong lengths, remote or extended frames.
+    pub bus_frames_rejected: u32,
+    /// SLCAN lines refused (answered with the bell): malformed, unknown or out of order.
+    pub slcan_lines_refused: u32,
+    /// Times the robot bus went silent past the bus-silence threshold.
+    pub bus_silence_stops: u32,
+    /// The bus-silence threshold, ms ([`Parameter::BusSilence`]).
+    pub bus_silence_ms: u16,
 }
 
 /// One learner's progress.

@@ -5,7 +5,7 @@ use crate::messages::*;
 use crate::sensors::SENSOR_COUNT;
 
 /// Number of specimens in [`typical`].
-pub const TYPICAL_COUNT: usize = 36;
+pub const TYPICAL_COUNT: usize = 40;
 /// Number of specimens in [`largest`].
 pub const LARGEST_COUNT: usize = MESSAGE_KINDS as usize;
 
@@ -388,7 +388,52 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
                 Message::Nack(Nack {
                     command_seq: 11,
                     reason: NackReason::Replayed,
+                    detail: None,
                 }),
+            ),
+        ),
+        (
+            "nack_busy_learning",
+            f(
+                40,
+                Message::Nack(Nack {
+                    command_seq: 12,
+                    reason: NackReason::Busy,
+                    detail: Some(NackDetail::Mode(ModeKind::Learning)),
+                }),
+            ),
+        ),
+        (
+            "nack_invalid_safety_timeout",
+            f(
+                41,
+                Message::Nack(Nack {
+                    command_seq: 13,
+                    reason: NackReason::InvalidArgument,
+                    detail: Some(NackDetail::Argument(Argument::SafetyTimeout)),
+                }),
+            ),
+        ),
+        (
+            "nack_faulted",
+            f(
+                42,
+                Message::Nack(Nack {
+                    command_seq: 14,
+                    reason: NackReason::Faulted,
+                    detail: Some(NackDetail::Faults(fault::LINK_TIMEOUT | fault::BUS_TIMEOUT)),
+                }),
+            ),
+        ),
+        (
+            "command_set_bus_silence",
+            f(
+                43,
+                Message::Command(signed(
+                    9,
+                    Command::SetParameter(Parameter::BusSilence { ms: 250 }),
+                    None,
+                )),
             ),
         ),
         (
@@ -413,6 +458,10 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
                     invalid_commands: 8,
                     evaluation_reward_sum_q16: 130 * 65536 + 32768,
                     evaluation_steps_done: 130,
+                    bus_frames_rejected: 2235,
+                    slcan_lines_refused: 9,
+                    bus_silence_stops: 1,
+                    bus_silence_ms: 500,
                 }),
             ),
         ),
@@ -585,6 +634,7 @@ pub fn largest() -> [(&'static str, Frame); LARGEST_COUNT] {
             f(Message::Nack(Nack {
                 command_seq: u16::MAX,
                 reason: NackReason::LogUnavailable,
+                detail: Some(NackDetail::Argument(Argument::WeightsRange)),
             })),
         ),
         (
@@ -607,6 +657,10 @@ pub fn largest() -> [(&'static str, Frame); LARGEST_COUNT] {
                 invalid_commands: u32::MAX,
                 evaluation_reward_sum_q16: u64::MAX,
                 evaluation_steps_done: u32::MAX,
+                bus_frames_rejected: u32::MAX,
+                slcan_lines_refused: u32::MAX,
+                bus_silence_stops: u32::MAX,
+                bus_silence_ms: u16::MAX,
             })),
         ),
         (

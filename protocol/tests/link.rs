@@ -124,8 +124,10 @@ fn each_kind_of_bad_frame_has_its_typed_error() {
         "{bad_crc:?}"
     );
     assert_eq!(
-        decode_frame(&raw_wire(2, &body, false)),
-        Err(LinkError::WrongVersion { received: 2 })
+        decode_frame(&raw_wire(PROTOCOL_VERSION + 1, &body, false)),
+        Err(LinkError::WrongVersion {
+            received: PROTOCOL_VERSION + 1
+        })
     );
     // seq 5, message id 15 (one past the last).
     assert_eq!(

@@ -158,10 +158,10 @@ class RobotStandIn(threading.Thread):
                     try:
                         self.verifier.verify_command(m)
                     except errors.AuthError as e:
-                        self.reply(Nack(frame.seq, nack_reason(e)))
+                        self.reply(Nack(frame.seq, nack_reason(e), None))
                         continue
                     if isinstance(m.body, Command.GetStatus):
-                        self.reply(Status(self.mode, 0, 0, 0, 0, 2, 500, *([0] * 10)))
+                        self.reply(Status(self.mode, 0, 0, 0, 0, 2, 500, *([0] * 13), 500))
                     elif isinstance(m.body, Command.SetMode):
                         self.mode = ModeKind.Learning
                         self.reply(Ack(frame.seq))

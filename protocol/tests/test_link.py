@@ -16,6 +16,7 @@ from critter_protocol.link import (
     DEFAULT_TELEMETRY_PERIOD_TICKS,
     MAX_ENCODED,
     MAX_WIRE_FRAME,
+    PROTOCOL_VERSION,
     STATE_DROP_MAX_WIRE,
     FrameDecoder,
     crc32,
@@ -76,9 +77,9 @@ def test_default_telemetry_rate_keeps_a_quarter_of_the_link_free():
 def test_hello_verdicts():
     v = Version(major=0, minor=1, patch=0)
     assert hello_verdict(Hello(9, v, None), 5) == HelloVerdict.ProtocolMismatch
-    assert hello_verdict(Hello(1, v, 4), 5) == HelloVerdict.ConfigMismatch
-    assert hello_verdict(Hello(1, v, 5), 5) == HelloVerdict.Accepted
-    assert hello_verdict(Hello(1, v, None), 5) == HelloVerdict.Accepted
+    assert hello_verdict(Hello(PROTOCOL_VERSION, v, 4), 5) == HelloVerdict.ConfigMismatch
+    assert hello_verdict(Hello(PROTOCOL_VERSION, v, 5), 5) == HelloVerdict.Accepted
+    assert hello_verdict(Hello(PROTOCOL_VERSION, v, None), 5) == HelloVerdict.Accepted
 
 
 def test_oversized_and_truncated_streams():

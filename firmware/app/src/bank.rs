@@ -3,17 +3,19 @@
 //! use a double that records the calls.
 
 use crate::calibration::SensorRanges;
+use critter_protocol::messages::Argument;
 use critter_protocol::sensors::SENSOR_COUNT;
 
 /// Most actions an action set may have (the compiled budget of the state-action features).
 pub const MAX_ACTIONS: usize = 3;
 
-/// Why a bank refused a configuration.
+/// Why a bank refused a configuration: the argument that was wrong.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BankError {
-    /// A parameter is out of range (γ, λ outside [0, 1], a negative step size, a sensor index
-    /// past 45, more learners or actions than compiled in).
-    InvalidConfig,
+    /// This argument is out of range (γ, λ outside [0, 1], a negative step size, a sensor
+    /// index past 45, a learner index past the bank's), or, as `LearnerConfig`, the learner
+    /// core refused a configuration whose parameters are each in range.
+    Invalid(Argument),
 }
 
 /// The algorithm of one learner (all with the greedy target policy: the robot learns control).
@@ -59,15 +61,23 @@ impl LearnerParams {
         }
     }
 
-    pub fn is_valid(&self) -> bool {
+    /// The first parameter out of its range, if any.
+    pub fn check(&self) -> Result<(), Argument> {
         let unit = |x: f64| (0.0..=1.0).contains(&x);
-        usize::from(self.reward_sensor) < SENSOR_COUNT
-            && unit(self.gamma)
-            && unit(self.lambda)
-            && self.alpha_theta >= 0.0
-            && self.alpha_w >= 0.0
-            && self.alpha_theta.is_finite()
-            && self.alpha_w.is_finite()
+        let step = |x: f64| x >= 0.0 && x.is_finite();
+        if usize::from(self.reward_sensor) >= SENSOR_COUNT {
+            Err(Argument::RewardSensor)
+        } else if !unit(self.gamma) {
+            Err(Argument::Gamma)
+        } else if !unit(self.lambda) {
+            Err(Argument::Lambda)
+        } else if !step(self.alpha_theta) {
+            Err(Argument::AlphaTheta)
+        } else if !step(self.alpha_w) {
+            Err(Argument::AlphaW)
+        } else {
+            Ok(())
+        }
     }
 }
 

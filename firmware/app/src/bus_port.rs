@@ -47,7 +47,6 @@ pub fn handle_frame<F: Frame, B: LearnerBank>(
 /// Counters of the SLCAN link.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct SlcanCounters {
-    pub lines_refused: u32,
     pub frames_in: u32,
     pub frames_out: u32,
     pub ticks_answered: u32,
@@ -72,8 +71,8 @@ pub struct BusPoll {
     pub bytes: usize,
     /// The last TickMarker answered in this poll.
     pub tick: Option<TickOutput>,
-    /// A StateDrop became due.
-    pub telemetry_due: bool,
+    /// TickMarkers answered in this poll.
+    pub ticks: u32,
 }
 
 impl SlcanPort {
@@ -81,7 +80,6 @@ impl SlcanPort {
         Self {
             device: SlcanDevice::new(),
             counters: SlcanCounters {
-                lines_refused: 0,
                 frames_in: 0,
                 frames_out: 0,
                 ticks_answered: 0,
@@ -116,13 +114,13 @@ impl SlcanPort {
                 };
                 io.write_all(step.reply.as_bytes())?;
                 if step.error.is_some() {
-                    self.counters.lines_refused = self.counters.lines_refused.wrapping_add(1);
+                    robot.on_refused_bus_line();
                 }
                 if let DeviceEvent::Frame(frame) = step.event {
                     self.counters.frames_in = self.counters.frames_in.wrapping_add(1);
                     if let Some(out) = handle_frame(robot, &frame, now_ms) {
                         self.send_wheel_commands(io, &out)?;
-                        result.telemetry_due |= out.telemetry_due;
+                        result.ticks += 1;
                         result.tick = Some(out);
                     }
                 }
@@ -174,7 +172,7 @@ impl<C: embedded_can::nb::Can> CanPort<C> {
                         self.transmit_errors = self.transmit_errors.wrapping_add(1);
                     }
                 }
-                result.telemetry_due |= out.telemetry_due;
+                result.ticks += 1;
                 result.tick = Some(out);
             }
         }

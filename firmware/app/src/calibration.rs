@@ -3,6 +3,8 @@
 
 use critter_protocol::sensors::SENSOR_COUNT;
 
+use crate::bank::MAX_ACTIONS;
+
 /// The observed range of every raw sensor.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SensorRanges {
@@ -44,20 +46,30 @@ impl SensorRanges {
 #[derive(Clone, Debug)]
 pub struct Calibration {
     ticks_per_action: u32,
+    /// The actions in the order they run ([`crate::robot::ActionSet::calibration_order`]).
+    order: [u8; MAX_ACTIONS],
     n_actions: u8,
-    action: u8,
+    /// Position in `order` of the running action.
+    step: u8,
     ticks_in_action: u32,
     ranges: SensorRanges,
     samples: u32,
 }
 
 impl Calibration {
-    /// Runs each of `n_actions` actions for `ticks_per_action` sensor ticks (500 = 5 s).
-    pub fn new(n_actions: u8, ticks_per_action: u32) -> Self {
+    /// Runs the actions of `order` (at most [`MAX_ACTIONS`]; an empty order runs action 0)
+    /// one after the other, each for `ticks_per_action` sensor ticks (500 = 5 s).
+    pub fn new(order: &[u8], ticks_per_action: u32) -> Self {
+        let mut actions = [0u8; MAX_ACTIONS];
+        let n = order.len().clamp(1, MAX_ACTIONS);
+        for (slot, &a) in actions.iter_mut().zip(order) {
+            *slot = a;
+        }
         Self {
             ticks_per_action: ticks_per_action.max(1),
-            n_actions: n_actions.max(1),
-            action: 0,
+            order: actions,
+            n_actions: n as u8,
+            step: 0,
             ticks_in_action: 0,
             ranges: SensorRanges::EMPTY,
             samples: 0,
@@ -66,7 +78,7 @@ impl Calibration {
 
     /// The action to command on this tick.
     pub fn action(&self) -> u8 {
-        self.action
+        self.order[usize::from(self.step)]
     }
 
     /// Total ticks the routine takes.
@@ -76,7 +88,7 @@ impl Calibration {
 
     /// Ticks done so far.
     pub fn ticks_done(&self) -> u32 {
-        u32::from(self.action) * self.ticks_per_action + self.ticks_in_action
+        u32::from(self.step) * self.ticks_per_action + self.ticks_in_action
     }
 
     /// Records one sample; returns the finished ranges after the last action's last tick.
@@ -86,10 +98,10 @@ impl Calibration {
         self.ticks_in_action += 1;
         if self.ticks_in_action >= self.ticks_per_action {
             self.ticks_in_action = 0;
-            self.action += 1;
-            if self.action >= self.n_actions {
+            if self.step + 1 >= self.n_actions {
                 return Some(self.ranges);
             }
+            self.step += 1;
         }
         None
     }
@@ -101,7 +113,7 @@ mod tests {
 
     #[test]
     fn records_min_and_max_over_every_action() {
-        let mut cal = Calibration::new(3, 500);
+        let mut cal = Calibration::new(&[0, 1, 2], 500);
         assert_eq!(cal.total_ticks(), 1500);
         let mut done = None;
         let mut actions = [0u32; 3];

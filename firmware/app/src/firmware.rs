@@ -34,8 +34,10 @@ impl<'a, B: LearnerBank> Firmware<'a, B> {
         }
     }
 
-    /// One pass: robot-bus input (answering every TickMarker at once, as lockstep needs), a
-    /// StateDrop when one is due, host-link input. Returns whether any byte moved.
+    /// One pass: the checks on the robot's clock (a silent bus), robot-bus input (answering
+    /// every TickMarker at once, as lockstep needs), a StateDrop for each tick the telemetry
+    /// period calls for (or on the clock while the bus is silent), host-link input. Returns
+    /// whether any byte moved.
     pub fn poll<H, C>(
         &mut self,
         host_io: &mut H,
@@ -46,13 +48,18 @@ impl<'a, B: LearnerBank> Firmware<'a, B> {
         H: Read + ReadReady + Write,
         C: Read + ReadReady + Write,
     {
+        self.robot.on_clock(now_ms);
         let bus = self
             .bus
             .poll(bus_io, &mut self.robot, now_ms, POLL_BUDGET_BYTES)
             .map_err(PortError::Bus)?;
-        if bus.telemetry_due {
+        if bus.ticks > 0 {
             self.host
-                .send_state_drop(host_io, &self.robot, now_ms)
+                .on_ticks(host_io, &self.robot, bus.ticks, now_ms)
+                .map_err(PortError::Host)?;
+        } else {
+            self.host
+                .on_idle(host_io, &self.robot, now_ms)
                 .map_err(PortError::Host)?;
         }
         let host = self

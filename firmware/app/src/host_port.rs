@@ -17,11 +17,12 @@ use critter_protocol::auth::{Key, Verifier};
 use critter_protocol::link::{
     encode_frame, hello_verdict, FrameDecoder, LinkError, CRC32, MAX_WIRE_FRAME, PROTOCOL_VERSION,
 };
+use critter_protocol::messages::Argument;
 use critter_protocol::messages::{
     fault, Ack, Algorithm as WireAlgorithm, BehaviourPolicy as WireBehaviour, Command, ControlDrop,
     ErrorCode, ErrorReport, Frame, HelloAck, HelloVerdict, LearnerConfig as WireLearnerConfig,
     LearnerStatus, LogChunk, LogInfo, LogList, Message, Mode as WireMode, ModeKind, Nack,
-    NackReason, Parameter, ParameterId, RawSensors, Signed, StateDrop, Status,
+    NackDetail, NackReason, Parameter, ParameterId, RawSensors, Signed, StateDrop, Status,
     TraceKind as WireTrace, Version, WeightVector, WeightsChunk, LOG_CHUNK_MAX, NO_ACTION,
     WEIGHTS_CHUNK_MAX,
 };
@@ -32,8 +33,8 @@ use crate::bank::{Algorithm, LearnerBank, LearnerParams};
 use crate::behaviour::PROB_ONE_Q15;
 use crate::robot::{CommandError, Mode, Robot};
 use crate::safety::{
-    FAULT_BAD_COMMAND, FAULT_HOST_SILENCE, FAULT_MOTOR_FLAGGED, FAULT_MOTOR_STATUS_MISSING,
-    FAULT_SAMPLE_INCOMPLETE,
+    FAULT_BAD_COMMAND, FAULT_BUS_SILENCE, FAULT_BUS_SILENCE_LOCKSTEP, FAULT_HOST_SILENCE,
+    FAULT_MOTOR_FLAGGED, FAULT_MOTOR_STATUS_MISSING, FAULT_SAMPLE_INCOMPLETE,
 };
 use crate::step_log::{LogReadError, CHUNK_BYTES};
 
@@ -43,9 +44,6 @@ pub const FIRMWARE_VERSION: Version = Version {
     minor: 1,
     patch: 0,
 };
-
-/// A TickMarker gap longer than this is reported as `fault::BUS_TIMEOUT`.
-pub const BUS_TIMEOUT_MS: u64 = 1000;
 
 /// Counters of the host link.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -71,15 +69,88 @@ pub struct HostPort {
     pub counters: HostCounters,
     reported_saturations: u64,
     reported_refusals: u32,
+    /// A StateDrop every this many ticks (0: none); see [`Parameter::TelemetryRate`].
+    telemetry_period_ticks: u16,
+    ticks_since_drop: u32,
+    last_drop_ms: u64,
 }
 
-fn nack_reason(e: CommandError) -> NackReason {
-    match e {
-        CommandError::Busy => NackReason::Busy,
-        CommandError::InvalidArgument => NackReason::InvalidArgument,
-        CommandError::OutOfBudget => NackReason::OutOfBudget,
-        CommandError::Faulted => NackReason::Faulted,
+/// A refusal as a Nack carries it: the reason, and which mode, argument or faults.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct Refusal {
+    reason: NackReason,
+    detail: Option<NackDetail>,
+}
+
+impl Refusal {
+    const fn plain(reason: NackReason) -> Self {
+        Self {
+            reason,
+            detail: None,
+        }
     }
+
+    const fn argument(reason: NackReason, argument: Argument) -> Self {
+        Self {
+            reason,
+            detail: Some(NackDetail::Argument(argument)),
+        }
+    }
+
+    /// Whether the command was wrong in itself (the wheels stop if it changes state).
+    fn is_invalid(&self) -> bool {
+        matches!(
+            self.reason,
+            NackReason::InvalidArgument | NackReason::OutOfBudget | NackReason::UnknownParameter
+        )
+    }
+}
+
+impl From<CommandError> for Refusal {
+    fn from(e: CommandError) -> Self {
+        match e {
+            CommandError::Busy(mode) => Self {
+                reason: NackReason::Busy,
+                detail: Some(NackDetail::Mode(wire_mode(mode))),
+            },
+            CommandError::InvalidArgument(a) => Self::argument(NackReason::InvalidArgument, a),
+            CommandError::OutOfBudget(a) => Self::argument(NackReason::OutOfBudget, a),
+            CommandError::Faulted(flags) => Self {
+                reason: NackReason::Faulted,
+                detail: Some(NackDetail::Faults(wire_fault_bits(flags))),
+            },
+        }
+    }
+}
+
+fn wire_mode(mode: Mode) -> ModeKind {
+    match mode {
+        Mode::Idle => ModeKind::Idle,
+        Mode::Calibrating => ModeKind::Calibrating,
+        Mode::Learning => ModeKind::Learning,
+        Mode::Evaluating => ModeKind::Evaluating,
+    }
+}
+
+/// The [`fault`] bits of the active [`crate::safety`] flags.
+fn wire_fault_bits(active: u16) -> u8 {
+    let mut bits = 0;
+    if active & (FAULT_MOTOR_FLAGGED | FAULT_MOTOR_STATUS_MISSING) != 0 {
+        bits |= fault::MOTOR;
+    }
+    if active & FAULT_HOST_SILENCE != 0 {
+        bits |= fault::LINK_TIMEOUT;
+    }
+    if active & FAULT_BAD_COMMAND != 0 {
+        bits |= fault::INVALID_COMMAND;
+    }
+    if active & FAULT_SAMPLE_INCOMPLETE != 0 {
+        bits |= fault::SAMPLE_INCOMPLETE;
+    }
+    if active & (FAULT_BUS_SILENCE | FAULT_BUS_SILENCE_LOCKSTEP) != 0 {
+        bits |= fault::BUS_TIMEOUT;
+    }
+    bits
 }
 
 fn params_from_wire(c: &WireLearnerConfig) -> LearnerParams {
@@ -129,7 +200,53 @@ impl HostPort {
             counters: HostCounters::default(),
             reported_saturations: 0,
             reported_refusals: 0,
+            telemetry_period_ticks: critter_protocol::link::DEFAULT_TELEMETRY_PERIOD_TICKS,
+            ticks_since_drop: 0,
+            last_drop_ms: 0,
         }
+    }
+
+    /// Ticks between StateDrops (0: none).
+    pub fn telemetry_period_ticks(&self) -> u16 {
+        self.telemetry_period_ticks
+    }
+
+    /// `ticks` ticks were answered since the last call: a StateDrop of the robot's state now
+    /// goes out when they complete a telemetry period (one drop, however many periods).
+    pub fn on_ticks<IO: Write, B: LearnerBank>(
+        &mut self,
+        io: &mut IO,
+        robot: &Robot<'_, B>,
+        ticks: u32,
+        now_ms: u64,
+    ) -> Result<(), IO::Error> {
+        let period = u32::from(self.telemetry_period_ticks);
+        if period == 0 || ticks == 0 {
+            return Ok(());
+        }
+        self.ticks_since_drop = self.ticks_since_drop.saturating_add(ticks);
+        if self.ticks_since_drop >= period {
+            self.ticks_since_drop %= period;
+            self.send_state_drop(io, robot, now_ms)?;
+        }
+        Ok(())
+    }
+
+    /// No tick arrived in this pass: while the robot bus is flagged silent, StateDrops go on
+    /// at the telemetry period on the robot's clock (10 ms per tick), so the host sees the
+    /// fault. Drops never change what the robot learns, so this keeps lockstep runs exact.
+    pub fn on_idle<IO: Write, B: LearnerBank>(
+        &mut self,
+        io: &mut IO,
+        robot: &Robot<'_, B>,
+        now_ms: u64,
+    ) -> Result<(), IO::Error> {
+        let period = u64::from(self.telemetry_period_ticks);
+        let silent = robot.safety.flags() & (FAULT_BUS_SILENCE | FAULT_BUS_SILENCE_LOCKSTEP) != 0;
+        if period == 0 || !silent || now_ms.saturating_sub(self.last_drop_ms) < 10 * period {
+            return Ok(());
+        }
+        self.send_state_drop(io, robot, now_ms)
     }
 
     /// Forgets the Hello (a new peer connected).
@@ -213,32 +330,17 @@ impl HostPort {
                 _ => robot.last_action().unwrap_or(NO_ACTION),
             },
             mode: mode_kind(robot),
-            faults: self.fault_bits(robot, now_ms),
+            faults: self.fault_bits(robot),
         };
         self.counters.state_drops = self.counters.state_drops.wrapping_add(1);
+        self.last_drop_ms = now_ms;
         self.send(io, Message::StateDrop(drop))
     }
 
     /// The [`fault`] bits now: active safety stops, plus saturations and refusals since the
     /// last report, the log losing data, and a silent robot bus.
-    fn fault_bits<B: LearnerBank>(&mut self, robot: &Robot<'_, B>, now_ms: u64) -> u8 {
-        let active = robot.safety.flags();
-        let mut bits = 0;
-        if active & (FAULT_MOTOR_FLAGGED | FAULT_MOTOR_STATUS_MISSING) != 0 {
-            bits |= fault::MOTOR;
-        }
-        if active & FAULT_HOST_SILENCE != 0 {
-            bits |= fault::LINK_TIMEOUT;
-        }
-        if active & FAULT_BAD_COMMAND != 0 {
-            bits |= fault::INVALID_COMMAND;
-        }
-        if active & FAULT_SAMPLE_INCOMPLETE != 0 {
-            bits |= fault::SAMPLE_INCOMPLETE;
-        }
-        if now_ms.saturating_sub(robot.last_tick_ms()) > BUS_TIMEOUT_MS {
-            bits |= fault::BUS_TIMEOUT;
-        }
+    fn fault_bits<B: LearnerBank>(&mut self, robot: &Robot<'_, B>) -> u8 {
+        let mut bits = wire_fault_bits(robot.safety.flags());
         let saturations = robot.bank.saturations();
         if saturations != self.reported_saturations {
             bits |= fault::LEARNER_SATURATION;
@@ -260,7 +362,7 @@ impl HostPort {
         &mut self,
         robot: &mut Robot<'_, B>,
         seq: u16,
-        reason: NackReason,
+        refusal: Refusal,
         stops: bool,
     ) -> Message {
         self.counters.nacks = self.counters.nacks.wrapping_add(1);
@@ -270,7 +372,8 @@ impl HostPort {
         }
         Message::Nack(Nack {
             command_seq: seq,
-            reason,
+            reason: refusal.reason,
+            detail: refusal.detail,
         })
     }
 
@@ -315,10 +418,10 @@ impl HostPort {
         now_ms: u64,
     ) -> Option<Message> {
         if !self.hello_accepted {
-            return Some(self.nack(robot, seq, NackReason::NoHello, false));
+            return Some(self.nack(robot, seq, Refusal::plain(NackReason::NoHello), false));
         }
         if let Err(e) = self.verifier.verify_control(&signed) {
-            return Some(self.nack(robot, seq, e.into(), true));
+            return Some(self.nack(robot, seq, Refusal::plain(e.into()), true));
         }
         robot.on_valid_command();
         robot.on_authenticated_frame(now_ms);
@@ -330,8 +433,8 @@ impl HostPort {
             // Drops stream at up to 100 Hz: only refusals are answered.
             Ok(()) => None,
             Err(e) => {
-                let stops = e == CommandError::InvalidArgument;
-                Some(self.nack(robot, seq, nack_reason(e), stops))
+                let stops = matches!(e, CommandError::InvalidArgument(_));
+                Some(self.nack(robot, seq, e.into(), stops))
             }
         }
     }
@@ -344,11 +447,11 @@ impl HostPort {
         now_ms: u64,
     ) -> Message {
         if !self.hello_accepted {
-            return self.nack(robot, seq, NackReason::NoHello, false);
+            return self.nack(robot, seq, Refusal::plain(NackReason::NoHello), false);
         }
         let changes_state = signed.body.requires_signature();
         if let Err(e) = self.verifier.verify_command(&signed) {
-            return self.nack(robot, seq, e.into(), true);
+            return self.nack(robot, seq, Refusal::plain(e.into()), true);
         }
         if signed.tag.is_some() {
             // Passed the verifier with a valid tag: the host is there (a signed query such
@@ -359,7 +462,7 @@ impl HostPort {
             robot.on_valid_command();
         }
         let ack = Message::Ack(Ack { command_seq: seq });
-        let result: Result<Message, NackReason> = match signed.body {
+        let result: Result<Message, Refusal> = match signed.body {
             Command::SetMode(mode) => {
                 let r = match mode {
                     WireMode::Idle => {
@@ -376,18 +479,21 @@ impl HostPort {
                         robot.start_evaluation(usize::from(learner), steps)
                     }
                 };
-                r.map(|()| ack).map_err(nack_reason)
+                r.map(|()| ack).map_err(Refusal::from)
             }
             Command::SetParameter(p) => self
                 .set_parameter(robot, p)
                 .map(|()| ack)
-                .map_err(nack_reason),
-            Command::GetParameter(id) => get_parameter(robot, id).map(Message::Parameter),
-            Command::GetStatus => Ok(Message::Status(self.status(robot, now_ms))),
+                .map_err(Refusal::from),
+            Command::GetParameter(id) => self.get_parameter(robot, id).map(Message::Parameter),
+            Command::GetStatus => Ok(Message::Status(self.status(robot))),
             Command::GetLearnerStatus { learner } => {
                 let k = usize::from(learner);
                 if k >= robot.bank.learners() {
-                    Err(NackReason::InvalidArgument)
+                    Err(Refusal::argument(
+                        NackReason::InvalidArgument,
+                        Argument::Learner,
+                    ))
                 } else {
                     let h = robot.bank.status(k);
                     Ok(Message::LearnerStatus(LearnerStatus {
@@ -428,7 +534,10 @@ impl HostPort {
                 };
                 let end = (chunk.offset as usize).saturating_add(chunk.values.len());
                 if end > half {
-                    Err(NackReason::InvalidArgument)
+                    Err(Refusal::argument(
+                        NackReason::InvalidArgument,
+                        Argument::WeightsRange,
+                    ))
                 } else {
                     robot
                         .write_weights(
@@ -437,20 +546,15 @@ impl HostPort {
                             &chunk.values,
                         )
                         .map(|()| ack)
-                        .map_err(nack_reason)
+                        .map_err(Refusal::from)
                 }
             }
         };
         match result {
             Ok(reply) => reply,
-            Err(reason) => {
-                let invalid = matches!(
-                    reason,
-                    NackReason::InvalidArgument
-                        | NackReason::OutOfBudget
-                        | NackReason::UnknownParameter
-                );
-                self.nack(robot, seq, reason, changes_state && invalid)
+            Err(refusal) => {
+                let stops = changes_state && refusal.is_invalid();
+                self.nack(robot, seq, refusal, stops)
             }
         }
     }
@@ -473,26 +577,19 @@ impl HostPort {
                 robot.set_fixed_behaviour(Some(action))
             }
             Parameter::TelemetryRate { period_ticks } => {
-                let c = *robot.config();
-                robot.set_timing(
-                    u32::from(period_ticks),
-                    c.safety.host_timeout_ms,
-                    c.safety.motor_status_timeout_ticks,
-                    c.calibration_ticks_per_action,
-                )
+                // Any mode: it changes only what the host hears.
+                self.telemetry_period_ticks = period_ticks;
+                self.ticks_since_drop = 0;
+                Ok(())
             }
-            Parameter::SafetyTimeout { ms } => {
-                let c = *robot.config();
-                robot.set_timing(
-                    c.telemetry_every_ticks,
-                    u32::from(ms),
-                    c.safety.motor_status_timeout_ticks,
-                    c.calibration_ticks_per_action,
-                )
-            }
+            Parameter::SafetyTimeout { ms } => robot.set_host_timeout(ms),
+            Parameter::BusSilence { ms } => robot.set_bus_silence(ms),
             Parameter::CalibrationRange { sensor, min, max } => {
-                if usize::from(sensor) >= SENSOR_COUNT || min > max {
-                    return Err(CommandError::InvalidArgument);
+                if usize::from(sensor) >= SENSOR_COUNT {
+                    return Err(CommandError::InvalidArgument(Argument::Sensor));
+                }
+                if min > max {
+                    return Err(CommandError::InvalidArgument(Argument::CalibrationRange));
                 }
                 let mut ranges = *robot.ranges();
                 ranges.min[usize::from(sensor)] = min;
@@ -502,20 +599,20 @@ impl HostPort {
         }
     }
 
-    fn status<B: LearnerBank>(&mut self, robot: &Robot<'_, B>, now_ms: u64) -> Status {
+    fn status<B: LearnerBank>(&mut self, robot: &Robot<'_, B>) -> Status {
         let r = self.verifier.refusals();
         let c = robot.config();
         Status {
             mode: mode_kind(robot),
             tick: robot.last_tick(),
-            faults: self.fault_bits(robot, now_ms),
+            faults: self.fault_bits(robot),
             learners: robot.bank.learners() as u8,
             evaluation_steps_left: robot
                 .evaluation()
                 .filter(|e| !e.finished)
                 .map(|e| e.steps - e.steps_done)
                 .unwrap_or(0),
-            telemetry_period_ticks: c.telemetry_every_ticks.min(u32::from(u16::MAX)) as u16,
+            telemetry_period_ticks: self.telemetry_period_ticks,
             safety_timeout_ms: c.safety.host_timeout_ms.min(u32::from(u16::MAX)) as u16,
             refused_unsigned: r.unsigned,
             refused_bad_tag: r.bad_tag,
@@ -531,6 +628,10 @@ impl HostPort {
             invalid_commands: self.counters.invalid_commands,
             evaluation_reward_sum_q16: robot.evaluation().map_or(0, |e| e.reward_sum_q16),
             evaluation_steps_done: robot.evaluation().map_or(0, |e| e.steps_done),
+            bus_frames_rejected: robot.counters().frames_rejected,
+            slcan_lines_refused: robot.counters().lines_refused,
+            bus_silence_stops: robot.safety.counters.bus_silence_stops,
+            bus_silence_ms: c.safety.bus_silence_ms.min(u32::from(u16::MAX)) as u16,
         }
     }
 }
@@ -547,43 +648,55 @@ fn mode_kind<B: LearnerBank>(robot: &Robot<'_, B>) -> ModeKind {
     }
 }
 
-fn get_parameter<B: LearnerBank>(
-    robot: &Robot<'_, B>,
-    id: ParameterId,
-) -> Result<Parameter, NackReason> {
-    let c = robot.config();
-    match id {
-        ParameterId::Learner(k) => robot
-            .bank
-            .learner_params(usize::from(k))
-            .map(|p| Parameter::Learner {
-                learner: k,
-                config: params_to_wire(&p),
-            })
-            .ok_or(NackReason::InvalidArgument),
-        ParameterId::BehaviourPolicy => {
-            Ok(Parameter::BehaviourPolicy(match robot.fixed_behaviour() {
-                Some(action) => WireBehaviour::Fixed { action },
-                None => WireBehaviour::UniformRandom {
-                    repeat_bias_q15: c.repeat_bias_q15.min(PROB_ONE_Q15) as u16,
-                },
-            }))
+impl HostPort {
+    fn get_parameter<B: LearnerBank>(
+        &self,
+        robot: &Robot<'_, B>,
+        id: ParameterId,
+    ) -> Result<Parameter, Refusal> {
+        let c = robot.config();
+        match id {
+            ParameterId::Learner(k) => robot
+                .bank
+                .learner_params(usize::from(k))
+                .map(|p| Parameter::Learner {
+                    learner: k,
+                    config: params_to_wire(&p),
+                })
+                .ok_or(Refusal::argument(
+                    NackReason::InvalidArgument,
+                    Argument::Learner,
+                )),
+            ParameterId::BehaviourPolicy => {
+                Ok(Parameter::BehaviourPolicy(match robot.fixed_behaviour() {
+                    Some(action) => WireBehaviour::Fixed { action },
+                    None => WireBehaviour::UniformRandom {
+                        repeat_bias_q15: c.repeat_bias_q15.min(PROB_ONE_Q15) as u16,
+                    },
+                }))
+            }
+            ParameterId::TelemetryRate => Ok(Parameter::TelemetryRate {
+                period_ticks: self.telemetry_period_ticks,
+            }),
+            ParameterId::BusSilence => Ok(Parameter::BusSilence {
+                ms: c.safety.bus_silence_ms.min(u32::from(u16::MAX)) as u16,
+            }),
+            ParameterId::SafetyTimeout => Ok(Parameter::SafetyTimeout {
+                ms: c.safety.host_timeout_ms.min(u32::from(u16::MAX)) as u16,
+            }),
+            ParameterId::CalibrationRange(s) if usize::from(s) < SENSOR_COUNT => {
+                let r = robot.ranges();
+                Ok(Parameter::CalibrationRange {
+                    sensor: s,
+                    min: r.min[usize::from(s)],
+                    max: r.max[usize::from(s)],
+                })
+            }
+            ParameterId::CalibrationRange(_) => Err(Refusal::argument(
+                NackReason::InvalidArgument,
+                Argument::Sensor,
+            )),
         }
-        ParameterId::TelemetryRate => Ok(Parameter::TelemetryRate {
-            period_ticks: c.telemetry_every_ticks.min(u32::from(u16::MAX)) as u16,
-        }),
-        ParameterId::SafetyTimeout => Ok(Parameter::SafetyTimeout {
-            ms: c.safety.host_timeout_ms.min(u32::from(u16::MAX)) as u16,
-        }),
-        ParameterId::CalibrationRange(s) if usize::from(s) < SENSOR_COUNT => {
-            let r = robot.ranges();
-            Ok(Parameter::CalibrationRange {
-                sensor: s,
-                min: r.min[usize::from(s)],
-                max: r.max[usize::from(s)],
-            })
-        }
-        ParameterId::CalibrationRange(_) => Err(NackReason::InvalidArgument),
     }
 }
 
@@ -592,9 +705,12 @@ fn read_log<B: LearnerBank>(
     log: u8,
     offset: u32,
     len: u16,
-) -> Result<Message, NackReason> {
+) -> Result<Message, Refusal> {
     if log != 0 {
-        return Err(NackReason::InvalidArgument);
+        return Err(Refusal::argument(
+            NackReason::InvalidArgument,
+            Argument::Log,
+        ));
     }
     let epoch = robot.log.epoch();
     let mut data = [0u8; LOG_CHUNK_MAX];
@@ -604,10 +720,11 @@ fn read_log<B: LearnerBank>(
         .read_bytes(offset, &mut data[..want])
         .map_err(|e| match e {
             LogReadError::Overwritten | LogReadError::NotYetWritten | LogReadError::Corrupt => {
-                NackReason::LogUnavailable
+                Refusal::argument(NackReason::LogUnavailable, Argument::LogOffset)
             }
         })?;
-    let bytes = heapless::Vec::from_slice(&data[..n]).map_err(|_| NackReason::OutOfBudget)?;
+    let bytes = heapless::Vec::from_slice(&data[..n])
+        .map_err(|_| Refusal::plain(NackReason::OutOfBudget))?;
     Ok(Message::LogChunk(LogChunk {
         log,
         epoch,
@@ -623,11 +740,20 @@ fn read_weights<B: LearnerBank>(
     vector: WeightVector,
     offset: u32,
     len: u16,
-) -> Result<Message, NackReason> {
+) -> Result<Message, Refusal> {
     let k = usize::from(learner);
     let half = robot.bank.weights_len() / 2;
-    if k >= robot.bank.learners() || offset as usize >= half {
-        return Err(NackReason::InvalidArgument);
+    if k >= robot.bank.learners() {
+        return Err(Refusal::argument(
+            NackReason::InvalidArgument,
+            Argument::Learner,
+        ));
+    }
+    if offset as usize >= half {
+        return Err(Refusal::argument(
+            NackReason::InvalidArgument,
+            Argument::WeightsRange,
+        ));
     }
     let base = match vector {
         WeightVector::Theta => 0,
@@ -645,6 +771,7 @@ fn read_weights<B: LearnerBank>(
         vector,
         offset,
         total: half as u32,
-        values: heapless::Vec::from_slice(&values[..n]).map_err(|_| NackReason::OutOfBudget)?,
+        values: heapless::Vec::from_slice(&values[..n])
+            .map_err(|_| Refusal::plain(NackReason::OutOfBudget))?,
     }))
 }

@@ -61,7 +61,9 @@ impl LearnerBank for NoLearners {
         None
     }
     fn set_learner_params(&mut self, _: usize, _: LearnerParams) -> Result<(), BankError> {
-        Err(BankError::InvalidConfig)
+        Err(BankError::Invalid(
+            critter_protocol::messages::Argument::LearnerConfig,
+        ))
     }
     fn config_hash(&self) -> u32 {
         0
@@ -189,7 +191,8 @@ fn garbage_on_the_bus_stream_is_refused_and_counted() {
     io.rx
         .extend(slcan_text(&[CanFrame::standard(0x110, &[1]).unwrap()]));
     port.poll(&mut io, &mut robot, 0, usize::MAX).unwrap();
-    assert!(port.counters.lines_refused >= 4, "{:?}", port.counters);
+    // Refused lines: the unknown id 7FF with bad hex, "QQQ", a short frame, the overlong one.
+    assert_eq!(robot.counters().lines_refused, 4, "{:?}", robot.counters());
     assert_eq!(robot.counters().frames_rejected, 2);
     // Still answers the next tick.
     io.rx.extend(slcan_text(&tick_frames(7)));
@@ -443,4 +446,203 @@ fn a_signed_query_every_100_ms_keeps_the_host_link_alive() {
         two_seconds_with(|now| Message::Command(sign(&KEY, 10 + now, Command::GetStatus).unwrap()));
     assert_eq!(last.flags, 0, "no stop");
     assert_eq!(stops, 0);
+}
+
+// ---------------------------------------------------------------- the whole firmware
+
+use critter_protocol::messages::{fault, Argument, ModeKind, NackDetail, Parameter, ParameterId};
+
+use crate::firmware::Firmware;
+
+/// A firmware over NoLearners with a host that said Hello, and an open SLCAN channel.
+struct Rig<'a> {
+    fw: Firmware<'a, NoLearners>,
+    host: StreamDouble,
+    bus: StreamDouble,
+    counter: u64,
+    seq: u16,
+}
+
+impl<'a> Rig<'a> {
+    fn new(mem: &'a mut [u8]) -> Self {
+        let robot = Robot::new(NoLearners, mem, RobotConfig::default(), 0);
+        let mut rig = Self {
+            fw: Firmware::new(robot, HostPort::new(KEY)),
+            host: StreamDouble::default(),
+            bus: StreamDouble::default(),
+            counter: 0,
+            seq: 0,
+        };
+        rig.bus.rx.extend(b"O\r");
+        rig.host.rx.extend(wire(0, hello()));
+        rig.poll(0);
+        rig.host.tx.clear();
+        rig.bus.tx.clear();
+        rig
+    }
+
+    fn poll(&mut self, now_ms: u64) {
+        while self.fw.poll(&mut self.host, &mut self.bus, now_ms).unwrap() {}
+    }
+
+    /// Sends a signed command at `now_ms`; returns every answer (drops included).
+    fn command(&mut self, body: Command, now_ms: u64) -> Vec<Message> {
+        self.counter += 1;
+        self.seq += 1;
+        let signed = sign(&KEY, self.counter, body).unwrap();
+        self.host
+            .rx
+            .extend(wire(self.seq, Message::Command(signed)));
+        self.poll(now_ms);
+        answers(&mut self.host)
+    }
+
+    fn reply(&mut self, body: Command, now_ms: u64) -> Message {
+        self.command(body, now_ms)
+            .into_iter()
+            .find(|m| !matches!(m, Message::StateDrop(_)))
+            .expect("an answer")
+    }
+
+    fn status(&mut self, now_ms: u64) -> critter_protocol::messages::Status {
+        match self.reply(Command::GetStatus, now_ms) {
+            Message::Status(s) => s,
+            other => panic!("{other:?}"),
+        }
+    }
+}
+
+#[test]
+fn nacks_name_the_argument_the_mode_and_the_faults() {
+    let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut rig = Rig::new(&mut mem);
+    let nack = |m: Message| match m {
+        Message::Nack(n) => (n.reason, n.detail),
+        other => panic!("{other:?}"),
+    };
+    let set = |p| Command::SetParameter(p);
+    // SafetyTimeout 0 would disable the link-silence stop: refused, and the Nack says which.
+    let zero = rig.reply(set(Parameter::SafetyTimeout { ms: 0 }), 0);
+    assert_eq!(
+        nack(zero),
+        (
+            NackReason::InvalidArgument,
+            Some(NackDetail::Argument(Argument::SafetyTimeout))
+        )
+    );
+    let huge = rig.reply(set(Parameter::BusSilence { ms: 60_000 }), 0);
+    assert_eq!(
+        nack(huge),
+        (
+            NackReason::InvalidArgument,
+            Some(NackDetail::Argument(Argument::BusSilence))
+        )
+    );
+    assert!(matches!(
+        rig.reply(set(Parameter::SafetyTimeout { ms: 400 }), 0),
+        Message::Ack(_)
+    ));
+    assert!(matches!(
+        rig.reply(Command::GetParameter(ParameterId::SafetyTimeout), 0),
+        Message::Parameter(Parameter::SafetyTimeout { ms: 400 })
+    ));
+    // Out of Idle: Busy, naming the mode.
+    assert!(matches!(
+        rig.reply(Command::SetMode(WireMode::Learn), 0),
+        Message::Ack(_)
+    ));
+    let busy = rig.reply(set(Parameter::SafetyTimeout { ms: 500 }), 0);
+    assert_eq!(
+        nack(busy),
+        (NackReason::Busy, Some(NackDetail::Mode(ModeKind::Learning)))
+    );
+    assert!(matches!(
+        rig.reply(Command::GetParameter(ParameterId::SafetyTimeout), 0),
+        Message::Parameter(Parameter::SafetyTimeout { ms: 400 })
+    ));
+    let bad_learner = rig.reply(
+        Command::SetMode(WireMode::Evaluate {
+            learner: 9,
+            steps: 5,
+        }),
+        0,
+    );
+    assert_eq!(
+        nack(bad_learner),
+        (
+            NackReason::InvalidArgument,
+            Some(NackDetail::Argument(Argument::Learner))
+        )
+    );
+    // Faulted: the Nack carries the active fault bits (here a bus silent for 1 s).
+    assert!(matches!(
+        rig.reply(Command::SetMode(WireMode::Idle), 0),
+        Message::Ack(_)
+    ));
+    rig.bus.rx.extend(slcan_text(&tick_frames(0)));
+    rig.poll(1000);
+    let faulted = rig.reply(Command::SetMode(WireMode::Calibrate), 2000);
+    assert_eq!(
+        nack(faulted),
+        (
+            NackReason::Faulted,
+            Some(NackDetail::Faults(fault::BUS_TIMEOUT))
+        )
+    );
+}
+
+#[test]
+fn status_reports_rejected_bus_frames_and_refused_slcan_lines() {
+    let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut rig = Rig::new(&mut mem);
+    let before = rig.status(0);
+    assert_eq!(
+        (before.bus_frames_rejected, before.slcan_lines_refused),
+        (0, 0)
+    );
+    // 30 frames with unknown ids, 20 of the wrong length, 5 lines that are not SLCAN.
+    for i in 0..30u16 {
+        rig.bus.rx.extend(slcan_text(&[
+            CanFrame::standard(0x500 + i, &[1, 2]).unwrap()
+        ]));
+    }
+    for _ in 0..20 {
+        rig.bus.rx.extend(slcan_text(
+            &[CanFrame::standard(0x110, &[1, 2, 3]).unwrap()],
+        ));
+    }
+    rig.bus.rx.extend(b"Q\rt12\rxyz\rt0101\rt01\r");
+    rig.poll(0);
+    let after = rig.status(0);
+    assert_eq!(after.bus_frames_rejected, 50);
+    assert_eq!(after.slcan_lines_refused, 5);
+    assert_eq!(after.bus_errors, 0, "no sample was incomplete");
+    assert_eq!(after.bus_silence_ms, 500);
+}
+
+#[test]
+fn state_drops_go_on_while_the_bus_is_silent_and_carry_the_fault() {
+    let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut rig = Rig::new(&mut mem);
+    let mut drops = Vec::new();
+    for tick in 0..10u32 {
+        let now = u64::from(tick) * 10;
+        rig.bus.rx.extend(slcan_text(&tick_frames(tick)));
+        rig.poll(now);
+        drops.extend(answers(&mut rig.host));
+    }
+    assert_eq!(drops.len(), 5, "every second tick");
+    // The bus goes quiet: nothing for 2 s of the robot's clock.
+    let mut silent = Vec::new();
+    for now in (100..2100).step_by(5) {
+        rig.poll(now);
+        silent.extend(answers(&mut rig.host).into_iter().filter_map(|m| match m {
+            Message::StateDrop(d) => Some(d),
+            _ => None,
+        }));
+    }
+    // From 500 ms of silence on, a drop every 20 ms, each with the bus fault.
+    assert!(silent.len() >= 70 && silent.len() <= 76, "{}", silent.len());
+    assert!(silent.iter().all(|d| d.faults & fault::BUS_TIMEOUT != 0));
+    assert_eq!(rig.status(2100).bus_silence_stops, 1);
 }

@@ -4,11 +4,13 @@
 
 use critter_protocol::assembler::{AssemblyError, Sample, SampleAssembler};
 use critter_protocol::bus::{
-    BusFrame, MOTOR_COUNT, WHEEL_COMMAND_LIMIT, WHEEL_FLAG_BRAKE, WHEEL_FLAG_SAFETY_STOP,
+    BusFrame, MOTOR_COUNT, TICK_FLAG_LOCKSTEP, WHEEL_COMMAND_LIMIT, WHEEL_FLAG_BRAKE,
+    WHEEL_FLAG_SAFETY_STOP,
 };
+use critter_protocol::messages::{Argument, BUS_SILENCE_MS_RANGE, SAFETY_TIMEOUT_MS_RANGE};
 use critter_protocol::sensors::SENSOR_COUNT;
 
-use crate::bank::{LearnerBank, MAX_ACTIONS};
+use crate::bank::{BankError, LearnerBank, MAX_ACTIONS};
 use crate::behaviour::{BehaviourPolicy, PROB_ONE_Q15};
 use crate::calibration::{Calibration, SensorRanges};
 use crate::safety::{Safety, SafetyConfig};
@@ -44,14 +46,14 @@ impl ActionSet {
     /// An action set from explicit wheel commands, at most `MAX_ACTIONS`, each in [-25, 25].
     pub fn new(actions: &[[i8; MOTOR_COUNT]]) -> Result<Self, CommandError> {
         if actions.is_empty() || actions.len() > MAX_ACTIONS {
-            return Err(CommandError::OutOfBudget);
+            return Err(CommandError::OutOfBudget(Argument::Action));
         }
         let mut wheels = [[0; MOTOR_COUNT]; MAX_ACTIONS];
         for (slot, a) in wheels.iter_mut().zip(actions) {
             if a.iter()
                 .any(|c| c.unsigned_abs() > WHEEL_COMMAND_LIMIT as u8)
             {
-                return Err(CommandError::InvalidArgument);
+                return Err(CommandError::InvalidArgument(Argument::WheelCommand));
             }
             *slot = *a;
         }
@@ -73,6 +75,32 @@ impl ActionSet {
     pub fn stop_action(&self) -> Option<u8> {
         (0..self.count).find(|&a| self.wheels(a) == [0; MOTOR_COUNT])
     }
+
+    /// The order calibration runs the actions in (thesis §5.2.8: "the robot would spin one
+    /// way more than a full revolution, stop, and spin back the other way"): the first action
+    /// that moves, then the stop, then the others in index order, so that the robot ends near
+    /// where it started. A set without a stop runs in index order. For the thesis's set that
+    /// is LEFT, STOP, RIGHT.
+    pub fn calibration_order(&self) -> ([u8; MAX_ACTIONS], u8) {
+        let mut order = [0u8; MAX_ACTIONS];
+        let mut n = 0;
+        let stop = self.stop_action();
+        let moving = (0..self.count).filter(|&a| Some(a) != stop);
+        let mut moving = moving.peekable();
+        if let Some(first) = moving.next() {
+            order[n] = first;
+            n += 1;
+        }
+        if let Some(stop) = stop {
+            order[n] = stop;
+            n += 1;
+        }
+        for a in moving {
+            order[n] = a;
+            n += 1;
+        }
+        (order, n as u8)
+    }
 }
 
 /// The robot's operating mode.
@@ -88,17 +116,18 @@ pub enum Mode {
     Evaluating,
 }
 
-/// Why a command was refused (a Nack's reason).
+/// Why a command was refused (a Nack's reason), with what the Nack names.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CommandError {
-    /// The command needs the robot Idle first (stop it, then retry).
-    Busy,
-    /// A learner index, a step count or a range is out of bounds.
-    InvalidArgument,
-    /// The request exceeds what this firmware was compiled for (learners, actions, sensors).
-    OutOfBudget,
-    /// The robot is in a fault state; clear the cause (host heartbeat, motors) first.
-    Faulted,
+    /// The command cannot run in this mode (most need Idle: stop the robot, then retry).
+    Busy(Mode),
+    /// This argument is out of its range or names nothing.
+    InvalidArgument(Argument),
+    /// This argument exceeds what the firmware was compiled for (learners, actions).
+    OutOfBudget(Argument),
+    /// The robot is in a fault state: these [`crate::safety`] flags are active; clear their
+    /// cause (host keep-alive, motors, bus) first.
+    Faulted(u16),
 }
 
 /// The running or last finished evaluation.
@@ -121,9 +150,6 @@ pub struct RobotConfig {
     pub repeat_bias_q15: u32,
     /// Ticks each action runs during calibration (500 = 5 s, §5.2.8).
     pub calibration_ticks_per_action: u32,
-    /// A StateDrop every this many ticks (default: the protocol's, 2 = 50 Hz, which keeps a
-    /// quarter of a 115,200 baud link free); 0 sends none.
-    pub telemetry_every_ticks: u32,
     pub safety: SafetyConfig,
 }
 
@@ -133,7 +159,6 @@ impl Default for RobotConfig {
             seed: 0x00C0_FFEE,
             repeat_bias_q15: PROB_ONE_Q15 / 2,
             calibration_ticks_per_action: 500,
-            telemetry_every_ticks: critter_protocol::link::DEFAULT_TELEMETRY_PERIOD_TICKS as u32,
             safety: SafetyConfig::default(),
         }
     }
@@ -147,8 +172,6 @@ pub struct TickOutput {
     pub wheels: [i8; MOTOR_COUNT],
     /// WheelCommand flags (brake and safety stop while faulted).
     pub flags: u8,
-    /// A StateDrop is due on this tick.
-    pub telemetry_due: bool,
     /// This tick was a decision.
     pub decision: bool,
 }
@@ -160,7 +183,10 @@ pub struct BusCounters {
     pub complete_samples: u32,
     pub decisions: u32,
     pub assembly_errors: u32,
+    /// Frames that did not decode (unknown id, wrong length, remote or extended).
     pub frames_rejected: u32,
+    /// SLCAN lines refused (malformed, unknown command, a frame before the channel opened).
+    pub lines_refused: u32,
     pub bank_config_errors: u32,
 }
 
@@ -197,6 +223,8 @@ pub struct Robot<'a, B: LearnerBank> {
     stopped: bool,
     /// The behaviour policy always takes this action (BehaviourPolicy::Fixed).
     fixed_action: Option<u8>,
+    /// The last TickMarker said its sender runs in lockstep ([`TICK_FLAG_LOCKSTEP`]).
+    peer_lockstep: bool,
 }
 
 impl<'a, B: LearnerBank> Robot<'a, B> {
@@ -231,6 +259,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             manual_wheels: None,
             stopped: false,
             fixed_action: None,
+            peer_lockstep: false,
         }
     }
 
@@ -298,6 +327,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
                 None
             }
             BusFrame::TickMarker(marker) => {
+                self.peer_lockstep = marker.flags & TICK_FLAG_LOCKSTEP != 0;
                 let result = self.assembler.push_marker(marker);
                 Some(self.on_tick(marker.sample_counter, result, now_ms))
             }
@@ -309,6 +339,30 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     /// A robot-bus frame that did not decode (unknown id, wrong length): counted.
     pub fn on_bad_bus_frame(&mut self) {
         self.counters.frames_rejected = self.counters.frames_rejected.wrapping_add(1);
+    }
+
+    /// A bus line the SLCAN device refused (answered with the bell): counted.
+    pub fn on_refused_bus_line(&mut self) {
+        self.counters.lines_refused = self.counters.lines_refused.wrapping_add(1);
+    }
+
+    /// The checks that run on the robot's own clock rather than on ticks, for a board to call
+    /// on every pass of its main loop: a robot bus silent (no TickMarker) for longer than
+    /// `bus_silence_ms` is flagged. From a peer that does not run in lockstep this is a stop:
+    /// the episode ends (its transition chain is broken), no decision is made until the bus
+    /// returns, and the first tick after it is answered with a braked safety stop. A lockstep
+    /// peer holds its world while it is silent, so its silence is only flagged.
+    pub fn on_clock(&mut self, now_ms: u64) {
+        let silent_ms = now_ms.saturating_sub(self.last_tick_ms);
+        if silent_ms <= u64::from(self.config.safety.bus_silence_ms) {
+            return;
+        }
+        if self.peer_lockstep {
+            self.safety.on_bus_silence(false);
+        } else if self.safety.on_bus_silence(true) {
+            self.episode_running = false;
+            self.wheels = [0; MOTOR_COUNT];
+        }
     }
 
     fn on_tick(
@@ -341,7 +395,8 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             self.wheels = [0; MOTOR_COUNT];
             self.manual_wheels = None;
         }
-        let every = self.config.telemetry_every_ticks;
+        // This tick, the bus's return after a silence, was answered with the stop above.
+        self.safety.on_bus_return();
         TickOutput {
             tick,
             wheels: self.wheels,
@@ -352,7 +407,6 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             } else {
                 0
             },
-            telemetry_due: every != 0 && self.counters.ticks.is_multiple_of(every),
             decision,
         }
     }
@@ -541,7 +595,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             .iter()
             .any(|c| c.unsigned_abs() > WHEEL_COMMAND_LIMIT as u8)
         {
-            return Err(CommandError::InvalidArgument);
+            return Err(CommandError::InvalidArgument(Argument::WheelCommand));
         }
         self.require_not_faulted()?;
         self.require_idle()?;
@@ -553,7 +607,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     /// A discrete action from a host ControlDrop (Idle only).
     pub fn control_action(&mut self, a: u8) -> Result<(), CommandError> {
         if a >= self.actions.count() {
-            return Err(CommandError::InvalidArgument);
+            return Err(CommandError::InvalidArgument(Argument::Action));
         }
         self.control_wheels(self.actions.wheels(a))
     }
@@ -563,7 +617,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     pub fn set_fixed_behaviour(&mut self, action: Option<u8>) -> Result<(), CommandError> {
         self.require_idle()?;
         if action.is_some_and(|a| a >= self.actions.count()) {
-            return Err(CommandError::InvalidArgument);
+            return Err(CommandError::InvalidArgument(Argument::Action));
         }
         self.fixed_action = action;
         Ok(())
@@ -581,11 +635,11 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     ) -> Result<(), CommandError> {
         self.require_idle()?;
         if k >= self.bank.learners() {
-            return Err(CommandError::OutOfBudget);
+            return Err(CommandError::OutOfBudget(Argument::Learner));
         }
         self.bank
             .set_learner_params(k, params)
-            .map_err(|_| CommandError::InvalidArgument)?;
+            .map_err(|BankError::Invalid(argument)| CommandError::InvalidArgument(argument))?;
         self.new_log_epoch();
         Ok(())
     }
@@ -598,8 +652,11 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         values: &[i32],
     ) -> Result<(), CommandError> {
         self.require_idle()?;
-        if k >= self.bank.learners() || offset + values.len() > self.bank.weights_len() {
-            return Err(CommandError::InvalidArgument);
+        if k >= self.bank.learners() {
+            return Err(CommandError::InvalidArgument(Argument::Learner));
+        }
+        if offset.saturating_add(values.len()) > self.bank.weights_len() {
+            return Err(CommandError::InvalidArgument(Argument::WeightsRange));
         }
         self.bank.write_weights(k, offset, values);
         Ok(())
@@ -611,8 +668,9 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         self.require_not_faulted()?;
         self.stopped = false;
         self.manual_wheels = None;
+        let (order, n) = self.actions.calibration_order();
         self.calibration = Some(Calibration::new(
-            self.actions.count(),
+            &order[..usize::from(n)],
             self.config.calibration_ticks_per_action,
         ));
         self.mode = Mode::Calibrating;
@@ -623,7 +681,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     pub fn start_learning(&mut self) -> Result<(), CommandError> {
         self.require_not_faulted()?;
         if self.mode == Mode::Calibrating {
-            return Err(CommandError::Busy);
+            return Err(CommandError::Busy(self.mode));
         }
         if self.mode != Mode::Learning {
             self.episode_running = false;
@@ -639,10 +697,13 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     pub fn start_evaluation(&mut self, k: usize, steps: u32) -> Result<(), CommandError> {
         self.require_not_faulted()?;
         if self.mode == Mode::Calibrating {
-            return Err(CommandError::Busy);
+            return Err(CommandError::Busy(self.mode));
         }
-        if k >= self.bank.learners() || steps == 0 {
-            return Err(CommandError::InvalidArgument);
+        if k >= self.bank.learners() {
+            return Err(CommandError::InvalidArgument(Argument::Learner));
+        }
+        if steps == 0 {
+            return Err(CommandError::InvalidArgument(Argument::Steps));
         }
         self.log.close_open_chunk();
         self.episode_running = false;
@@ -663,14 +724,10 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     /// Host-uploaded ranges instead of a calibration run.
     pub fn set_ranges(&mut self, ranges: SensorRanges) -> Result<(), CommandError> {
         self.require_idle()?;
-        if !ranges.is_valid() {
-            return Err(CommandError::InvalidArgument);
+        if !ranges.is_valid() || !self.apply_ranges(ranges, false) {
+            return Err(CommandError::InvalidArgument(Argument::CalibrationRange));
         }
-        if self.apply_ranges(ranges, false) {
-            Ok(())
-        } else {
-            Err(CommandError::InvalidArgument)
-        }
+        Ok(())
     }
 
     fn apply_ranges(&mut self, ranges: SensorRanges, from_calibration: bool) -> bool {
@@ -705,7 +762,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     pub fn set_behaviour(&mut self, seed: u64, repeat_bias_q15: u32) -> Result<(), CommandError> {
         self.require_idle()?;
         if repeat_bias_q15 > PROB_ONE_Q15 {
-            return Err(CommandError::InvalidArgument);
+            return Err(CommandError::InvalidArgument(Argument::RepeatBias));
         }
         self.config.seed = seed;
         self.config.repeat_bias_q15 = repeat_bias_q15;
@@ -713,21 +770,26 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         Ok(())
     }
 
-    /// New timing and safety settings (any mode: they only make the robot safer or chattier).
-    pub fn set_timing(
-        &mut self,
-        telemetry_every_ticks: u32,
-        host_timeout_ms: u32,
-        motor_status_timeout_ticks: u32,
-        calibration_ticks_per_action: u32,
-    ) -> Result<(), CommandError> {
-        if motor_status_timeout_ticks == 0 || calibration_ticks_per_action == 0 {
-            return Err(CommandError::InvalidArgument);
+    /// The host-link silence that stops the wheels (Idle only, within
+    /// [`SAFETY_TIMEOUT_MS_RANGE`]: 0 would disable the stop).
+    pub fn set_host_timeout(&mut self, ms: u16) -> Result<(), CommandError> {
+        if !SAFETY_TIMEOUT_MS_RANGE.contains(&ms) {
+            return Err(CommandError::InvalidArgument(Argument::SafetyTimeout));
         }
-        self.config.telemetry_every_ticks = telemetry_every_ticks;
-        self.config.safety.host_timeout_ms = host_timeout_ms;
-        self.config.safety.motor_status_timeout_ticks = motor_status_timeout_ticks;
-        self.config.calibration_ticks_per_action = calibration_ticks_per_action;
+        self.require_idle()?;
+        self.config.safety.host_timeout_ms = u32::from(ms);
+        self.safety.config = self.config.safety;
+        Ok(())
+    }
+
+    /// The robot-bus silence that is flagged and stops (Idle only, within
+    /// [`BUS_SILENCE_MS_RANGE`]).
+    pub fn set_bus_silence(&mut self, ms: u16) -> Result<(), CommandError> {
+        if !BUS_SILENCE_MS_RANGE.contains(&ms) {
+            return Err(CommandError::InvalidArgument(Argument::BusSilence));
+        }
+        self.require_idle()?;
+        self.config.safety.bus_silence_ms = u32::from(ms);
         self.safety.config = self.config.safety;
         Ok(())
     }
@@ -737,13 +799,13 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         if self.mode == Mode::Idle {
             Ok(())
         } else {
-            Err(CommandError::Busy)
+            Err(CommandError::Busy(self.mode))
         }
     }
 
     fn require_not_faulted(&self) -> Result<(), CommandError> {
         if self.safety.is_faulted() {
-            Err(CommandError::Faulted)
+            Err(CommandError::Faulted(self.safety.flags()))
         } else {
             Ok(())
         }

@@ -6,15 +6,18 @@ use std::vec;
 use std::vec::Vec;
 
 use critter_protocol::bus::{
-    BusFrame, MotorStatus, SensorSample, TickMarker, SAMPLE_FRAME_COUNT, WHEEL_FLAG_SAFETY_STOP,
+    BusFrame, MotorStatus, SensorSample, TickMarker, SAMPLE_FRAME_COUNT, WHEEL_FLAG_BRAKE,
+    WHEEL_FLAG_SAFETY_STOP,
 };
+use critter_protocol::messages::Argument;
 use critter_protocol::sensors::SENSOR_COUNT;
 
 use crate::bank::{BankError, LearnerBank, LearnerHealth, LearnerParams};
 use crate::calibration::SensorRanges;
 use crate::robot::{CommandError, Mode, Robot, RobotConfig, TickOutput};
 use crate::safety::{
-    FAULT_BAD_COMMAND, FAULT_HOST_SILENCE, FAULT_MOTOR_FLAGGED, FAULT_MOTOR_STATUS_MISSING,
+    FAULT_BAD_COMMAND, FAULT_BUS_SILENCE, FAULT_BUS_SILENCE_LOCKSTEP, FAULT_HOST_SILENCE,
+    FAULT_MOTOR_FLAGGED, FAULT_MOTOR_STATUS_MISSING,
 };
 use crate::step_log::{
     CHUNK_BYTES, CHUNK_HEADER_BYTES, FLAG_EPISODE_START, FLAG_EVALUATING, FLAG_FAULTED,
@@ -91,7 +94,9 @@ impl LearnerBank for BankDouble {
         None
     }
     fn set_learner_params(&mut self, _: usize, _: LearnerParams) -> Result<(), BankError> {
-        Err(BankError::InvalidConfig)
+        Err(BankError::Invalid(
+            critter_protocol::messages::Argument::LearnerConfig,
+        ))
     }
     fn config_hash(&self) -> u32 {
         0
@@ -104,6 +109,8 @@ struct BusDouble {
     motor_faults: [u8; 3],
     motor_silent: [bool; 3],
     drop_frame: Option<usize>,
+    /// The TickMarkers' flags (TICK_FLAG_LOCKSTEP for a simulator in lockstep).
+    tick_flags: u8,
 }
 
 impl BusDouble {
@@ -113,6 +120,7 @@ impl BusDouble {
             motor_faults: [0; 3],
             motor_silent: [false; 3],
             drop_frame: None,
+            tick_flags: 0,
         }
     }
 
@@ -140,7 +148,7 @@ impl BusDouble {
         out.push(BusFrame::TickMarker(TickMarker {
             sample_counter: self.tick,
             frame_count: SAMPLE_FRAME_COUNT as u8,
-            flags: 0,
+            flags: self.tick_flags,
         }));
         out
     }
@@ -166,7 +174,6 @@ impl BusDouble {
 fn robot(mem: &mut [u8]) -> Robot<'_, BankDouble> {
     let config = RobotConfig {
         calibration_ticks_per_action: 50,
-        telemetry_every_ticks: 10,
         ..RobotConfig::default()
     };
     Robot::new(BankDouble::new(), mem, config, 0)
@@ -201,7 +208,6 @@ fn every_tick_marker_is_answered_with_its_tick_and_decisions_every_tenth() {
         assert_eq!(o.tick, i as u32);
     }
     assert_eq!(out.iter().filter(|o| o.decision).count(), 10);
-    assert_eq!(out.iter().filter(|o| o.telemetry_due).count(), 10);
     assert_eq!(r.mode(), Mode::Idle);
     assert!(out.iter().all(|o| o.wheels == [0; 3]));
 }
@@ -214,19 +220,26 @@ fn mode_changes_follow_the_rules() {
     run(&mut r, &mut bus, 10, |_| [0; SENSOR_COUNT]);
     r.start_calibration().unwrap();
     assert_eq!(r.mode(), Mode::Calibrating);
-    assert_eq!(r.start_calibration(), Err(CommandError::Busy));
-    assert_eq!(r.start_learning(), Err(CommandError::Busy));
-    assert_eq!(r.set_ranges(SensorRanges::FULL), Err(CommandError::Busy));
+    let busy = Err(CommandError::Busy(Mode::Calibrating));
+    assert_eq!(r.start_calibration(), busy);
+    assert_eq!(r.start_learning(), busy);
+    assert_eq!(r.set_ranges(SensorRanges::FULL), busy);
     r.idle();
     assert_eq!(r.mode(), Mode::Idle);
     r.start_learning().unwrap();
     assert_eq!(r.mode(), Mode::Learning);
-    assert_eq!(r.set_ranges(SensorRanges::FULL), Err(CommandError::Busy));
+    assert_eq!(
+        r.set_ranges(SensorRanges::FULL),
+        Err(CommandError::Busy(Mode::Learning))
+    );
     assert_eq!(
         r.start_evaluation(8, 10),
-        Err(CommandError::InvalidArgument)
+        Err(CommandError::InvalidArgument(Argument::Learner))
     );
-    assert_eq!(r.start_evaluation(1, 0), Err(CommandError::InvalidArgument));
+    assert_eq!(
+        r.start_evaluation(1, 0),
+        Err(CommandError::InvalidArgument(Argument::Steps))
+    );
     r.start_evaluation(2, 5).unwrap();
     assert_eq!(r.mode(), Mode::Evaluating);
     r.idle();
@@ -246,13 +259,14 @@ fn calibration_runs_each_action_and_sets_the_ranges() {
         s[30] = if t % 7 == 0 { 900 } else { 10 }; // a blinking beacon
         s
     });
-    // 3 actions x 50 ticks: STOP, SPIN LEFT, SPIN RIGHT, then Idle.
-    assert!(out[..49].iter().all(|o| o.wheels == [0; 3]));
+    // 3 actions x 50 ticks in the thesis's order (§5.2.8: spin one way, stop, spin back):
+    // SPIN LEFT, STOP, SPIN RIGHT, then Idle.
     assert!(
-        out[50..99].iter().all(|o| o.wheels == [10; 3]),
+        out[..49].iter().all(|o| o.wheels == [10; 3]),
         "{:?}",
-        out[60]
+        out[10]
     );
+    assert!(out[50..99].iter().all(|o| o.wheels == [0; 3]));
     assert!(out[100..149].iter().all(|o| o.wheels == [-10; 3]));
     assert_eq!(r.mode(), Mode::Idle);
     assert!(out[150..].iter().all(|o| o.wheels == [0; 3]));
@@ -264,13 +278,33 @@ fn calibration_runs_each_action_and_sets_the_ranges() {
 }
 
 #[test]
+fn calibration_order_moves_then_stops_then_moves_back() {
+    let spin = crate::robot::ActionSet::spin(10);
+    assert_eq!(
+        spin.calibration_order(),
+        ([1, 0, 2], 3),
+        "LEFT, STOP, RIGHT"
+    );
+    // The stop goes second wherever it is in the set; a set without one runs in order.
+    let set = crate::robot::ActionSet::new(&[[5, 5, 5], [-5, -5, -5], [0; 3]]).unwrap();
+    assert_eq!(set.calibration_order(), ([0, 2, 1], 3));
+    let set = crate::robot::ActionSet::new(&[[5, 0, 0], [0, 5, 0]]).unwrap();
+    assert_eq!(set.calibration_order(), ([0, 1, 0], 2));
+    let set = crate::robot::ActionSet::new(&[[0; 3]]).unwrap();
+    assert_eq!(set.calibration_order(), ([0, 0, 0], 1));
+}
+
+#[test]
 fn uploaded_ranges_must_be_ordered() {
     let mut mem = vec![0u8; 8 * CHUNK_BYTES];
     let mut r = robot(&mut mem);
     let mut bad = SensorRanges::FULL;
     bad.min[5] = 3;
     bad.max[5] = 2;
-    assert_eq!(r.set_ranges(bad), Err(CommandError::InvalidArgument));
+    assert_eq!(
+        r.set_ranges(bad),
+        Err(CommandError::InvalidArgument(Argument::CalibrationRange))
+    );
     let mut good = SensorRanges::FULL;
     good.min[13] = -500;
     good.max[13] = 500;
@@ -434,7 +468,11 @@ fn motor_fault_flag_and_missing_status_each_stop_the_wheels() {
     assert!(out[5..].iter().all(|o| o.wheels == [0; 3] && o.flags != 0));
     assert_ne!(r.safety.flags() & FAULT_MOTOR_STATUS_MISSING, 0);
     assert_eq!(r.safety.counters.motor_status_missing_stops, 1);
-    assert_eq!(r.start_evaluation(0, 10), Err(CommandError::Faulted));
+    assert_eq!(
+        r.start_evaluation(0, 10),
+        Err(CommandError::Faulted(FAULT_MOTOR_STATUS_MISSING)),
+        "the refusal names the active fault"
+    );
 }
 
 #[test]
@@ -470,4 +508,98 @@ fn an_incomplete_sample_is_answered_but_not_a_decision() {
     assert_eq!(r.counters().complete_samples, 0);
     assert_eq!(r.counters().assembly_errors, 30);
     assert!(r.bank.calls.is_empty());
+}
+
+/// Learning for 35 ticks, then the bus silent for `silence_ms` of the robot's clock (the board
+/// calls `on_clock` on every pass), then 30 more ticks. Returns the answers after the silence
+/// and the robot's bank calls.
+fn learning_with_bus_silence(tick_flags: u8, silence_ms: u64) -> (Vec<TickOutput>, Vec<Call>, u16) {
+    let mut mem = vec![0u8; 8 * CHUNK_BYTES];
+    let mut r = robot(&mut mem);
+    let mut bus = BusDouble::new();
+    bus.tick_flags = tick_flags;
+    r.start_learning().unwrap();
+    run(&mut r, &mut bus, 35, |_| [0; SENSOR_COUNT]);
+    let last = u64::from(bus.tick - 1) * 10;
+    let mut flags_during = 0;
+    for dt in (0..=silence_ms).step_by(5) {
+        let now = last + dt;
+        r.on_authenticated_frame(now);
+        r.on_clock(now);
+        flags_during |= r.safety.flags();
+    }
+    // The bus returns where it left off: the simulator's ticks carry on in order.
+    let resume = last + silence_ms;
+    let out: Vec<TickOutput> = (0..30u64)
+        .map(|i| {
+            let now = resume + 10 * i;
+            r.on_authenticated_frame(now);
+            r.on_clock(now);
+            bus.tick(&mut r, &[0; SENSOR_COUNT], now)
+        })
+        .collect();
+    assert_eq!(r.mode(), Mode::Learning);
+    (out, r.bank.calls.clone(), flags_during)
+}
+
+#[test]
+fn a_silent_bus_is_flagged_pauses_learning_and_brakes_when_it_returns() {
+    let (out, calls, flags) = learning_with_bus_silence(0, 700);
+    assert_ne!(
+        flags & FAULT_BUS_SILENCE,
+        0,
+        "flagged on the robot's own clock"
+    );
+    // The first tick back is a braked safety stop; then the robot goes on.
+    assert_eq!(out[0].wheels, [0; 3]);
+    assert_eq!(out[0].flags, WHEEL_FLAG_BRAKE | WHEEL_FLAG_SAFETY_STOP);
+    assert!(out[1..].iter().all(|o| o.flags == 0), "{:?}", out[1]);
+    // Learning paused: the episode ended with the silence, and a new one starts after it.
+    let starts = calls.iter().filter(|c| matches!(c, Call::Start(_))).count();
+    assert_eq!(starts, 2, "{calls:?}");
+    // A silence under the threshold (500 ms) is nothing.
+    let (out, calls, flags) = learning_with_bus_silence(0, 400);
+    assert_eq!(flags & FAULT_BUS_SILENCE, 0);
+    assert!(out.iter().all(|o| o.flags == 0));
+    assert_eq!(
+        calls.iter().filter(|c| matches!(c, Call::Start(_))).count(),
+        1
+    );
+}
+
+#[test]
+fn a_slow_lockstep_peer_is_flagged_but_changes_nothing_the_robot_does() {
+    let lockstep = critter_protocol::bus::TICK_FLAG_LOCKSTEP;
+    let (slow, slow_calls, flags) = learning_with_bus_silence(lockstep, 5_000);
+    assert_ne!(
+        flags & FAULT_BUS_SILENCE_LOCKSTEP,
+        0,
+        "the host still sees it"
+    );
+    assert_eq!(flags & FAULT_BUS_SILENCE, 0, "but it is no stop");
+    let (fast, fast_calls, _) = learning_with_bus_silence(lockstep, 0);
+    assert_eq!(slow, fast, "the same answers, tick for tick");
+    assert_eq!(slow_calls, fast_calls, "the same learning");
+}
+
+#[test]
+fn safety_timeout_and_bus_silence_take_values_in_range_and_in_idle_only() {
+    let mut mem = vec![0u8; 8 * CHUNK_BYTES];
+    let mut r = robot(&mut mem);
+    let invalid = |a| Err(CommandError::InvalidArgument(a));
+    assert_eq!(r.set_host_timeout(0), invalid(Argument::SafetyTimeout));
+    assert_eq!(r.set_host_timeout(199), invalid(Argument::SafetyTimeout));
+    assert_eq!(r.set_host_timeout(10_001), invalid(Argument::SafetyTimeout));
+    assert_eq!(r.set_bus_silence(0), invalid(Argument::BusSilence));
+    assert_eq!(r.set_bus_silence(49), invalid(Argument::BusSilence));
+    assert_eq!(r.config().safety.host_timeout_ms, 1000, "unchanged");
+    r.set_host_timeout(200).unwrap();
+    r.set_bus_silence(10_000).unwrap();
+    assert_eq!(r.config().safety.host_timeout_ms, 200);
+    assert_eq!(r.safety.config.bus_silence_ms, 10_000);
+    r.start_learning().unwrap();
+    let busy = Err(CommandError::Busy(Mode::Learning));
+    assert_eq!(r.set_host_timeout(500), busy);
+    assert_eq!(r.set_bus_silence(500), busy);
+    assert_eq!(r.config().safety.host_timeout_ms, 200);
 }

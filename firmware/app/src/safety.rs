@@ -1,5 +1,5 @@
-//! Safety: the wheels stop on host-link silence, on a motor fault (status frames missing or
-//! flagged) and on an invalid or unauthenticated command. Each event is counted; the active
+//! Safety: the wheels stop on host-link silence, on robot-bus silence, on a motor fault
+//! (status frames missing or flagged) and on an invalid or unauthenticated command. Each event is counted; the active
 //! ones are the fault flags of the StateDrop; learning pauses while any is active.
 
 /// Fault flag: no authenticated host-link message for longer than the silence timeout.
@@ -14,9 +14,19 @@ pub const FAULT_BAD_COMMAND: u16 = 1 << 3;
 /// Flag (not a stop): the last sensor sample was incomplete (frames missing before its
 /// TickMarker); that tick is answered but not used for a decision.
 pub const FAULT_SAMPLE_INCOMPLETE: u16 = 1 << 4;
+/// Fault flag: no TickMarker for longer than the bus-silence threshold, from a peer that does
+/// not run in lockstep (a real bus). Held until the first tick after the bus returns, which
+/// is answered with a braked safety stop.
+pub const FAULT_BUS_SILENCE: u16 = 1 << 5;
+/// Flag (not a stop): a lockstep peer has been silent past the threshold. It holds its world
+/// while silent, so nothing moves and nothing needs stopping; cleared by its next tick.
+pub const FAULT_BUS_SILENCE_LOCKSTEP: u16 = 1 << 6;
 /// The flags that stop the wheels and pause learning.
-pub const STOP_FLAGS: u16 =
-    FAULT_HOST_SILENCE | FAULT_MOTOR_STATUS_MISSING | FAULT_MOTOR_FLAGGED | FAULT_BAD_COMMAND;
+pub const STOP_FLAGS: u16 = FAULT_HOST_SILENCE
+    | FAULT_MOTOR_STATUS_MISSING
+    | FAULT_MOTOR_FLAGGED
+    | FAULT_BAD_COMMAND
+    | FAULT_BUS_SILENCE;
 
 /// Number of motors on the robot bus.
 pub const MOTORS: usize = 3;
@@ -29,15 +39,21 @@ pub struct SafetyCounters {
     pub motor_fault_stops: u32,
     pub bad_command_stops: u32,
     pub incomplete_samples: u32,
+    pub bus_silence_stops: u32,
 }
 
 /// Timeouts that decide when silence is a fault.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SafetyConfig {
-    /// Host-link silence that stops the wheels, in ms of the board clock; 0 disables it.
+    /// Host-link silence that stops the wheels, in ms of the board clock (the host sets it
+    /// within `messages::SAFETY_TIMEOUT_MS_RANGE`).
     pub host_timeout_ms: u32,
     /// Ticks (10 ms each) without a motor's status frame that count as a missing motor.
     pub motor_status_timeout_ticks: u32,
+    /// Robot-bus silence (no TickMarker) that is flagged and, from a peer not in lockstep,
+    /// stops, in ms of the board clock (the host sets it within
+    /// `messages::BUS_SILENCE_MS_RANGE`).
+    pub bus_silence_ms: u32,
 }
 
 impl Default for SafetyConfig {
@@ -45,6 +61,9 @@ impl Default for SafetyConfig {
         Self {
             host_timeout_ms: 1000,
             motor_status_timeout_ticks: 5,
+            // 50 ticks: far past any jitter of a 10 ms bus, short enough that a robot whose
+            // sensors went quiet stops within half a second of the bus's return.
+            bus_silence_ms: 500,
         }
     }
 }
@@ -91,6 +110,7 @@ impl Safety {
                 FAULT_MOTOR_STATUS_MISSING => &mut c.motor_status_missing_stops,
                 FAULT_MOTOR_FLAGGED => &mut c.motor_fault_stops,
                 FAULT_BAD_COMMAND => &mut c.bad_command_stops,
+                FAULT_BUS_SILENCE => &mut c.bus_silence_stops,
                 _ => &mut c.incomplete_samples,
             };
             *counter = counter.saturating_add(1);
@@ -131,8 +151,8 @@ impl Safety {
         } else {
             self.active &= !FAULT_SAMPLE_INCOMPLETE;
         }
-        let silent = self.config.host_timeout_ms != 0
-            && now_ms.saturating_sub(self.last_host_ms) > u64::from(self.config.host_timeout_ms);
+        let silent =
+            now_ms.saturating_sub(self.last_host_ms) > u64::from(self.config.host_timeout_ms);
         if silent {
             self.raise(FAULT_HOST_SILENCE);
         }
@@ -151,6 +171,24 @@ impl Safety {
         } else {
             self.active &= !FAULT_MOTOR_FLAGGED;
         }
+    }
+
+    /// The robot bus has been silent past the threshold: a stop (`stop`, from a peer not in
+    /// lockstep) or only a flag. Returns whether a stop was newly raised.
+    pub fn on_bus_silence(&mut self, stop: bool) -> bool {
+        if !stop {
+            self.active |= FAULT_BUS_SILENCE_LOCKSTEP;
+            return false;
+        }
+        let new = self.active & FAULT_BUS_SILENCE == 0;
+        self.raise(FAULT_BUS_SILENCE);
+        new
+    }
+
+    /// A tick arrived and was answered (with a stop, if the bus had been silent): the bus is
+    /// back.
+    pub fn on_bus_return(&mut self) {
+        self.active &= !(FAULT_BUS_SILENCE | FAULT_BUS_SILENCE_LOCKSTEP);
     }
 
     /// Restarts the silence timer (at boot and when a host connects).

@@ -13,6 +13,7 @@ use critter_learn::{
     BankLearnerConfig, Behaviour, BehaviourMode, Fixed, LearnerConfig, LearnerKind, RewardSource,
     TargetPolicy, ThesisBank, TileCoderConfig, TileInput, TraceKind,
 };
+use critter_protocol::messages::Argument;
 use critter_protocol::sensors::SENSOR_COUNT;
 
 use crate::bank::{Algorithm, BankError, LearnerBank, LearnerHealth, LearnerParams};
@@ -68,12 +69,19 @@ impl BankConfig {
         }
     };
 
-    fn is_valid(&self) -> bool {
-        self.learners.iter().all(LearnerParams::is_valid)
-            && self
-                .tile_sensors
-                .iter()
-                .all(|&s| usize::from(s) < SENSOR_COUNT)
+    /// The first parameter out of its range, if any.
+    fn check(&self) -> Result<(), BankError> {
+        for p in &self.learners {
+            p.check().map_err(BankError::Invalid)?;
+        }
+        if self
+            .tile_sensors
+            .iter()
+            .any(|&s| usize::from(s) >= SENSOR_COUNT)
+        {
+            return Err(BankError::Invalid(Argument::Sensor));
+        }
+        Ok(())
     }
 
     /// The sensors a replay needs, ascending.
@@ -168,15 +176,13 @@ impl<'b> ThesisLearners<'b> {
 
     /// A new configuration (weights zeroed). Refused when invalid; the old one stays.
     pub fn set_config(&mut self, config: BankConfig) -> Result<(), BankError> {
-        if !config.is_valid() {
-            return Err(BankError::InvalidConfig);
-        }
+        config.check()?;
         let old = self.config;
         self.config = config;
-        if self.configure().is_err() {
+        if let Err(e) = self.configure() {
             self.config = old;
             let _ = self.configure();
-            return Err(BankError::InvalidConfig);
+            return Err(e);
         }
         let (logged, n) = config.logged_sensors();
         self.logged = logged;
@@ -185,9 +191,7 @@ impl<'b> ThesisLearners<'b> {
     }
 
     fn configure(&mut self) -> Result<(), BankError> {
-        if !self.config.is_valid() {
-            return Err(BankError::InvalidConfig);
-        }
+        self.config.check()?;
         let input = |s: u8| {
             let (min, max) = range_of(&self.ranges, s);
             TileInput {
@@ -230,7 +234,7 @@ impl<'b> ThesisLearners<'b> {
         });
         self.bank
             .configure(&tiles, &learners)
-            .map_err(|_| BankError::InvalidConfig)?;
+            .map_err(|_| BankError::Invalid(Argument::LearnerConfig))?;
         self.saturations = self.bank.saturations().total();
         Ok(())
     }
@@ -257,7 +261,7 @@ impl LearnerBank for ThesisLearners<'_> {
         if self.configure().is_err() {
             self.ranges = old;
             let _ = self.configure();
-            return Err(BankError::InvalidConfig);
+            return Err(BankError::Invalid(Argument::CalibrationRange));
         }
         self.step_errors = [0; LEARNERS];
         self.recent_abs_delta_q16 = [0; LEARNERS];
@@ -392,7 +396,7 @@ impl LearnerBank for ThesisLearners<'_> {
 
     fn set_learner_params(&mut self, k: usize, params: LearnerParams) -> Result<(), BankError> {
         if k >= LEARNERS {
-            return Err(BankError::InvalidConfig);
+            return Err(BankError::Invalid(Argument::Learner));
         }
         let mut config = self.config;
         config.learners[k] = params;
@@ -466,9 +470,24 @@ mod tests {
         let hash = l.config_hash();
         let mut p = l.learner_params(2).unwrap();
         p.gamma = 1.5;
-        assert_eq!(l.set_learner_params(2, p), Err(BankError::InvalidConfig));
+        assert_eq!(
+            l.set_learner_params(2, p),
+            Err(BankError::Invalid(Argument::Gamma))
+        );
         assert_eq!(l.config_hash(), hash, "a refused config leaves the old one");
         p.gamma = 0.9;
+        p.alpha_w = f64::NAN;
+        assert_eq!(
+            l.set_learner_params(2, p),
+            Err(BankError::Invalid(Argument::AlphaW)),
+            "the Nack names the parameter"
+        );
+        p.alpha_w = 0.001;
+        p.reward_sensor = 46;
+        assert_eq!(
+            l.set_learner_params(2, p),
+            Err(BankError::Invalid(Argument::RewardSensor))
+        );
         p.reward_sensor = 40;
         l.set_learner_params(2, p).unwrap();
         assert_ne!(l.config_hash(), hash);
@@ -477,7 +496,10 @@ mod tests {
             !l.logged_sensors().contains(&16),
             "IR distance 0 is no longer read"
         );
-        assert_eq!(l.set_learner_params(8, p), Err(BankError::InvalidConfig));
+        assert_eq!(
+            l.set_learner_params(8, p),
+            Err(BankError::Invalid(Argument::Learner))
+        );
     }
 
     #[test]

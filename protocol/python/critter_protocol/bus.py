@@ -30,6 +30,9 @@ TICK_MARKER_ID = 0x110
 
 WHEEL_FLAG_BRAKE = 1 << 0
 WHEEL_FLAG_SAFETY_STOP = 1 << 1
+# TickMarker flag: the sender holds its world until this tick's WheelCommands arrive (lockstep);
+# the firmware then flags bus silence without stopping on it.
+TICK_FLAG_LOCKSTEP = 1 << 0
 MOTOR_FAULT_CURRENT_LIMIT = 1 << 0
 MOTOR_FAULT_OVERTEMP = 1 << 1
 MOTOR_FAULT_CONTROLLER = 1 << 2

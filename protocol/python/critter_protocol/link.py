@@ -26,7 +26,7 @@ from critter_protocol.errors import (
 from critter_protocol.messages import FRAME, MESSAGE_KINDS, Frame, Hello, HelloVerdict
 from critter_protocol.postcard import U16, U32, Reader
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAX_PAYLOAD = 220
 MAX_ENCODED = MAX_PAYLOAD + (MAX_PAYLOAD + 253) // 254
 MAX_WIRE_FRAME = MAX_ENCODED + 2

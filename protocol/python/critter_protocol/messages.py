@@ -43,6 +43,9 @@ WEIGHTS_CHUNK_MAX = 32
 LOG_LIST_MAX = 4
 TAG_LEN = 16
 NO_ACTION = 0xFF
+# The ranges SetParameter accepts, ms (inclusive), as in messages.rs.
+SAFETY_TIMEOUT_MS_RANGE = (200, 10_000)
+BUS_SILENCE_MS_RANGE = (50, 10_000)
 
 
 class Fault(enum.IntFlag):
@@ -156,6 +159,29 @@ class NackReason(enum.IntEnum):
     LogUnavailable = 9
 
 
+class Argument(enum.IntEnum):
+    """An argument of a command, as a Nack names it (NackDetail.Argument)."""
+
+    Learner = 0
+    Steps = 1
+    Action = 2
+    WheelCommand = 3
+    RewardSensor = 4
+    Gamma = 5
+    Lambda = 6
+    AlphaTheta = 7
+    AlphaW = 8
+    LearnerConfig = 9
+    Sensor = 10
+    CalibrationRange = 11
+    RepeatBias = 12
+    SafetyTimeout = 13
+    BusSilence = 14
+    Log = 15
+    LogOffset = 16
+    WeightsRange = 17
+
+
 class ErrorCode(enum.IntEnum):
     LinkDecode = 0
     BusSample = 1
@@ -169,6 +195,7 @@ TRACE_KIND = UnitEnum(TraceKind)
 WEIGHT_VECTOR = UnitEnum(WeightVector)
 HELLO_VERDICT = UnitEnum(HelloVerdict)
 NACK_REASON = UnitEnum(NackReason)
+ARGUMENT = UnitEnum(Argument)
 ERROR_CODE = UnitEnum(ErrorCode)
 
 # ---------------------------------------------------------------- structs
@@ -259,6 +286,7 @@ PARAMETER_ID = union(
         ("TelemetryRate", "unit", [], "This link's telemetry rate."),
         ("SafetyTimeout", "unit", [], "The host-link safety timeout."),
         ("CalibrationRange", "newtype", [("sensor", U8)], "Sensor k's calibrated range."),
+        ("BusSilence", "unit", [], "The robot-bus silence threshold."),
     ],
 )
 
@@ -284,6 +312,12 @@ PARAMETER = union(
             "struct",
             [("sensor", U8), ("min", I16), ("max", I16)],
             "A sensor's calibrated raw range.",
+        ),
+        (
+            "BusSilence",
+            "struct",
+            [("ms", U16)],
+            "Flag the bus silent after this long without a TickMarker (Idle only).",
         ),
     ],
 )
@@ -358,7 +392,25 @@ HelloAck = record(
     "Robot to host: versions, configuration hash, verdict, last accepted control counter.",
 )
 Ack = record("Ack", [("command_seq", U16)], "A state-changing command was done.")
-Nack = record("Nack", [("command_seq", U16), ("reason", NACK_REASON)], "A command was refused.")
+
+
+class NackDetail(Record):
+    """What exactly a Nack refers to: the robot's mode, an argument, or active fault bits."""
+
+
+NACK_DETAIL = union(
+    NackDetail,
+    [
+        ("Mode", "newtype", [("mode", MODE_KIND)], "The mode the command cannot run in."),
+        ("Argument", "newtype", [("argument", ARGUMENT)], "The argument out of range."),
+        ("Faults", "newtype", [("faults", U8)], "The fault bits active."),
+    ],
+)
+Nack = record(
+    "Nack",
+    [("command_seq", U16), ("reason", NACK_REASON), ("detail", OptionOf(NACK_DETAIL))],
+    "A command was refused: why, and which mode, argument or fault.",
+)
 Status = record(
     "Status",
     [
@@ -379,6 +431,10 @@ Status = record(
         ("invalid_commands", U32),
         ("evaluation_reward_sum_q16", U64),
         ("evaluation_steps_done", U32),
+        ("bus_frames_rejected", U32),
+        ("slcan_lines_refused", U32),
+        ("bus_silence_stops", U32),
+        ("bus_silence_ms", U16),
     ],
     "The robot's status.",
 )
