@@ -667,6 +667,9 @@ pub enum ErrorCode {
     SafetyStop,
     /// A message arrived that this side does not serve; `detail` is its message id.
     Unexpected,
+    /// Another host is connected to this port and keeps it; this connection is closed after
+    /// this report. Close the other host's connection first. `detail` is 0.
+    LinkBusy,
 }
 
 /// An unprompted error report.

@@ -5,7 +5,7 @@ use crate::messages::*;
 use crate::sensors::SENSOR_COUNT;
 
 /// Number of specimens in [`typical`].
-pub const TYPICAL_COUNT: usize = 40;
+pub const TYPICAL_COUNT: usize = 41;
 /// Number of specimens in [`largest`].
 pub const LARGEST_COUNT: usize = MESSAGE_KINDS as usize;
 
@@ -530,6 +530,16 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
                 Message::Error(ErrorReport {
                     code: ErrorCode::BusSample,
                     detail: 77,
+                }),
+            ),
+        ),
+        (
+            "error_link_busy",
+            f(
+                0,
+                Message::Error(ErrorReport {
+                    code: ErrorCode::LinkBusy,
+                    detail: 0,
                 }),
             ),
         ),

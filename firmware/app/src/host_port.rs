@@ -33,8 +33,8 @@ use crate::bank::{Algorithm, LearnerBank, LearnerParams};
 use crate::behaviour::PROB_ONE_Q15;
 use crate::robot::{CommandError, Mode, Robot};
 use crate::safety::{
-    FAULT_BAD_COMMAND, FAULT_BUS_SILENCE, FAULT_BUS_SILENCE_LOCKSTEP, FAULT_HOST_SILENCE,
-    FAULT_MOTOR_FLAGGED, FAULT_MOTOR_STATUS_MISSING, FAULT_SAMPLE_INCOMPLETE,
+    FAULT_BAD_COMMAND, FAULT_BUS_QUIET, FAULT_BUS_SILENCE, FAULT_HOST_SILENCE, FAULT_MOTOR_FLAGGED,
+    FAULT_MOTOR_STATUS_MISSING, FAULT_SAMPLE_INCOMPLETE,
 };
 use crate::step_log::{LogReadError, CHUNK_BYTES};
 
@@ -147,7 +147,7 @@ fn wire_fault_bits(active: u16) -> u8 {
     if active & FAULT_SAMPLE_INCOMPLETE != 0 {
         bits |= fault::SAMPLE_INCOMPLETE;
     }
-    if active & (FAULT_BUS_SILENCE | FAULT_BUS_SILENCE_LOCKSTEP) != 0 {
+    if active & (FAULT_BUS_SILENCE | FAULT_BUS_QUIET) != 0 {
         bits |= fault::BUS_TIMEOUT;
     }
     bits
@@ -213,6 +213,7 @@ impl HostPort {
 
     /// `ticks` ticks were answered since the last call: a StateDrop of the robot's state now
     /// goes out when they complete a telemetry period (one drop, however many periods).
+    /// Drops go only to a host whose Hello was accepted.
     pub fn on_ticks<IO: Write, B: LearnerBank>(
         &mut self,
         io: &mut IO,
@@ -221,7 +222,7 @@ impl HostPort {
         now_ms: u64,
     ) -> Result<(), IO::Error> {
         let period = u32::from(self.telemetry_period_ticks);
-        if period == 0 || ticks == 0 {
+        if period == 0 || ticks == 0 || !self.hello_accepted {
             return Ok(());
         }
         self.ticks_since_drop = self.ticks_since_drop.saturating_add(ticks);
@@ -242,8 +243,9 @@ impl HostPort {
         now_ms: u64,
     ) -> Result<(), IO::Error> {
         let period = u64::from(self.telemetry_period_ticks);
-        let silent = robot.safety.flags() & (FAULT_BUS_SILENCE | FAULT_BUS_SILENCE_LOCKSTEP) != 0;
-        if period == 0 || !silent || now_ms.saturating_sub(self.last_drop_ms) < 10 * period {
+        let silent = robot.safety.flags() & (FAULT_BUS_SILENCE | FAULT_BUS_QUIET) != 0;
+        let due = now_ms.saturating_sub(self.last_drop_ms) >= 10 * period;
+        if period == 0 || !silent || !due || !self.hello_accepted {
             return Ok(());
         }
         self.send_state_drop(io, robot, now_ms)

@@ -646,3 +646,21 @@ fn state_drops_go_on_while_the_bus_is_silent_and_carry_the_fault() {
     assert!(silent.iter().all(|d| d.faults & fault::BUS_TIMEOUT != 0));
     assert_eq!(rig.status(2100).bus_silence_stops, 1);
 }
+
+#[test]
+fn a_bus_never_heard_since_boot_is_flagged_but_stops_nothing() {
+    let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut rig = Rig::new(&mut mem);
+    let status = rig.status(2000);
+    assert_ne!(status.faults & fault::BUS_TIMEOUT, 0);
+    assert_eq!(status.bus_silence_stops, 0);
+    assert_eq!(
+        status.mode,
+        ModeKind::Idle,
+        "no stop: no wheel was ever commanded"
+    );
+    assert!(matches!(
+        rig.reply(Command::SetMode(WireMode::Learn), 2000),
+        Message::Ack(_)
+    ));
+}

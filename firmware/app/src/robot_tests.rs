@@ -16,8 +16,8 @@ use crate::bank::{BankError, LearnerBank, LearnerHealth, LearnerParams};
 use crate::calibration::SensorRanges;
 use crate::robot::{CommandError, Mode, Robot, RobotConfig, TickOutput};
 use crate::safety::{
-    FAULT_BAD_COMMAND, FAULT_BUS_SILENCE, FAULT_BUS_SILENCE_LOCKSTEP, FAULT_HOST_SILENCE,
-    FAULT_MOTOR_FLAGGED, FAULT_MOTOR_STATUS_MISSING,
+    FAULT_BAD_COMMAND, FAULT_BUS_QUIET, FAULT_BUS_SILENCE, FAULT_HOST_SILENCE, FAULT_MOTOR_FLAGGED,
+    FAULT_MOTOR_STATUS_MISSING,
 };
 use crate::step_log::{
     CHUNK_BYTES, CHUNK_HEADER_BYTES, FLAG_EPISODE_START, FLAG_EVALUATING, FLAG_FAULTED,
@@ -571,11 +571,7 @@ fn a_silent_bus_is_flagged_pauses_learning_and_brakes_when_it_returns() {
 fn a_slow_lockstep_peer_is_flagged_but_changes_nothing_the_robot_does() {
     let lockstep = critter_protocol::bus::TICK_FLAG_LOCKSTEP;
     let (slow, slow_calls, flags) = learning_with_bus_silence(lockstep, 5_000);
-    assert_ne!(
-        flags & FAULT_BUS_SILENCE_LOCKSTEP,
-        0,
-        "the host still sees it"
-    );
+    assert_ne!(flags & FAULT_BUS_QUIET, 0, "the host still sees it");
     assert_eq!(flags & FAULT_BUS_SILENCE, 0, "but it is no stop");
     let (fast, fast_calls, _) = learning_with_bus_silence(lockstep, 0);
     assert_eq!(slow, fast, "the same answers, tick for tick");

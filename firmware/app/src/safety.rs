@@ -18,9 +18,10 @@ pub const FAULT_SAMPLE_INCOMPLETE: u16 = 1 << 4;
 /// not run in lockstep (a real bus). Held until the first tick after the bus returns, which
 /// is answered with a braked safety stop.
 pub const FAULT_BUS_SILENCE: u16 = 1 << 5;
-/// Flag (not a stop): a lockstep peer has been silent past the threshold. It holds its world
-/// while silent, so nothing moves and nothing needs stopping; cleared by its next tick.
-pub const FAULT_BUS_SILENCE_LOCKSTEP: u16 = 1 << 6;
+/// Flag (not a stop): the robot bus has been silent past the threshold, but nothing moves
+/// that needs stopping: the peer runs in lockstep (it holds its world while silent), or no
+/// tick has arrived since boot (no wheel was ever commanded). Cleared by the next tick.
+pub const FAULT_BUS_QUIET: u16 = 1 << 6;
 /// The flags that stop the wheels and pause learning.
 pub const STOP_FLAGS: u16 = FAULT_HOST_SILENCE
     | FAULT_MOTOR_STATUS_MISSING
@@ -177,7 +178,7 @@ impl Safety {
     /// lockstep) or only a flag. Returns whether a stop was newly raised.
     pub fn on_bus_silence(&mut self, stop: bool) -> bool {
         if !stop {
-            self.active |= FAULT_BUS_SILENCE_LOCKSTEP;
+            self.active |= FAULT_BUS_QUIET;
             return false;
         }
         let new = self.active & FAULT_BUS_SILENCE == 0;
@@ -188,7 +189,7 @@ impl Safety {
     /// A tick arrived and was answered (with a stop, if the bus had been silent): the bus is
     /// back.
     pub fn on_bus_return(&mut self) {
-        self.active &= !(FAULT_BUS_SILENCE | FAULT_BUS_SILENCE_LOCKSTEP);
+        self.active &= !(FAULT_BUS_SILENCE | FAULT_BUS_QUIET);
     }
 
     /// Restarts the silence timer (at boot and when a host connects).

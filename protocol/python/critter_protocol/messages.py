@@ -187,6 +187,7 @@ class ErrorCode(enum.IntEnum):
     BusSample = 1
     SafetyStop = 2
     Unexpected = 3
+    LinkBusy = 4
 
 
 MODE_KIND = UnitEnum(ModeKind)

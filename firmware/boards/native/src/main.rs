@@ -6,7 +6,9 @@
 //! ```
 //!
 //! Port 0 picks a free port; the ports in use are printed on the first line of stdout as
-//! `critter-native listening host=P bus=Q`.
+//! `critter-native listening host=P bus=Q`. Each port serves one peer at a time: while one is
+//! connected, a second host is sent an `Error(LinkBusy)` frame and closed, a second bus peer
+//! is closed; the first is undisturbed.
 
 mod tcp;
 
@@ -21,6 +23,8 @@ use critter_app::robot::{Robot, RobotConfig};
 use critter_app::thesis_bank::{BankConfig, ThesisLearners};
 use critter_learn::ThesisBank;
 use critter_protocol::auth::Key;
+use critter_protocol::link::{encode_frame, MAX_WIRE_FRAME};
+use critter_protocol::messages::{ErrorCode, ErrorReport, Frame, Message};
 use static_cell::ConstStaticCell;
 
 use tcp::TcpPort;
@@ -88,6 +92,22 @@ fn parse_args() -> Result<Args, String> {
     })
 }
 
+/// The Error frame a second host connection gets before it is closed.
+fn link_busy_frame() -> Vec<u8> {
+    let frame = Frame {
+        seq: 0,
+        message: Message::Error(ErrorReport {
+            code: ErrorCode::LinkBusy,
+            detail: 0,
+        }),
+    };
+    let mut wire = [0u8; MAX_WIRE_FRAME];
+    match encode_frame(&frame, &mut wire) {
+        Ok(n) => wire[..n].to_vec(),
+        Err(_) => Vec::new(),
+    }
+}
+
 fn main() -> ExitCode {
     let args = match parse_args() {
         Ok(a) => a,
@@ -117,8 +137,8 @@ fn main() -> ExitCode {
     };
     let bind = |port| SocketAddr::new(args.bind, port);
     let (mut host_io, mut bus_io) = match (
-        TcpPort::bind(bind(args.host_port)),
-        TcpPort::bind(bind(args.bus_port)),
+        TcpPort::bind(bind(args.host_port), link_busy_frame()),
+        TcpPort::bind(bind(args.bus_port), Vec::new()),
     ) {
         (Ok(h), Ok(b)) => (h, b),
         (Err(e), _) | (_, Err(e)) => {
@@ -156,6 +176,7 @@ fn main() -> ExitCode {
     let mut idle_polls = 0u32;
     loop {
         let now = now_ms();
+        // Waiting peers are looked at when idle: accepted on a free port, refused on a busy one.
         if !bus_io.is_connected() || idle_polls > 0 {
             if bus_io.accept() {
                 fw.bus = critter_app::bus_port::SlcanPort::new();

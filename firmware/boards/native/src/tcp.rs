@@ -1,5 +1,7 @@
 //! A listening TCP port as an embedded-io byte stream: one peer at a time, accepted when it
-//! connects, dropped when it closes; nothing ever blocks on input.
+//! connects, dropped when it closes; nothing ever blocks on input. While a peer is connected,
+//! a second one is refused (sent the port's refusal bytes, if any, and closed): the first is
+//! never disturbed.
 
 use std::io::{ErrorKind, Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
@@ -13,6 +15,10 @@ pub struct TcpPort {
     end: usize,
     /// Peers accepted so far.
     pub connections: u32,
+    /// Peers refused because another was connected.
+    pub refused: u32,
+    /// What a refused peer is sent before its connection is closed.
+    refusal: Vec<u8>,
     /// Bytes dropped because the peer did not read them in time.
     pub bytes_dropped: u64,
 }
@@ -22,8 +28,9 @@ pub struct TcpPort {
 const WRITE_PATIENCE: std::time::Duration = std::time::Duration::from_millis(200);
 
 impl TcpPort {
-    /// Listens on `addr` (e.g. `127.0.0.1:7000`).
-    pub fn bind(addr: SocketAddr) -> std::io::Result<Self> {
+    /// Listens on `addr` (e.g. `127.0.0.1:7000`); a peer refused while another is connected
+    /// is sent `refusal` (the host link: an Error frame; the bus: nothing).
+    pub fn bind(addr: SocketAddr, refusal: Vec<u8>) -> std::io::Result<Self> {
         let listener = TcpListener::bind(addr)?;
         listener.set_nonblocking(true)?;
         Ok(Self {
@@ -33,6 +40,8 @@ impl TcpPort {
             start: 0,
             end: 0,
             connections: 0,
+            refused: 0,
+            refusal,
             bytes_dropped: 0,
         })
     }
@@ -45,9 +54,37 @@ impl TcpPort {
         self.stream.is_some()
     }
 
-    /// Accepts a waiting peer; a new peer replaces the old one. Returns true on a new peer.
+    /// Whether the connected peer is still there: a peer that closed is noticed here even
+    /// before the next read, so that a host reconnecting after a crash is not refused.
+    fn peer_alive(&mut self) -> bool {
+        let Some(stream) = self.stream.as_mut() else {
+            return false;
+        };
+        let mut probe = [0u8; 1];
+        match stream.peek(&mut probe) {
+            Ok(0) => {
+                // Closed; bytes already buffered are still served by the next reads.
+                self.stream = None;
+                false
+            }
+            Ok(_) => true,
+            Err(e) => e.kind() == ErrorKind::WouldBlock || e.kind() == ErrorKind::Interrupted,
+        }
+    }
+
+    /// Accepts a waiting peer when none is connected; while one is, a newcomer is refused
+    /// (sent the refusal bytes and closed). Returns true on a new peer.
     pub fn accept(&mut self) -> bool {
         match self.listener.accept() {
+            Ok((mut stream, _)) if self.peer_alive() => {
+                self.refused += 1;
+                if !self.refusal.is_empty() {
+                    // A short write to a fresh socket fits its send buffer: it does not block.
+                    let _ = stream.write_all(&self.refusal);
+                }
+                let _ = stream.shutdown(std::net::Shutdown::Both);
+                false
+            }
             Ok((stream, _)) => {
                 if stream.set_nonblocking(true).is_err() {
                     return false;
