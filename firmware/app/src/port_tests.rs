@@ -664,3 +664,20 @@ fn a_bus_never_heard_since_boot_is_flagged_but_stops_nothing() {
         Message::Ack(_)
     ));
 }
+
+#[test]
+fn host_silence_is_seen_on_the_clock_without_ticks() {
+    let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut rig = Rig::new(&mut mem);
+    assert!(matches!(
+        rig.reply(Command::SetMode(WireMode::Learn), 0),
+        Message::Ack(_)
+    ));
+    // No bus and no host for 1.5 s: the 1 s host timeout is raised by the clock alone.
+    for now in (0..1500).step_by(10) {
+        rig.poll(now);
+    }
+    let safety = &rig.fw.robot.safety;
+    assert_ne!(safety.flags() & crate::safety::FAULT_HOST_SILENCE, 0);
+    assert_eq!(safety.counters.host_silence_stops, 1);
+}

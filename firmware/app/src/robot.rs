@@ -347,13 +347,15 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     }
 
     /// The checks that run on the robot's own clock rather than on ticks, for a board to call
-    /// on every pass of its main loop: a robot bus silent (no TickMarker) for longer than
+    /// on every pass of its main loop: host-link silence (also checked on ticks), and a robot bus silent (no TickMarker) for longer than
     /// `bus_silence_ms` is flagged. After a tick from a peer that does not run in lockstep
     /// this is a stop: the episode ends (its transition chain is broken), no decision is made
     /// until the bus returns, and the first tick after it is answered with a braked safety
     /// stop. A lockstep peer holds its world while it is silent, and before the first tick
     /// no wheel was ever commanded: then the silence is only flagged.
     pub fn on_clock(&mut self, now_ms: u64) {
+        // A host gone quiet is seen even when no tick comes.
+        self.safety.check_host(now_ms);
         let silent_ms = now_ms.saturating_sub(self.last_tick_ms);
         if silent_ms <= u64::from(self.config.safety.bus_silence_ms) {
             return;

@@ -152,11 +152,7 @@ impl Safety {
         } else {
             self.active &= !FAULT_SAMPLE_INCOMPLETE;
         }
-        let silent =
-            now_ms.saturating_sub(self.last_host_ms) > u64::from(self.config.host_timeout_ms);
-        if silent {
-            self.raise(FAULT_HOST_SILENCE);
-        }
+        self.check_host(now_ms);
         let timeout = self.config.motor_status_timeout_ticks;
         let missing = self.last_status_tick.iter().any(|t| match t {
             Some(t) => tick.wrapping_sub(*t) > timeout,
@@ -190,6 +186,16 @@ impl Safety {
     /// back.
     pub fn on_bus_return(&mut self) {
         self.active &= !(FAULT_BUS_SILENCE | FAULT_BUS_QUIET);
+    }
+
+    /// Raises the host-silence stop once no authenticated message came for longer than the
+    /// timeout. Checked on every tick and on the robot's clock between ticks.
+    pub fn check_host(&mut self, now_ms: u64) {
+        let silent =
+            now_ms.saturating_sub(self.last_host_ms) > u64::from(self.config.host_timeout_ms);
+        if silent {
+            self.raise(FAULT_HOST_SILENCE);
+        }
     }
 
     /// Restarts the silence timer (at boot and when a host connects).

@@ -272,7 +272,10 @@ class BusRunner:
             self._send(layout.motor_status_frame(m, s.speed, min(s.current, 0xFFFF),
                                                  min(s.temperature, 0xFFFF), s.faults,
                                                  s.counter))  # fmt: skip
-        for msg in layout.sample_frames(n, sim.reading()):
+        # In lockstep the world waits for the firmware: the TickMarker says so, and the firmware
+        # then never takes this runner's pauses for a dead bus under a moving robot.
+        flags = protocol_bus.TICK_FLAG_LOCKSTEP if self.mode == "lockstep" else 0
+        for msg in layout.sample_frames(n, sim.reading(), flags):
             self._send(msg)
 
     def _accept(self, msg: can.Message, waiting_for: int | None) -> None:
