@@ -3,6 +3,7 @@
 //! use a double that records the calls.
 
 use crate::calibration::SensorRanges;
+use critter_learn::{LearnerKind, TraceKind};
 use critter_protocol::messages::Argument;
 use critter_protocol::sensors::SENSOR_COUNT;
 
@@ -18,29 +19,20 @@ pub enum BankError {
     Invalid(Argument),
 }
 
-/// The algorithm of one learner (all with the greedy target policy: the robot learns control).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Algorithm {
-    /// Greedy-GQ(λ), thesis §5.2.7: behaviour probability in ρ taken as 1.
-    GreedyGq,
-    /// GQ(λ) (thesis Figure 3.1) with the greedy target and the true behaviour probability.
-    Gq,
-    /// TD(λ) with importance sampling (Precup, Sutton & Dasgupta 2001), greedy target.
-    TdIs,
-}
-
 /// One learner's parameters as the host sets them. Step sizes are given before the division
 /// by the number of active features, which the bank applies.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LearnerParams {
-    pub algorithm: Algorithm,
+    /// The learner core's algorithm, always with the greedy target policy (the robot learns
+    /// control): Greedy-GQ(λ) takes the behaviour probability in ρ as 1 (§5.2.7), GQ(λ) and
+    /// TD(λ)-IS use the true one.
+    pub kind: LearnerKind,
     pub reward_sensor: u8,
     pub gamma: f64,
     pub lambda: f64,
     pub alpha_theta: f64,
     pub alpha_w: f64,
-    /// Replacing instead of accumulating traces.
-    pub replacing_traces: bool,
+    pub trace: TraceKind,
 }
 
 impl LearnerParams {
@@ -51,13 +43,13 @@ impl LearnerParams {
     /// f32: a host that reads them back and replays the log gets the very same numbers.
     pub const fn thesis(reward_sensor: u8) -> Self {
         Self {
-            algorithm: Algorithm::GreedyGq,
+            kind: LearnerKind::GreedyGq,
             reward_sensor,
             gamma: 0.98_f32 as f64,
             lambda: 0.4_f32 as f64,
             alpha_theta: 0.1_f32 as f64,
             alpha_w: 0.001_f32 as f64,
-            replacing_traces: false,
+            trace: TraceKind::Accumulating,
         }
     }
 
@@ -65,7 +57,10 @@ impl LearnerParams {
     pub fn check(&self) -> Result<(), Argument> {
         let unit = |x: f64| (0.0..=1.0).contains(&x);
         let step = |x: f64| x >= 0.0 && x.is_finite();
-        if usize::from(self.reward_sensor) >= SENSOR_COUNT {
+        if self.kind == LearnerKind::OffPolicyTd {
+            // A prediction learner: the robot's bank learns control (a greedy target).
+            Err(Argument::LearnerConfig)
+        } else if usize::from(self.reward_sensor) >= SENSOR_COUNT {
             Err(Argument::RewardSensor)
         } else if !unit(self.gamma) {
             Err(Argument::Gamma)

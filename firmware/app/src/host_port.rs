@@ -29,7 +29,7 @@ use critter_protocol::messages::{
 use critter_protocol::sensors::SENSOR_COUNT;
 use embedded_io::{Read, ReadReady, Write};
 
-use crate::bank::{Algorithm, LearnerBank, LearnerParams};
+use crate::bank::{LearnerBank, LearnerParams};
 use crate::behaviour::PROB_ONE_Q15;
 use crate::robot::{CommandError, Mode, Robot};
 use crate::safety::{
@@ -37,6 +37,7 @@ use crate::safety::{
     FAULT_MOTOR_STATUS_MISSING, FAULT_SAMPLE_INCOMPLETE,
 };
 use crate::step_log::{LogReadError, CHUNK_BYTES};
+use critter_learn::{LearnerKind, TraceKind};
 
 /// The firmware's version, reported in HelloAck.
 pub const FIRMWARE_VERSION: Version = Version {
@@ -153,38 +154,42 @@ fn wire_fault_bits(active: u16) -> u8 {
     bits
 }
 
+/// The one conversion between the wire's learner configuration and the learner core's types.
 fn params_from_wire(c: &WireLearnerConfig) -> LearnerParams {
     LearnerParams {
-        algorithm: match c.algorithm {
-            WireAlgorithm::GreedyGq => Algorithm::GreedyGq,
-            WireAlgorithm::Gq => Algorithm::Gq,
-            WireAlgorithm::Td => Algorithm::TdIs,
+        kind: match c.algorithm {
+            WireAlgorithm::GreedyGq => LearnerKind::GreedyGq,
+            WireAlgorithm::Gq => LearnerKind::Gq,
+            WireAlgorithm::Td => LearnerKind::TdIs,
         },
         reward_sensor: c.reward_sensor,
         gamma: f64::from(c.gamma),
         lambda: f64::from(c.lambda),
         alpha_theta: f64::from(c.alpha_theta),
         alpha_w: f64::from(c.alpha_w),
-        replacing_traces: c.trace == WireTrace::Replacing,
+        trace: match c.trace {
+            WireTrace::Accumulating => TraceKind::Accumulating,
+            WireTrace::Replacing => TraceKind::Replacing,
+        },
     }
 }
 
 fn params_to_wire(p: &LearnerParams) -> WireLearnerConfig {
     WireLearnerConfig {
-        algorithm: match p.algorithm {
-            Algorithm::GreedyGq => WireAlgorithm::GreedyGq,
-            Algorithm::Gq => WireAlgorithm::Gq,
-            Algorithm::TdIs => WireAlgorithm::Td,
+        algorithm: match p.kind {
+            LearnerKind::Gq => WireAlgorithm::Gq,
+            LearnerKind::TdIs => WireAlgorithm::Td,
+            // `LearnerParams::check` refuses the off-policy TD prediction kind: never stored.
+            LearnerKind::GreedyGq | LearnerKind::OffPolicyTd => WireAlgorithm::GreedyGq,
         },
         reward_sensor: p.reward_sensor,
         gamma: p.gamma as f32,
         lambda: p.lambda as f32,
         alpha_theta: p.alpha_theta as f32,
         alpha_w: p.alpha_w as f32,
-        trace: if p.replacing_traces {
-            WireTrace::Replacing
-        } else {
-            WireTrace::Accumulating
+        trace: match p.trace {
+            TraceKind::Replacing => WireTrace::Replacing,
+            TraceKind::Accumulating => WireTrace::Accumulating,
         },
     }
 }

@@ -16,7 +16,7 @@ use critter_learn::{
 use critter_protocol::messages::Argument;
 use critter_protocol::sensors::SENSOR_COUNT;
 
-use crate::bank::{Algorithm, BankError, LearnerBank, LearnerHealth, LearnerParams};
+use crate::bank::{BankError, LearnerBank, LearnerHealth, LearnerParams};
 use crate::behaviour::PROB_ONE_Q15;
 use crate::calibration::SensorRanges;
 
@@ -213,15 +213,15 @@ impl<'b> ThesisLearners<'b> {
                 p.alpha_theta / active,
                 p.alpha_w / active,
             );
-            (learner.kind, learner.behaviour) = match p.algorithm {
-                Algorithm::GreedyGq => (LearnerKind::GreedyGq, BehaviourMode::AssumedOne),
-                Algorithm::Gq => (LearnerKind::Gq, BehaviourMode::Given),
-                Algorithm::TdIs => (LearnerKind::TdIs, BehaviourMode::Given),
+            learner.kind = p.kind;
+            learner.behaviour = match p.kind {
+                LearnerKind::GreedyGq => BehaviourMode::AssumedOne,
+                LearnerKind::Gq | LearnerKind::TdIs | LearnerKind::OffPolicyTd => {
+                    BehaviourMode::Given
+                }
             };
             learner.target = TargetPolicy::Greedy;
-            if p.replacing_traces {
-                learner.trace = TraceKind::Replacing;
-            }
+            learner.trace = p.trace;
             learner.seed = self.config.seed.wrapping_add(k as u64);
             BankLearnerConfig {
                 learner,
@@ -407,7 +407,15 @@ impl LearnerBank for ThesisLearners<'_> {
         let mut digest = critter_protocol::link::CRC32.digest();
         digest.update(b"critter thesis bank v1");
         for p in &self.config.learners {
-            digest.update(&[p.algorithm as u8, p.reward_sensor, p.replacing_traces as u8]);
+            // The codes of the first release, so that a configuration keeps its hash.
+            let kind: u8 = match p.kind {
+                LearnerKind::GreedyGq => 0,
+                LearnerKind::Gq => 1,
+                LearnerKind::TdIs => 2,
+                LearnerKind::OffPolicyTd => 3,
+            };
+            let trace = u8::from(p.trace == TraceKind::Replacing);
+            digest.update(&[kind, p.reward_sensor, trace]);
             for x in [p.gamma, p.lambda, p.alpha_theta, p.alpha_w] {
                 digest.update(&x.to_le_bytes());
             }
@@ -499,6 +507,37 @@ mod tests {
         assert_eq!(
             l.set_learner_params(8, p),
             Err(BankError::Invalid(Argument::Learner))
+        );
+    }
+
+    #[test]
+    fn the_config_hash_is_that_of_the_first_release_and_kinds_map_one_to_one() {
+        let mut b = bank();
+        let mut l = ThesisLearners::new(&mut b, BankConfig::THESIS).unwrap();
+        // A host that pinned the thesis configuration's hash keeps it.
+        assert_eq!(l.config_hash(), 0x7e7e_45bf);
+        let mut p = l.learner_params(3).unwrap();
+        p.kind = LearnerKind::TdIs;
+        p.trace = TraceKind::Replacing;
+        l.set_learner_params(3, p).unwrap();
+        assert_eq!(l.config_hash(), 0x151f_62b9);
+        assert_eq!(l.learner_config(3).unwrap().kind, LearnerKind::TdIs);
+        assert_eq!(l.learner_config(3).unwrap().trace, TraceKind::Replacing);
+        assert_eq!(
+            l.learner_config(3).unwrap().behaviour,
+            BehaviourMode::Given,
+            "TD(λ)-IS uses the true behaviour probability"
+        );
+        assert_eq!(
+            l.learner_config(0).unwrap().behaviour,
+            BehaviourMode::AssumedOne,
+            "Greedy-GQ(λ) takes it as 1 (§5.2.7)"
+        );
+        // The prediction kind is not a control learner: refused, naming the configuration.
+        p.kind = LearnerKind::OffPolicyTd;
+        assert_eq!(
+            l.set_learner_params(3, p),
+            Err(BankError::Invalid(Argument::LearnerConfig))
         );
     }
 
