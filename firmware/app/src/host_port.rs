@@ -31,10 +31,10 @@ use embedded_io::{Read, ReadReady, Write};
 
 use crate::bank::{LearnerBank, LearnerParams};
 use crate::behaviour::PROB_ONE_Q15;
-use crate::robot::{CommandError, Mode, Robot};
+use crate::robot::{CommandError, Mode, Robot, Snapshot};
 use crate::safety::{
     FAULT_BAD_COMMAND, FAULT_BUS_QUIET, FAULT_BUS_SILENCE, FAULT_HOST_SILENCE, FAULT_MOTOR_FLAGGED,
-    FAULT_MOTOR_STATUS_MISSING, FAULT_SAMPLE_INCOMPLETE,
+    FAULT_MOTOR_STATUS_MISSING, FAULT_SAMPLE_INCOMPLETE, STOP_FLAGS,
 };
 use crate::step_log::{LogReadError, CHUNK_BYTES};
 use critter_learn::{LearnerKind, TraceKind};
@@ -233,7 +233,7 @@ impl HostPort {
         self.ticks_since_drop = self.ticks_since_drop.saturating_add(ticks);
         if self.ticks_since_drop >= period {
             self.ticks_since_drop %= period;
-            self.send_state_drop(io, robot, now_ms)?;
+            self.send_state_drop(io, &robot.snapshot(), now_ms)?;
         }
         Ok(())
     }
@@ -253,7 +253,7 @@ impl HostPort {
         if period == 0 || !silent || !due || !self.hello_accepted {
             return Ok(());
         }
-        self.send_state_drop(io, robot, now_ms)
+        self.send_state_drop(io, &robot.snapshot(), now_ms)
     }
 
     /// Forgets the Hello (a new peer connected).
@@ -321,23 +321,20 @@ impl HostPort {
     }
 
     /// The StateDrop of the robot's current tick.
-    pub fn send_state_drop<IO: Write, B: LearnerBank>(
+    pub fn send_state_drop<IO: Write>(
         &mut self,
         io: &mut IO,
-        robot: &Robot<'_, B>,
+        now: &Snapshot,
         now_ms: u64,
     ) -> Result<(), IO::Error> {
         let drop = StateDrop {
-            tick: robot.last_tick(),
+            tick: now.tick,
             time_ms: now_ms as u32,
-            sensors: RawSensors(*robot.last_sample()),
-            wheel_commands: robot.wheels(),
-            action: match robot.mode() {
-                Mode::Idle => NO_ACTION,
-                _ => robot.last_action().unwrap_or(NO_ACTION),
-            },
-            mode: mode_kind(robot),
-            faults: self.fault_bits(robot),
+            sensors: RawSensors(now.sensors),
+            wheel_commands: now.wheels,
+            action: now.action.unwrap_or(NO_ACTION),
+            mode: mode_kind(now),
+            faults: self.fault_bits(now),
         };
         self.counters.state_drops = self.counters.state_drops.wrapping_add(1);
         self.last_drop_ms = now_ms;
@@ -346,12 +343,11 @@ impl HostPort {
 
     /// The [`fault`] bits now: active safety stops, plus saturations and refusals since the
     /// last report, the log losing data, and a silent robot bus.
-    fn fault_bits<B: LearnerBank>(&mut self, robot: &Robot<'_, B>) -> u8 {
-        let mut bits = wire_fault_bits(robot.safety.flags());
-        let saturations = robot.bank.saturations();
-        if saturations != self.reported_saturations {
+    fn fault_bits(&mut self, now: &Snapshot) -> u8 {
+        let mut bits = wire_fault_bits(now.safety_flags);
+        if now.saturations != self.reported_saturations {
             bits |= fault::LEARNER_SATURATION;
-            self.reported_saturations = saturations;
+            self.reported_saturations = now.saturations;
         }
         let r = self.verifier.refusals();
         let refusals = r.unsigned.wrapping_add(r.bad_tag).wrapping_add(r.replayed);
@@ -359,7 +355,7 @@ impl HostPort {
             bits |= fault::AUTH_REFUSED;
             self.reported_refusals = refusals;
         }
-        if robot.log.info().overwritten_chunks > 0 {
+        if now.log_overwritten_chunks > 0 {
             bits |= fault::LOG_OVERWRITTEN;
         }
         bits
@@ -609,10 +605,11 @@ impl HostPort {
     fn status<B: LearnerBank>(&mut self, robot: &Robot<'_, B>) -> Status {
         let r = self.verifier.refusals();
         let c = robot.config();
+        let now = robot.snapshot();
         Status {
-            mode: mode_kind(robot),
+            mode: mode_kind(&now),
             tick: robot.last_tick(),
-            faults: self.fault_bits(robot),
+            faults: self.fault_bits(&now),
             learners: robot.bank.learners() as u8,
             evaluation_steps_left: robot
                 .evaluation()
@@ -643,16 +640,12 @@ impl HostPort {
     }
 }
 
-fn mode_kind<B: LearnerBank>(robot: &Robot<'_, B>) -> ModeKind {
-    if robot.is_stopped() || robot.safety.is_faulted() {
+/// The mode the host sees: Stopped while braked by command or by a safety stop.
+fn mode_kind(now: &Snapshot) -> ModeKind {
+    if now.stopped || now.safety_flags & STOP_FLAGS != 0 {
         return ModeKind::Stopped;
     }
-    match robot.mode() {
-        Mode::Idle => ModeKind::Idle,
-        Mode::Calibrating => ModeKind::Calibrating,
-        Mode::Learning => ModeKind::Learning,
-        Mode::Evaluating => ModeKind::Evaluating,
-    }
+    wire_mode(now.mode)
 }
 
 impl HostPort {

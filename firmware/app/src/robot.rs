@@ -176,6 +176,28 @@ pub struct TickOutput {
     pub decision: bool,
 }
 
+/// What the robot is doing now, taken once per tick (or per telemetry period while the bus is
+/// silent) and cheap to take: copies of state the robot and the bank keep current, no pass
+/// over the weights. All a StateDrop carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Snapshot {
+    /// The sample counter of the last TickMarker.
+    pub tick: u32,
+    pub sensors: [i16; SENSOR_COUNT],
+    pub wheels: [i8; MOTOR_COUNT],
+    /// The action running (none in Idle).
+    pub action: Option<u8>,
+    pub mode: Mode,
+    /// A Stop command holds the brakes.
+    pub stopped: bool,
+    /// The active [`crate::safety`] flags.
+    pub safety_flags: u16,
+    /// Saturations of every learner so far ([`LearnerBank::saturations`]).
+    pub saturations: u64,
+    /// Step-log chunks overwritten before a host pulled them.
+    pub log_overwritten_chunks: u32,
+}
+
 /// Counters of robot-bus input.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct BusCounters {
@@ -304,6 +326,24 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     }
     pub fn last_action(&self) -> Option<u8> {
         self.a_prev
+    }
+
+    /// The robot now, for telemetry.
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            tick: self.last_tick,
+            sensors: self.last_sample,
+            wheels: self.wheels,
+            action: match self.mode {
+                Mode::Idle => None,
+                _ => self.a_prev,
+            },
+            mode: self.mode,
+            stopped: self.stopped,
+            safety_flags: self.safety.flags(),
+            saturations: self.bank.saturations(),
+            log_overwritten_chunks: self.log.info().overwritten_chunks,
+        }
     }
 
     // ------------------------------------------------------------------ robot bus

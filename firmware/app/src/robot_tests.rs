@@ -599,3 +599,29 @@ fn safety_timeout_and_bus_silence_take_values_in_range_and_in_idle_only() {
     assert_eq!(r.set_bus_silence(500), busy);
     assert_eq!(r.config().safety.host_timeout_ms, 200);
 }
+
+#[test]
+fn the_snapshot_is_what_the_robot_does_now() {
+    let mut mem = vec![0u8; 8 * CHUNK_BYTES];
+    let mut r = robot(&mut mem);
+    let mut bus = BusDouble::new();
+    r.start_learning().unwrap();
+    let out = run(&mut r, &mut bus, 25, |t| {
+        let mut s = [0i16; SENSOR_COUNT];
+        s[13] = t as i16;
+        s
+    });
+    let now = r.snapshot();
+    assert_eq!(now.tick, 24);
+    assert_eq!(now.sensors[13], 24);
+    assert_eq!(now.wheels, out[24].wheels);
+    assert_eq!(now.mode, Mode::Learning);
+    assert!(now.action.is_some() && now.action == r.last_action());
+    assert_eq!((now.safety_flags, now.saturations), (0, 0));
+    r.stop();
+    let now = r.snapshot();
+    assert_eq!(
+        (now.mode, now.stopped, now.action),
+        (Mode::Idle, true, None)
+    );
+}
