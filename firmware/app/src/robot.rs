@@ -103,7 +103,8 @@ impl ActionSet {
     }
 }
 
-/// The robot's operating mode.
+/// The robot's operating mode (what it does; the data each mode needs lives with it, in
+/// the robot's private `Activity`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Mode {
     /// Wheels stopped, nothing learned.
@@ -114,6 +115,36 @@ pub enum Mode {
     Learning,
     /// The greedy policy of one learner acts, learning off, for a set number of steps.
     Evaluating,
+}
+
+/// What the robot is doing, with the data each mode needs (and only that mode).
+#[derive(Clone, Debug)]
+enum Activity {
+    /// Wheels at the host's manual commands (ControlDrops), or braked after a Stop command
+    /// until the next mode command.
+    Idle {
+        manual_wheels: Option<[i8; MOTOR_COUNT]>,
+        braked: bool,
+    },
+    Calibrating(Calibration),
+    Learning,
+    Evaluating(Evaluation),
+}
+
+impl Activity {
+    const IDLE: Self = Self::Idle {
+        manual_wheels: None,
+        braked: false,
+    };
+
+    fn mode(&self) -> Mode {
+        match self {
+            Self::Idle { .. } => Mode::Idle,
+            Self::Calibrating(_) => Mode::Calibrating,
+            Self::Learning => Mode::Learning,
+            Self::Evaluating(_) => Mode::Evaluating,
+        }
+    }
 }
 
 /// Why a command was refused (a Nack's reason), with what the Nack names.
@@ -222,9 +253,9 @@ pub struct Robot<'a, B: LearnerBank> {
     behaviour: BehaviourPolicy,
     ranges: SensorRanges,
     ranges_from_calibration: bool,
-    mode: Mode,
-    calibration: Option<Calibration>,
-    evaluation: Option<Evaluation>,
+    activity: Activity,
+    /// The last evaluation that ended (finished or stopped), for Status.
+    last_evaluation: Option<Evaluation>,
     assembler: SampleAssembler,
     counters: BusCounters,
     last_sample: [i16; SENSOR_COUNT],
@@ -239,10 +270,6 @@ pub struct Robot<'a, B: LearnerBank> {
     last_mu_q15: u16,
     ticks_since_decision: u32,
     log_epoch: u16,
-    /// Wheel commands from the host's ControlDrops, obeyed in Idle only.
-    manual_wheels: Option<[i8; MOTOR_COUNT]>,
-    /// A Stop command braked the robot; cleared by the next mode command.
-    stopped: bool,
     /// The behaviour policy always takes this action (BehaviourPolicy::Fixed).
     fixed_action: Option<u8>,
     /// The last TickMarker said its sender runs in lockstep ([`TICK_FLAG_LOCKSTEP`]).
@@ -264,9 +291,8 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             behaviour: BehaviourPolicy::new(config.seed, config.repeat_bias_q15),
             ranges: SensorRanges::FULL,
             ranges_from_calibration: false,
-            mode: Mode::Idle,
-            calibration: None,
-            evaluation: None,
+            activity: Activity::IDLE,
+            last_evaluation: None,
             assembler: SampleAssembler::new(),
             counters: BusCounters::default(),
             last_sample: [0; SENSOR_COUNT],
@@ -278,15 +304,13 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             last_mu_q15: PROB_ONE_Q15 as u16,
             ticks_since_decision: 0,
             log_epoch: 0,
-            manual_wheels: None,
-            stopped: false,
             fixed_action: None,
             peer_lockstep: false,
         }
     }
 
     pub fn mode(&self) -> Mode {
-        self.mode
+        self.activity.mode()
     }
     pub fn config(&self) -> &RobotConfig {
         &self.config
@@ -300,13 +324,18 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     pub fn actions(&self) -> &ActionSet {
         &self.actions
     }
+    /// The running evaluation, or else the last one that ended.
     pub fn evaluation(&self) -> Option<Evaluation> {
-        self.evaluation
+        match &self.activity {
+            Activity::Evaluating(e) => Some(*e),
+            _ => self.last_evaluation,
+        }
     }
     pub fn calibration_progress(&self) -> Option<(u32, u32)> {
-        self.calibration
-            .as_ref()
-            .map(|c| (c.ticks_done(), c.total_ticks()))
+        match &self.activity {
+            Activity::Calibrating(c) => Some((c.ticks_done(), c.total_ticks())),
+            _ => None,
+        }
     }
     pub fn counters(&self) -> BusCounters {
         self.counters
@@ -334,12 +363,12 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             tick: self.last_tick,
             sensors: self.last_sample,
             wheels: self.wheels,
-            action: match self.mode {
-                Mode::Idle => None,
+            action: match self.activity {
+                Activity::Idle { .. } => None,
                 _ => self.a_prev,
             },
-            mode: self.mode,
-            stopped: self.stopped,
+            mode: self.mode(),
+            stopped: self.is_stopped(),
             safety_flags: self.safety.flags(),
             saturations: self.bank.saturations(),
             log_overwritten_chunks: self.log.info().overwritten_chunks,
@@ -430,13 +459,17 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
                 self.counters.assembly_errors = self.counters.assembly_errors.wrapping_add(1);
             }
         }
-        if self.mode == Mode::Idle {
-            self.wheels = self.manual_wheels.unwrap_or([0; MOTOR_COUNT]);
-        }
         let faulted = self.safety.is_faulted();
-        if faulted || self.stopped {
+        let stopped = self.is_stopped();
+        if let Activity::Idle { manual_wheels, .. } = &mut self.activity {
+            if faulted {
+                // A fault ends the manual drive: the host must command again.
+                *manual_wheels = None;
+            }
+            self.wheels = manual_wheels.unwrap_or([0; MOTOR_COUNT]);
+        }
+        if faulted || stopped {
             self.wheels = [0; MOTOR_COUNT];
-            self.manual_wheels = None;
         }
         // This tick, the bus's return after a silence, was answered with the stop above.
         self.safety.on_bus_return();
@@ -445,7 +478,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             wheels: self.wheels,
             flags: if faulted {
                 WHEEL_FLAG_BRAKE | WHEEL_FLAG_SAFETY_STOP
-            } else if self.stopped {
+            } else if stopped {
                 WHEEL_FLAG_BRAKE
             } else {
                 0
@@ -457,7 +490,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     /// A complete sample; returns whether it was a decision.
     fn on_sample(&mut self, tick: u32) -> bool {
         let faulted = self.safety.is_faulted();
-        if self.mode == Mode::Calibrating {
+        if let Activity::Calibrating(_) = self.activity {
             if !faulted {
                 self.calibration_tick();
             }
@@ -469,7 +502,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         }
         self.ticks_since_decision = 0;
         self.counters.decisions = self.counters.decisions.wrapping_add(1);
-        match self.mode {
+        match self.mode() {
             Mode::Learning | Mode::Evaluating if faulted => self.fault_decision(tick),
             Mode::Learning => self.learning_decision(tick),
             Mode::Evaluating => self.evaluation_decision(tick),
@@ -479,14 +512,12 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     }
 
     fn calibration_tick(&mut self) {
-        let Some(cal) = self.calibration.as_mut() else {
-            self.mode = Mode::Idle;
+        let Activity::Calibrating(cal) = &mut self.activity else {
             return;
         };
         match cal.on_sample(&self.last_sample) {
             Some(ranges) => {
-                self.calibration = None;
-                self.mode = Mode::Idle;
+                self.activity = Activity::IDLE;
                 self.wheels = [0; MOTOR_COUNT];
                 self.a_prev = None;
                 // A bank that refuses the measured ranges keeps the old ones (counted).
@@ -550,8 +581,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
 
     fn evaluation_decision(&mut self, tick: u32) {
         let sensors = self.last_sample;
-        let Some(mut eval) = self.evaluation else {
-            self.enter_idle();
+        let Activity::Evaluating(mut eval) = self.activity else {
             return;
         };
         let k = usize::from(eval.learner);
@@ -559,8 +589,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             eval.reward_sum_q16 += u64::from(self.bank.reward_q16(k, &sensors));
         }
         if eval.steps_done >= eval.steps {
-            eval.finished = true;
-            self.evaluation = Some(eval);
+            self.activity = Activity::Evaluating(eval);
             self.enter_idle();
             return;
         }
@@ -569,7 +598,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         let a_t = self.bank.greedy_action(k);
         self.log_decision(tick, a_t, FLAG_EVALUATING, PROB_ONE_Q15);
         eval.steps_done += 1;
-        self.evaluation = Some(eval);
+        self.activity = Activity::Evaluating(eval);
         self.a_prev = Some(a_t);
         self.wheels = self.actions.wheels(a_t);
     }
@@ -602,9 +631,17 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         self.safety.on_valid_command();
     }
 
+    /// The next activity; an evaluation that it ends is kept, finished, for Status.
+    fn set_activity(&mut self, next: Activity) {
+        if let Activity::Evaluating(mut e) = self.activity {
+            e.finished = true;
+            self.last_evaluation = Some(e);
+        }
+        self.activity = next;
+    }
+
     fn enter_idle(&mut self) {
-        self.mode = Mode::Idle;
-        self.calibration = None;
+        self.set_activity(Activity::IDLE);
         self.wheels = [0; MOTOR_COUNT];
         self.a_prev = None;
         self.episode_running = false;
@@ -613,23 +650,21 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
 
     /// Back to Idle from any mode, wheels stopped.
     pub fn idle(&mut self) {
-        if let Some(e) = self.evaluation.as_mut() {
-            e.finished = true;
-        }
-        self.manual_wheels = None;
-        self.stopped = false;
         self.enter_idle();
     }
 
     /// Brake now: Idle, wheels braked until the next mode command.
     pub fn stop(&mut self) {
-        self.idle();
-        self.stopped = true;
+        self.enter_idle();
+        self.activity = Activity::Idle {
+            manual_wheels: None,
+            braked: true,
+        };
     }
 
     /// Whether a Stop command holds the brakes.
     pub fn is_stopped(&self) -> bool {
-        self.stopped
+        matches!(self.activity, Activity::Idle { braked: true, .. })
     }
 
     /// Wheel commands from a host ControlDrop (Idle only; each in [-25, 25]).
@@ -642,8 +677,10 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         }
         self.require_not_faulted()?;
         self.require_idle()?;
-        self.stopped = false;
-        self.manual_wheels = Some(wheels);
+        self.activity = Activity::Idle {
+            manual_wheels: Some(wheels),
+            braked: false,
+        };
         Ok(())
     }
 
@@ -709,38 +746,33 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     pub fn start_calibration(&mut self) -> Result<(), CommandError> {
         self.require_idle()?;
         self.require_not_faulted()?;
-        self.stopped = false;
-        self.manual_wheels = None;
         let (order, n) = self.actions.calibration_order();
-        self.calibration = Some(Calibration::new(
+        self.set_activity(Activity::Calibrating(Calibration::new(
             &order[..usize::from(n)],
             self.config.calibration_ticks_per_action,
-        ));
-        self.mode = Mode::Calibrating;
+        )));
         Ok(())
     }
 
     /// Starts learning under the behaviour policy; an episode starts at the next decision.
     pub fn start_learning(&mut self) -> Result<(), CommandError> {
         self.require_not_faulted()?;
-        if self.mode == Mode::Calibrating {
-            return Err(CommandError::Busy(self.mode));
+        if self.mode() == Mode::Calibrating {
+            return Err(CommandError::Busy(Mode::Calibrating));
         }
-        if self.mode != Mode::Learning {
+        if self.mode() != Mode::Learning {
             self.episode_running = false;
             self.ticks_since_decision = 0;
         }
-        self.stopped = false;
-        self.manual_wheels = None;
-        self.mode = Mode::Learning;
+        self.set_activity(Activity::Learning);
         Ok(())
     }
 
     /// Starts evaluating learner `k`'s greedy policy for `steps` decisions, learning off.
     pub fn start_evaluation(&mut self, k: usize, steps: u32) -> Result<(), CommandError> {
         self.require_not_faulted()?;
-        if self.mode == Mode::Calibrating {
-            return Err(CommandError::Busy(self.mode));
+        if self.mode() == Mode::Calibrating {
+            return Err(CommandError::Busy(Mode::Calibrating));
         }
         if k >= self.bank.learners() {
             return Err(CommandError::InvalidArgument(Argument::Learner));
@@ -751,16 +783,13 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         self.log.close_open_chunk();
         self.episode_running = false;
         self.ticks_since_decision = 0;
-        self.stopped = false;
-        self.manual_wheels = None;
-        self.evaluation = Some(Evaluation {
+        self.set_activity(Activity::Evaluating(Evaluation {
             learner: k as u8,
             steps,
             steps_done: 0,
             reward_sum_q16: 0,
             finished: false,
-        });
-        self.mode = Mode::Evaluating;
+        }));
         Ok(())
     }
 
@@ -839,10 +868,9 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
 
     /// Whether the robot is Idle (the bank may be reconfigured).
     pub fn require_idle(&self) -> Result<(), CommandError> {
-        if self.mode == Mode::Idle {
-            Ok(())
-        } else {
-            Err(CommandError::Busy(self.mode))
+        match self.mode() {
+            Mode::Idle => Ok(()),
+            busy => Err(CommandError::Busy(busy)),
         }
     }
 

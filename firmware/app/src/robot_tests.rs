@@ -625,3 +625,22 @@ fn the_snapshot_is_what_the_robot_does_now() {
         (Mode::Idle, true, None)
     );
 }
+
+#[test]
+fn an_evaluation_cut_short_by_another_mode_is_kept_as_ended() {
+    let mut mem = vec![0u8; 8 * CHUNK_BYTES];
+    let mut r = robot(&mut mem);
+    let mut bus = BusDouble::new();
+    r.start_evaluation(1, 50).unwrap();
+    run(&mut r, &mut bus, 30, |_| [0; SENSOR_COUNT]);
+    let running = r.evaluation().unwrap();
+    assert!(!running.finished && running.steps_done == 3, "{running:?}");
+    // Learning takes over: the evaluation ended where it was, and Status says so.
+    r.start_learning().unwrap();
+    let ended = r.evaluation().unwrap();
+    assert!(ended.finished, "{ended:?}");
+    assert_eq!(ended.steps_done, 3);
+    run(&mut r, &mut bus, 30, |_| [0; SENSOR_COUNT]);
+    assert_eq!(r.evaluation(), Some(ended), "learning leaves it alone");
+    assert_eq!(r.calibration_progress(), None);
+}
