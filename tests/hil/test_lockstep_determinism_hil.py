@@ -1,0 +1,92 @@
+"""A lockstep run is a function of the simulator's seed, whatever the board and however slow
+the simulator: the native build, whose simulator pauses for 1.5 s mid-run (three times the
+bus-silence threshold), and the QEMU image, whose clock runs with its instructions, learn the
+same weights over the same 600 ticks. The simulator marks its ticks as lockstep, so its
+silence is flagged and stops nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+from critter_protocol.messages import Mode, ModeKind
+
+pytestmark = [pytest.mark.hil, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[2]
+TICKS = 600
+
+
+def control(port: int, **request) -> dict:
+    with socket.create_connection(("127.0.0.1", port), timeout=5) as sock:
+        f = sock.makefile("rw")
+        f.write(json.dumps(request) + "\n")
+        f.flush()
+        reply = json.loads(f.readline())
+    assert reply.get("ok"), reply
+    return reply
+
+
+def learn_in_lockstep(robot, harness, bus_port: int, pause_at: int | None) -> list[int]:
+    """Learning from the first tick on; returns every learner's weights CRC after the run."""
+    robot.set_mode(Mode.Learn())
+    control_port = harness.free_port() if pause_at is not None else None
+    sim = harness.start_sim(bus_port, ticks=TICKS, control_port=control_port)
+    try:
+        paused = pause_at is None
+        while sim.poll() is None:
+            robot.pump(0.2)
+            if not paused and robot.status().tick >= pause_at:
+                control(control_port, op="pause")
+                robot.pump(1.5)
+                status = robot.status()
+                assert status.bus_silence_stops == 0 and status.mode == ModeKind.Learning
+                control(control_port, op="resume")
+                paused = True
+        out, err = sim.communicate()
+        assert sim.returncode == 0, err
+        assert json.loads(out.strip().splitlines()[-1])["ticks"] == TICKS
+    finally:
+        harness.stop_process(sim)
+    status = robot.status()
+    assert status.tick == TICKS - 1 and status.bus_silence_stops == 0
+    assert robot.learner_status(0).steps == TICKS // 10 - 1
+    return [robot.learner_status(k).weights_crc for k in range(8)]
+
+
+def test_native_with_a_paused_simulator_and_qemu_learn_the_same_weights(
+    native_binary, qemu_image, harness
+) -> None:
+    proc, host_port, bus_port = harness.start_native(native_binary)
+    try:
+        robot = harness.handshake(host_port, proc)
+        native = learn_in_lockstep(robot, harness, bus_port, pause_at=250)
+    finally:
+        harness.stop_process(proc)
+
+    host_port, bus_port = harness.free_port(), harness.free_port()
+    qemu = subprocess.Popen(
+        [
+            str(ROOT / "firmware" / "boards" / "qemu" / "run-qemu.sh"),
+            str(qemu_image),
+            str(host_port),
+            str(bus_port),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        robot = harness.handshake(host_port, qemu, timeout=5.0)
+        time.sleep(0.1)
+        on_qemu = learn_in_lockstep(robot, harness, bus_port, pause_at=None)
+    finally:
+        harness.stop_process(qemu)
+    assert native == on_qemu
+    assert len(set(native)) > 1, "the learners learned different things"
