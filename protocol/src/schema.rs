@@ -94,6 +94,8 @@ pub fn wire_enums() -> Vec<(&'static str, &'static [&'static str])> {
         variants_of::<Command>(),
         variants_of::<HelloVerdict>(),
         variants_of::<NackReason>(),
+        variants_of::<NackDetail>(),
+        variants_of::<Argument>(),
         variants_of::<ErrorCode>(),
         variants_of::<Message>(),
     ]

@@ -5,7 +5,7 @@ use crate::messages::*;
 use crate::sensors::SENSOR_COUNT;
 
 /// Number of specimens in [`typical`].
-pub const TYPICAL_COUNT: usize = 36;
+pub const TYPICAL_COUNT: usize = 41;
 /// Number of specimens in [`largest`].
 pub const LARGEST_COUNT: usize = MESSAGE_KINDS as usize;
 
@@ -405,7 +405,58 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
                     command_seq: 11,
                     request_id: 7043,
                     reason: NackReason::Replayed,
+                    detail: None,
                 }),
+            ),
+        ),
+        (
+            "nack_busy_learning",
+            f(
+                40,
+                Message::Nack(Nack {
+                    command_seq: 12,
+                    request_id: 7044,
+                    reason: NackReason::Busy,
+                    detail: Some(NackDetail::Mode(ModeKind::Learning)),
+                }),
+            ),
+        ),
+        (
+            "nack_invalid_safety_timeout",
+            f(
+                41,
+                Message::Nack(Nack {
+                    command_seq: 13,
+                    request_id: 7045,
+                    reason: NackReason::InvalidArgument,
+                    detail: Some(NackDetail::Argument(Argument::SafetyTimeout)),
+                }),
+            ),
+        ),
+        (
+            "nack_faulted",
+            f(
+                42,
+                Message::Nack(Nack {
+                    command_seq: 14,
+                    request_id: 7046,
+                    reason: NackReason::Faulted,
+                    detail: Some(NackDetail::Faults(fault::LINK_TIMEOUT | fault::BUS_TIMEOUT)),
+                }),
+            ),
+        ),
+        (
+            "command_set_bus_silence",
+            f(
+                43,
+                Message::Command(signed(
+                    9,
+                    Request {
+                        id: 7047,
+                        command: Command::SetParameter(Parameter::BusSilence { ms: 250 }),
+                    },
+                    None,
+                )),
             ),
         ),
         (
@@ -430,6 +481,10 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
                     invalid_commands: 8,
                     evaluation_reward_sum_q16: 130 * 65536 + 32768,
                     evaluation_steps_done: 130,
+                    bus_frames_rejected: 2235,
+                    slcan_lines_refused: 9,
+                    bus_silence_stops: 1,
+                    bus_silence_ms: 500,
                 }),
             ),
         ),
@@ -498,6 +553,16 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
                 Message::Error(ErrorReport {
                     code: ErrorCode::BusSample,
                     detail: 77,
+                }),
+            ),
+        ),
+        (
+            "error_link_busy",
+            f(
+                0,
+                Message::Error(ErrorReport {
+                    code: ErrorCode::LinkBusy,
+                    detail: 0,
                 }),
             ),
         ),
@@ -608,6 +673,7 @@ pub fn largest() -> [(&'static str, Frame); LARGEST_COUNT] {
                 command_seq: u16::MAX,
                 request_id: u32::MAX,
                 reason: NackReason::LogUnavailable,
+                detail: Some(NackDetail::Argument(Argument::WeightsRange)),
             })),
         ),
         (
@@ -630,6 +696,10 @@ pub fn largest() -> [(&'static str, Frame); LARGEST_COUNT] {
                 invalid_commands: u32::MAX,
                 evaluation_reward_sum_q16: u64::MAX,
                 evaluation_steps_done: u32::MAX,
+                bus_frames_rejected: u32::MAX,
+                slcan_lines_refused: u32::MAX,
+                bus_silence_stops: u32::MAX,
+                bus_silence_ms: u16::MAX,
             })),
         ),
         (

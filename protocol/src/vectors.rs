@@ -44,6 +44,7 @@ fn every_answer_variant() -> Vec<(String, Frame)> {
             command_seq: 300 + i as u16,
             request_id: 300 + i as u32,
             reason,
+            detail: None,
         });
         out.push((format!("nack_{name}"), message));
     }

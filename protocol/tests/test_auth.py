@@ -274,10 +274,10 @@ class RobotStandIn(threading.Thread):
                     try:
                         self.verifier.verify_command(m)
                     except errors.AuthError as e:
-                        self.reply(Nack(frame.seq, request.id, nack_reason(e)))
+                        self.reply(Nack(frame.seq, request.id, nack_reason(e), None))
                         continue
                     if isinstance(request.command, Command.GetStatus):
-                        self.reply(Status(self.mode, 0, 0, 0, 0, 2, 500, *([0] * 10)))
+                        self.reply(Status(self.mode, 0, 0, 0, 0, 2, 500, *([0] * 13), 500))
                     elif isinstance(request.command, Command.SetMode):
                         # As the firmware: a retry of a decided request gets the same answer.
                         if self.verifier.recall(request.id) is None:

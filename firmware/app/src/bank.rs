@@ -3,42 +3,36 @@
 //! use a double that records the calls.
 
 use crate::calibration::SensorRanges;
+use critter_learn::{LearnerKind, TraceKind};
+use critter_protocol::messages::Argument;
 use critter_protocol::sensors::SENSOR_COUNT;
 
 /// Most actions an action set may have (the compiled budget of the state-action features).
 pub const MAX_ACTIONS: usize = 3;
 
-/// Why a bank refused a configuration.
+/// Why a bank refused a configuration: the argument that was wrong.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BankError {
-    /// A parameter is out of range (γ, λ outside [0, 1], a negative step size, a sensor index
-    /// past 45, more learners or actions than compiled in).
-    InvalidConfig,
-}
-
-/// The algorithm of one learner (all with the greedy target policy: the robot learns control).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Algorithm {
-    /// Greedy-GQ(λ), thesis §5.2.7: behaviour probability in ρ taken as 1.
-    GreedyGq,
-    /// GQ(λ) (thesis Figure 3.1) with the greedy target and the true behaviour probability.
-    Gq,
-    /// TD(λ) with importance sampling (Precup, Sutton & Dasgupta 2001), greedy target.
-    TdIs,
+    /// This argument is out of range (γ, λ outside [0, 1], a negative step size, a sensor
+    /// index past 45, a learner index past the bank's), or, as `LearnerConfig`, the learner
+    /// core refused a configuration whose parameters are each in range.
+    Invalid(Argument),
 }
 
 /// One learner's parameters as the host sets them. Step sizes are given before the division
 /// by the number of active features, which the bank applies.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct LearnerParams {
-    pub algorithm: Algorithm,
+    /// The learner core's algorithm, always with the greedy target policy (the robot learns
+    /// control): Greedy-GQ(λ) takes the behaviour probability in ρ as 1 (§5.2.7), GQ(λ) and
+    /// TD(λ)-IS use the true one.
+    pub kind: LearnerKind,
     pub reward_sensor: u8,
     pub gamma: f64,
     pub lambda: f64,
     pub alpha_theta: f64,
     pub alpha_w: f64,
-    /// Replacing instead of accumulating traces.
-    pub replacing_traces: bool,
+    pub trace: TraceKind,
 }
 
 impl LearnerParams {
@@ -49,25 +43,36 @@ impl LearnerParams {
     /// f32: a host that reads them back and replays the log gets the very same numbers.
     pub const fn thesis(reward_sensor: u8) -> Self {
         Self {
-            algorithm: Algorithm::GreedyGq,
+            kind: LearnerKind::GreedyGq,
             reward_sensor,
             gamma: 0.98_f32 as f64,
             lambda: 0.4_f32 as f64,
             alpha_theta: 0.1_f32 as f64,
             alpha_w: 0.001_f32 as f64,
-            replacing_traces: false,
+            trace: TraceKind::Accumulating,
         }
     }
 
-    pub fn is_valid(&self) -> bool {
+    /// The first parameter out of its range, if any.
+    pub fn check(&self) -> Result<(), Argument> {
         let unit = |x: f64| (0.0..=1.0).contains(&x);
-        usize::from(self.reward_sensor) < SENSOR_COUNT
-            && unit(self.gamma)
-            && unit(self.lambda)
-            && self.alpha_theta >= 0.0
-            && self.alpha_w >= 0.0
-            && self.alpha_theta.is_finite()
-            && self.alpha_w.is_finite()
+        let step = |x: f64| x >= 0.0 && x.is_finite();
+        if self.kind == LearnerKind::OffPolicyTd {
+            // A prediction learner: the robot's bank learns control (a greedy target).
+            Err(Argument::LearnerConfig)
+        } else if usize::from(self.reward_sensor) >= SENSOR_COUNT {
+            Err(Argument::RewardSensor)
+        } else if !unit(self.gamma) {
+            Err(Argument::Gamma)
+        } else if !unit(self.lambda) {
+            Err(Argument::Lambda)
+        } else if !step(self.alpha_theta) {
+            Err(Argument::AlphaTheta)
+        } else if !step(self.alpha_w) {
+            Err(Argument::AlphaW)
+        } else {
+            Ok(())
+        }
     }
 }
 
@@ -112,8 +117,18 @@ pub trait LearnerBank {
     /// Writes learner `k`'s weights at `offset` from `values`; returns how many were written.
     fn write_weights(&mut self, k: usize, offset: usize, values: &[i32]) -> usize;
 
-    /// Learner `k`'s status.
+    /// Learner `k`'s counters, kept current as the bank learns: cheap enough for every
+    /// StateDrop.
     fn status(&self, k: usize) -> LearnerHealth;
+
+    /// Saturations summed over every learner, kept current by `learn` (no pass over the
+    /// weights): the StateDrop's saturation bit compares it with the last report.
+    fn saturations(&self) -> u64;
+
+    /// CRC-32 of learner `k`'s weights (θ then w as little-endian i32), so a host can compare
+    /// with a replay without pulling them. A pass over every weight: computed only when a host
+    /// asks (GetLearnerStatus), never per telemetry drop.
+    fn weights_crc(&self, k: usize) -> u32;
 
     /// Zeroes every weight and trace, keeping the configuration.
     fn reset(&mut self);
@@ -129,7 +144,7 @@ pub trait LearnerBank {
     fn config_hash(&self) -> u32;
 }
 
-/// A learner's health, reported in LearnerStatus.
+/// A learner's counters, reported in LearnerStatus (with [`LearnerBank::weights_crc`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct LearnerHealth {
     pub updates: u64,
@@ -140,7 +155,4 @@ pub struct LearnerHealth {
     pub recent_abs_delta_q16: u32,
     /// Steps the bank refused (a feature or parameter error; counted, never a panic).
     pub step_errors: u32,
-    /// CRC-32 of the weights (θ then w as little-endian i32), so a host can compare with a
-    /// replay without pulling them.
-    pub weights_crc: u32,
 }

@@ -4,11 +4,13 @@
 
 use critter_protocol::assembler::{AssemblyError, Sample, SampleAssembler};
 use critter_protocol::bus::{
-    BusFrame, MOTOR_COUNT, WHEEL_COMMAND_LIMIT, WHEEL_FLAG_BRAKE, WHEEL_FLAG_SAFETY_STOP,
+    BusFrame, MOTOR_COUNT, TICK_FLAG_LOCKSTEP, WHEEL_COMMAND_LIMIT, WHEEL_FLAG_BRAKE,
+    WHEEL_FLAG_SAFETY_STOP,
 };
+use critter_protocol::messages::{Argument, BUS_SILENCE_MS_RANGE, SAFETY_TIMEOUT_MS_RANGE};
 use critter_protocol::sensors::SENSOR_COUNT;
 
-use crate::bank::{LearnerBank, MAX_ACTIONS};
+use crate::bank::{BankError, LearnerBank, MAX_ACTIONS};
 use crate::behaviour::{BehaviourPolicy, PROB_ONE_Q15};
 use crate::calibration::{Calibration, SensorRanges};
 use crate::safety::{Safety, SafetyConfig};
@@ -42,14 +44,14 @@ impl ActionSet {
     /// An action set from explicit wheel commands, at most `MAX_ACTIONS`, each in [-25, 25].
     pub fn new(actions: &[[i8; MOTOR_COUNT]]) -> Result<Self, CommandError> {
         if actions.is_empty() || actions.len() > MAX_ACTIONS {
-            return Err(CommandError::OutOfBudget);
+            return Err(CommandError::OutOfBudget(Argument::Action));
         }
         let mut wheels = [[0; MOTOR_COUNT]; MAX_ACTIONS];
         for (slot, a) in wheels.iter_mut().zip(actions) {
             if a.iter()
                 .any(|c| c.unsigned_abs() > WHEEL_COMMAND_LIMIT as u8)
             {
-                return Err(CommandError::InvalidArgument);
+                return Err(CommandError::InvalidArgument(Argument::WheelCommand));
             }
             *slot = *a;
         }
@@ -71,9 +73,36 @@ impl ActionSet {
     pub fn stop_action(&self) -> Option<u8> {
         (0..self.count).find(|&a| self.wheels(a) == [0; MOTOR_COUNT])
     }
+
+    /// The order calibration runs the actions in (thesis §5.2.8: "the robot would spin one
+    /// way more than a full revolution, stop, and spin back the other way"): the first action
+    /// that moves, then the stop, then the others in index order, so that the robot ends near
+    /// where it started. A set without a stop runs in index order. For the thesis's set that
+    /// is LEFT, STOP, RIGHT.
+    pub fn calibration_order(&self) -> ([u8; MAX_ACTIONS], u8) {
+        let mut order = [0u8; MAX_ACTIONS];
+        let mut n = 0;
+        let stop = self.stop_action();
+        let moving = (0..self.count).filter(|&a| Some(a) != stop);
+        let mut moving = moving.peekable();
+        if let Some(first) = moving.next() {
+            order[n] = first;
+            n += 1;
+        }
+        if let Some(stop) = stop {
+            order[n] = stop;
+            n += 1;
+        }
+        for a in moving {
+            order[n] = a;
+            n += 1;
+        }
+        (order, n as u8)
+    }
 }
 
-/// The robot's operating mode.
+/// The robot's operating mode (what it does; the data each mode needs lives with it, in
+/// the robot's private `Activity`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Mode {
     /// Wheels stopped, nothing learned.
@@ -86,17 +115,48 @@ pub enum Mode {
     Evaluating,
 }
 
-/// Why a command was refused (a Nack's reason).
+/// What the robot is doing, with the data each mode needs (and only that mode).
+#[derive(Clone, Debug)]
+enum Activity {
+    /// Wheels at the host's manual commands (ControlDrops), or braked after a Stop command
+    /// until the next mode command.
+    Idle {
+        manual_wheels: Option<[i8; MOTOR_COUNT]>,
+        braked: bool,
+    },
+    Calibrating(Calibration),
+    Learning,
+    Evaluating(Evaluation),
+}
+
+impl Activity {
+    const IDLE: Self = Self::Idle {
+        manual_wheels: None,
+        braked: false,
+    };
+
+    fn mode(&self) -> Mode {
+        match self {
+            Self::Idle { .. } => Mode::Idle,
+            Self::Calibrating(_) => Mode::Calibrating,
+            Self::Learning => Mode::Learning,
+            Self::Evaluating(_) => Mode::Evaluating,
+        }
+    }
+}
+
+/// Why a command was refused (a Nack's reason), with what the Nack names.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CommandError {
-    /// The command needs the robot Idle first (stop it, then retry).
-    Busy,
-    /// A learner index, a step count or a range is out of bounds.
-    InvalidArgument,
-    /// The request exceeds what this firmware was compiled for (learners, actions, sensors).
-    OutOfBudget,
-    /// The robot is in a fault state; clear the cause (host heartbeat, motors) first.
-    Faulted,
+    /// The command cannot run in this mode (most need Idle: stop the robot, then retry).
+    Busy(Mode),
+    /// This argument is out of its range or names nothing.
+    InvalidArgument(Argument),
+    /// This argument exceeds what the firmware was compiled for (learners, actions).
+    OutOfBudget(Argument),
+    /// The robot is in a fault state: these [`crate::safety`] flags are active; clear their
+    /// cause (host keep-alive, motors, bus) first.
+    Faulted(u16),
 }
 
 /// The running or last finished evaluation.
@@ -119,9 +179,6 @@ pub struct RobotConfig {
     pub repeat_bias_q15: u32,
     /// Ticks each action runs during calibration (500 = 5 s, §5.2.8).
     pub calibration_ticks_per_action: u32,
-    /// A StateDrop every this many ticks (default: the protocol's, 2 = 50 Hz, which keeps a
-    /// quarter of a 115,200 baud link free); 0 sends none.
-    pub telemetry_every_ticks: u32,
     pub safety: SafetyConfig,
 }
 
@@ -131,7 +188,6 @@ impl Default for RobotConfig {
             seed: 0x00C0_FFEE,
             repeat_bias_q15: PROB_ONE_Q15 / 2,
             calibration_ticks_per_action: 500,
-            telemetry_every_ticks: critter_protocol::link::DEFAULT_TELEMETRY_PERIOD_TICKS as u32,
             safety: SafetyConfig::default(),
         }
     }
@@ -145,10 +201,30 @@ pub struct TickOutput {
     pub wheels: [i8; MOTOR_COUNT],
     /// WheelCommand flags (brake and safety stop while faulted).
     pub flags: u8,
-    /// A StateDrop is due on this tick.
-    pub telemetry_due: bool,
     /// This tick was a decision.
     pub decision: bool,
+}
+
+/// What the robot is doing now, taken once per tick (or per telemetry period while the bus is
+/// silent) and cheap to take: copies of state the robot and the bank keep current, no pass
+/// over the weights. All a StateDrop carries.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Snapshot {
+    /// The sample counter of the last TickMarker.
+    pub tick: u32,
+    pub sensors: [i16; SENSOR_COUNT],
+    pub wheels: [i8; MOTOR_COUNT],
+    /// The action running (none in Idle).
+    pub action: Option<u8>,
+    pub mode: Mode,
+    /// A Stop command holds the brakes.
+    pub stopped: bool,
+    /// The active [`crate::safety`] flags.
+    pub safety_flags: u16,
+    /// Saturations of every learner so far ([`LearnerBank::saturations`]).
+    pub saturations: u64,
+    /// Step-log chunks overwritten before a host pulled them.
+    pub log_overwritten_chunks: u32,
 }
 
 /// Counters of robot-bus input.
@@ -158,7 +234,10 @@ pub struct BusCounters {
     pub complete_samples: u32,
     pub decisions: u32,
     pub assembly_errors: u32,
+    /// Frames that did not decode (unknown id, wrong length, remote or extended).
     pub frames_rejected: u32,
+    /// SLCAN lines refused (malformed, unknown command, a frame before the channel opened).
+    pub lines_refused: u32,
     pub bank_config_errors: u32,
 }
 
@@ -172,9 +251,9 @@ pub struct Robot<'a, B: LearnerBank> {
     behaviour: BehaviourPolicy,
     ranges: SensorRanges,
     ranges_from_calibration: bool,
-    mode: Mode,
-    calibration: Option<Calibration>,
-    evaluation: Option<Evaluation>,
+    activity: Activity,
+    /// The last evaluation that ended (finished or stopped), for Status.
+    last_evaluation: Option<Evaluation>,
     assembler: SampleAssembler,
     counters: BusCounters,
     last_sample: [i16; SENSOR_COUNT],
@@ -189,12 +268,10 @@ pub struct Robot<'a, B: LearnerBank> {
     last_mu_q15: u16,
     ticks_since_decision: u32,
     log_epoch: u16,
-    /// Wheel commands from the host's ControlDrops, obeyed in Idle only.
-    manual_wheels: Option<[i8; MOTOR_COUNT]>,
-    /// A Stop command braked the robot; cleared by the next mode command.
-    stopped: bool,
     /// The behaviour policy always takes this action (BehaviourPolicy::Fixed).
     fixed_action: Option<u8>,
+    /// The last TickMarker said its sender runs in lockstep ([`TICK_FLAG_LOCKSTEP`]).
+    peer_lockstep: bool,
 }
 
 impl<'a, B: LearnerBank> Robot<'a, B> {
@@ -212,9 +289,8 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             behaviour: BehaviourPolicy::new(config.seed, config.repeat_bias_q15),
             ranges: SensorRanges::FULL,
             ranges_from_calibration: false,
-            mode: Mode::Idle,
-            calibration: None,
-            evaluation: None,
+            activity: Activity::IDLE,
+            last_evaluation: None,
             assembler: SampleAssembler::new(),
             counters: BusCounters::default(),
             last_sample: [0; SENSOR_COUNT],
@@ -226,14 +302,13 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             last_mu_q15: PROB_ONE_Q15 as u16,
             ticks_since_decision: 0,
             log_epoch: 0,
-            manual_wheels: None,
-            stopped: false,
             fixed_action: None,
+            peer_lockstep: false,
         }
     }
 
     pub fn mode(&self) -> Mode {
-        self.mode
+        self.activity.mode()
     }
     pub fn config(&self) -> &RobotConfig {
         &self.config
@@ -247,13 +322,18 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     pub fn actions(&self) -> &ActionSet {
         &self.actions
     }
+    /// The running evaluation, or else the last one that ended.
     pub fn evaluation(&self) -> Option<Evaluation> {
-        self.evaluation
+        match &self.activity {
+            Activity::Evaluating(e) => Some(*e),
+            _ => self.last_evaluation,
+        }
     }
     pub fn calibration_progress(&self) -> Option<(u32, u32)> {
-        self.calibration
-            .as_ref()
-            .map(|c| (c.ticks_done(), c.total_ticks()))
+        match &self.activity {
+            Activity::Calibrating(c) => Some((c.ticks_done(), c.total_ticks())),
+            _ => None,
+        }
     }
     pub fn counters(&self) -> BusCounters {
         self.counters
@@ -273,6 +353,24 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     }
     pub fn last_action(&self) -> Option<u8> {
         self.a_prev
+    }
+
+    /// The robot now, for telemetry.
+    pub fn snapshot(&self) -> Snapshot {
+        Snapshot {
+            tick: self.last_tick,
+            sensors: self.last_sample,
+            wheels: self.wheels,
+            action: match self.activity {
+                Activity::Idle { .. } => None,
+                _ => self.a_prev,
+            },
+            mode: self.mode(),
+            stopped: self.is_stopped(),
+            safety_flags: self.safety.flags(),
+            saturations: self.bank.saturations(),
+            log_overwritten_chunks: self.log.info().overwritten_chunks,
+        }
     }
 
     // ------------------------------------------------------------------ robot bus
@@ -296,6 +394,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
                 None
             }
             BusFrame::TickMarker(marker) => {
+                self.peer_lockstep = marker.flags & TICK_FLAG_LOCKSTEP != 0;
                 let result = self.assembler.push_marker(marker);
                 Some(self.on_tick(marker.sample_counter, result, now_ms))
             }
@@ -307,6 +406,33 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     /// A robot-bus frame that did not decode (unknown id, wrong length): counted.
     pub fn on_bad_bus_frame(&mut self) {
         self.counters.frames_rejected = self.counters.frames_rejected.wrapping_add(1);
+    }
+
+    /// A bus line the SLCAN device refused (answered with the bell): counted.
+    pub fn on_refused_bus_line(&mut self) {
+        self.counters.lines_refused = self.counters.lines_refused.wrapping_add(1);
+    }
+
+    /// The checks that run on the robot's own clock rather than on ticks, for a board to call
+    /// on every pass of its main loop: host-link silence (also checked on ticks), and a robot bus silent (no TickMarker) for longer than
+    /// `bus_silence_ms` is flagged. After a tick from a peer that does not run in lockstep
+    /// this is a stop: the episode ends (its transition chain is broken), no decision is made
+    /// until the bus returns, and the first tick after it is answered with a braked safety
+    /// stop. A lockstep peer holds its world while it is silent, and before the first tick
+    /// no wheel was ever commanded: then the silence is only flagged.
+    pub fn on_clock(&mut self, now_ms: u64) {
+        // A host gone quiet is seen even when no tick comes.
+        self.safety.check_host(now_ms);
+        let silent_ms = now_ms.saturating_sub(self.last_tick_ms);
+        if silent_ms <= u64::from(self.config.safety.bus_silence_ms) {
+            return;
+        }
+        if self.peer_lockstep || self.counters.ticks == 0 {
+            self.safety.on_bus_silence(false);
+        } else if self.safety.on_bus_silence(true) {
+            self.episode_running = false;
+            self.wheels = [0; MOTOR_COUNT];
+        }
     }
 
     fn on_tick(
@@ -331,26 +457,30 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
                 self.counters.assembly_errors = self.counters.assembly_errors.wrapping_add(1);
             }
         }
-        if self.mode == Mode::Idle {
-            self.wheels = self.manual_wheels.unwrap_or([0; MOTOR_COUNT]);
-        }
         let faulted = self.safety.is_faulted();
-        if faulted || self.stopped {
-            self.wheels = [0; MOTOR_COUNT];
-            self.manual_wheels = None;
+        let stopped = self.is_stopped();
+        if let Activity::Idle { manual_wheels, .. } = &mut self.activity {
+            if faulted {
+                // A fault ends the manual drive: the host must command again.
+                *manual_wheels = None;
+            }
+            self.wheels = manual_wheels.unwrap_or([0; MOTOR_COUNT]);
         }
-        let every = self.config.telemetry_every_ticks;
+        if faulted || stopped {
+            self.wheels = [0; MOTOR_COUNT];
+        }
+        // This tick, the bus's return after a silence, was answered with the stop above.
+        self.safety.on_bus_return();
         TickOutput {
             tick,
             wheels: self.wheels,
             flags: if faulted {
                 WHEEL_FLAG_BRAKE | WHEEL_FLAG_SAFETY_STOP
-            } else if self.stopped {
+            } else if stopped {
                 WHEEL_FLAG_BRAKE
             } else {
                 0
             },
-            telemetry_due: every != 0 && self.counters.ticks.is_multiple_of(every),
             decision,
         }
     }
@@ -358,7 +488,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     /// A complete sample; returns whether it was a decision.
     fn on_sample(&mut self, tick: u32) -> bool {
         let faulted = self.safety.is_faulted();
-        if self.mode == Mode::Calibrating {
+        if let Activity::Calibrating(_) = self.activity {
             if !faulted {
                 self.calibration_tick();
             }
@@ -370,7 +500,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         }
         self.ticks_since_decision = 0;
         self.counters.decisions = self.counters.decisions.wrapping_add(1);
-        match self.mode {
+        match self.mode() {
             Mode::Learning | Mode::Evaluating if faulted => self.fault_decision(tick),
             Mode::Learning => self.learning_decision(tick),
             Mode::Evaluating => self.evaluation_decision(tick),
@@ -380,14 +510,12 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     }
 
     fn calibration_tick(&mut self) {
-        let Some(cal) = self.calibration.as_mut() else {
-            self.mode = Mode::Idle;
+        let Activity::Calibrating(cal) = &mut self.activity else {
             return;
         };
         match cal.on_sample(&self.last_sample) {
             Some(ranges) => {
-                self.calibration = None;
-                self.mode = Mode::Idle;
+                self.activity = Activity::IDLE;
                 self.wheels = [0; MOTOR_COUNT];
                 self.a_prev = None;
                 // A bank that refuses the measured ranges keeps the old ones (counted).
@@ -442,8 +570,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
 
     fn evaluation_decision(&mut self, tick: u32) {
         let sensors = self.last_sample;
-        let Some(mut eval) = self.evaluation else {
-            self.enter_idle();
+        let Activity::Evaluating(mut eval) = self.activity else {
             return;
         };
         let k = usize::from(eval.learner);
@@ -451,8 +578,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             eval.reward_sum_q16 += u64::from(self.bank.reward_q16(k, &sensors));
         }
         if eval.steps_done >= eval.steps {
-            eval.finished = true;
-            self.evaluation = Some(eval);
+            self.activity = Activity::Evaluating(eval);
             self.enter_idle();
             return;
         }
@@ -464,7 +590,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         let a_t = self.bank.greedy_action(k, tie_bits);
         self.log_decision(tick, a_t, FLAG_EVALUATING, PROB_ONE_Q15);
         eval.steps_done += 1;
-        self.evaluation = Some(eval);
+        self.activity = Activity::Evaluating(eval);
         self.a_prev = Some(a_t);
         self.wheels = self.actions.wheels(a_t);
     }
@@ -497,9 +623,17 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         self.safety.on_valid_command();
     }
 
+    /// The next activity; an evaluation that it ends is kept, finished, for Status.
+    fn set_activity(&mut self, next: Activity) {
+        if let Activity::Evaluating(mut e) = self.activity {
+            e.finished = true;
+            self.last_evaluation = Some(e);
+        }
+        self.activity = next;
+    }
+
     fn enter_idle(&mut self) {
-        self.mode = Mode::Idle;
-        self.calibration = None;
+        self.set_activity(Activity::IDLE);
         self.wheels = [0; MOTOR_COUNT];
         self.a_prev = None;
         self.episode_running = false;
@@ -508,23 +642,21 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
 
     /// Back to Idle from any mode, wheels stopped.
     pub fn idle(&mut self) {
-        if let Some(e) = self.evaluation.as_mut() {
-            e.finished = true;
-        }
-        self.manual_wheels = None;
-        self.stopped = false;
         self.enter_idle();
     }
 
     /// Brake now: Idle, wheels braked until the next mode command.
     pub fn stop(&mut self) {
-        self.idle();
-        self.stopped = true;
+        self.enter_idle();
+        self.activity = Activity::Idle {
+            manual_wheels: None,
+            braked: true,
+        };
     }
 
     /// Whether a Stop command holds the brakes.
     pub fn is_stopped(&self) -> bool {
-        self.stopped
+        matches!(self.activity, Activity::Idle { braked: true, .. })
     }
 
     /// Wheel commands from a host ControlDrop (Idle only; each in [-25, 25]).
@@ -533,19 +665,21 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
             .iter()
             .any(|c| c.unsigned_abs() > WHEEL_COMMAND_LIMIT as u8)
         {
-            return Err(CommandError::InvalidArgument);
+            return Err(CommandError::InvalidArgument(Argument::WheelCommand));
         }
         self.require_not_faulted()?;
         self.require_idle()?;
-        self.stopped = false;
-        self.manual_wheels = Some(wheels);
+        self.activity = Activity::Idle {
+            manual_wheels: Some(wheels),
+            braked: false,
+        };
         Ok(())
     }
 
     /// A discrete action from a host ControlDrop (Idle only).
     pub fn control_action(&mut self, a: u8) -> Result<(), CommandError> {
         if a >= self.actions.count() {
-            return Err(CommandError::InvalidArgument);
+            return Err(CommandError::InvalidArgument(Argument::Action));
         }
         self.control_wheels(self.actions.wheels(a))
     }
@@ -555,7 +689,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     pub fn set_fixed_behaviour(&mut self, action: Option<u8>) -> Result<(), CommandError> {
         self.require_idle()?;
         if action.is_some_and(|a| a >= self.actions.count()) {
-            return Err(CommandError::InvalidArgument);
+            return Err(CommandError::InvalidArgument(Argument::Action));
         }
         self.fixed_action = action;
         Ok(())
@@ -573,11 +707,11 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     ) -> Result<(), CommandError> {
         self.require_idle()?;
         if k >= self.bank.learners() {
-            return Err(CommandError::OutOfBudget);
+            return Err(CommandError::OutOfBudget(Argument::Learner));
         }
         self.bank
             .set_learner_params(k, params)
-            .map_err(|_| CommandError::InvalidArgument)?;
+            .map_err(|BankError::Invalid(argument)| CommandError::InvalidArgument(argument))?;
         self.new_log_epoch();
         Ok(())
     }
@@ -590,8 +724,11 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         values: &[i32],
     ) -> Result<(), CommandError> {
         self.require_idle()?;
-        if k >= self.bank.learners() || offset + values.len() > self.bank.weights_len() {
-            return Err(CommandError::InvalidArgument);
+        if k >= self.bank.learners() {
+            return Err(CommandError::InvalidArgument(Argument::Learner));
+        }
+        if offset.saturating_add(values.len()) > self.bank.weights_len() {
+            return Err(CommandError::InvalidArgument(Argument::WeightsRange));
         }
         self.bank.write_weights(k, offset, values);
         Ok(())
@@ -601,68 +738,60 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     pub fn start_calibration(&mut self) -> Result<(), CommandError> {
         self.require_idle()?;
         self.require_not_faulted()?;
-        self.stopped = false;
-        self.manual_wheels = None;
-        self.calibration = Some(Calibration::new(
-            self.actions.count(),
+        let (order, n) = self.actions.calibration_order();
+        self.set_activity(Activity::Calibrating(Calibration::new(
+            &order[..usize::from(n)],
             self.config.calibration_ticks_per_action,
-        ));
-        self.mode = Mode::Calibrating;
+        )));
         Ok(())
     }
 
     /// Starts learning under the behaviour policy; an episode starts at the next decision.
     pub fn start_learning(&mut self) -> Result<(), CommandError> {
         self.require_not_faulted()?;
-        if self.mode == Mode::Calibrating {
-            return Err(CommandError::Busy);
+        if self.mode() == Mode::Calibrating {
+            return Err(CommandError::Busy(Mode::Calibrating));
         }
-        if self.mode != Mode::Learning {
+        if self.mode() != Mode::Learning {
             self.episode_running = false;
             self.ticks_since_decision = 0;
         }
-        self.stopped = false;
-        self.manual_wheels = None;
-        self.mode = Mode::Learning;
+        self.set_activity(Activity::Learning);
         Ok(())
     }
 
     /// Starts evaluating learner `k`'s greedy policy for `steps` decisions, learning off.
     pub fn start_evaluation(&mut self, k: usize, steps: u32) -> Result<(), CommandError> {
         self.require_not_faulted()?;
-        if self.mode == Mode::Calibrating {
-            return Err(CommandError::Busy);
+        if self.mode() == Mode::Calibrating {
+            return Err(CommandError::Busy(Mode::Calibrating));
         }
-        if k >= self.bank.learners() || steps == 0 {
-            return Err(CommandError::InvalidArgument);
+        if k >= self.bank.learners() {
+            return Err(CommandError::InvalidArgument(Argument::Learner));
+        }
+        if steps == 0 {
+            return Err(CommandError::InvalidArgument(Argument::Steps));
         }
         self.log.close_open_chunk();
         self.episode_running = false;
         self.ticks_since_decision = 0;
-        self.stopped = false;
-        self.manual_wheels = None;
-        self.evaluation = Some(Evaluation {
+        self.set_activity(Activity::Evaluating(Evaluation {
             learner: k as u8,
             steps,
             steps_done: 0,
             reward_sum_q16: 0,
             finished: false,
-        });
-        self.mode = Mode::Evaluating;
+        }));
         Ok(())
     }
 
     /// Host-uploaded ranges instead of a calibration run.
     pub fn set_ranges(&mut self, ranges: SensorRanges) -> Result<(), CommandError> {
         self.require_idle()?;
-        if !ranges.is_valid() {
-            return Err(CommandError::InvalidArgument);
+        if !ranges.is_valid() || !self.apply_ranges(ranges, false) {
+            return Err(CommandError::InvalidArgument(Argument::CalibrationRange));
         }
-        if self.apply_ranges(ranges, false) {
-            Ok(())
-        } else {
-            Err(CommandError::InvalidArgument)
-        }
+        Ok(())
     }
 
     fn apply_ranges(&mut self, ranges: SensorRanges, from_calibration: bool) -> bool {
@@ -696,7 +825,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     pub fn set_behaviour(&mut self, seed: u64, repeat_bias_q15: u32) -> Result<(), CommandError> {
         self.require_idle()?;
         if repeat_bias_q15 > PROB_ONE_Q15 {
-            return Err(CommandError::InvalidArgument);
+            return Err(CommandError::InvalidArgument(Argument::RepeatBias));
         }
         self.config.seed = seed;
         self.config.repeat_bias_q15 = repeat_bias_q15;
@@ -704,37 +833,41 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         Ok(())
     }
 
-    /// New timing and safety settings (any mode: they only make the robot safer or chattier).
-    pub fn set_timing(
-        &mut self,
-        telemetry_every_ticks: u32,
-        host_timeout_ms: u32,
-        motor_status_timeout_ticks: u32,
-        calibration_ticks_per_action: u32,
-    ) -> Result<(), CommandError> {
-        if motor_status_timeout_ticks == 0 || calibration_ticks_per_action == 0 {
-            return Err(CommandError::InvalidArgument);
+    /// The host-link silence that stops the wheels (Idle only, within
+    /// [`SAFETY_TIMEOUT_MS_RANGE`]: 0 would disable the stop).
+    pub fn set_host_timeout(&mut self, ms: u16) -> Result<(), CommandError> {
+        if !SAFETY_TIMEOUT_MS_RANGE.contains(&ms) {
+            return Err(CommandError::InvalidArgument(Argument::SafetyTimeout));
         }
-        self.config.telemetry_every_ticks = telemetry_every_ticks;
-        self.config.safety.host_timeout_ms = host_timeout_ms;
-        self.config.safety.motor_status_timeout_ticks = motor_status_timeout_ticks;
-        self.config.calibration_ticks_per_action = calibration_ticks_per_action;
+        self.require_idle()?;
+        self.config.safety.host_timeout_ms = u32::from(ms);
+        self.safety.config = self.config.safety;
+        Ok(())
+    }
+
+    /// The robot-bus silence that is flagged and stops (Idle only, within
+    /// [`BUS_SILENCE_MS_RANGE`]).
+    pub fn set_bus_silence(&mut self, ms: u16) -> Result<(), CommandError> {
+        if !BUS_SILENCE_MS_RANGE.contains(&ms) {
+            return Err(CommandError::InvalidArgument(Argument::BusSilence));
+        }
+        self.require_idle()?;
+        self.config.safety.bus_silence_ms = u32::from(ms);
         self.safety.config = self.config.safety;
         Ok(())
     }
 
     /// Whether the robot is Idle (the bank may be reconfigured).
     pub fn require_idle(&self) -> Result<(), CommandError> {
-        if self.mode == Mode::Idle {
-            Ok(())
-        } else {
-            Err(CommandError::Busy)
+        match self.mode() {
+            Mode::Idle => Ok(()),
+            busy => Err(CommandError::Busy(busy)),
         }
     }
 
     fn require_not_faulted(&self) -> Result<(), CommandError> {
         if self.safety.is_faulted() {
-            Err(CommandError::Faulted)
+            Err(CommandError::Faulted(self.safety.flags()))
         } else {
             Ok(())
         }

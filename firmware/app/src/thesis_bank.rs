@@ -13,9 +13,10 @@ use critter_learn::{
     BankLearnerConfig, Behaviour, BehaviourMode, Fixed, LearnerConfig, LearnerKind, RewardSource,
     TargetPolicy, ThesisBank, TileCoderConfig, TileInput, TraceKind,
 };
+use critter_protocol::messages::Argument;
 use critter_protocol::sensors::SENSOR_COUNT;
 
-use crate::bank::{Algorithm, BankError, LearnerBank, LearnerHealth, LearnerParams};
+use crate::bank::{BankError, LearnerBank, LearnerHealth, LearnerParams};
 use crate::behaviour::PROB_ONE_Q15;
 use crate::calibration::SensorRanges;
 
@@ -68,12 +69,19 @@ impl BankConfig {
         }
     };
 
-    fn is_valid(&self) -> bool {
-        self.learners.iter().all(LearnerParams::is_valid)
-            && self
-                .tile_sensors
-                .iter()
-                .all(|&s| usize::from(s) < SENSOR_COUNT)
+    /// The first parameter out of its range, if any.
+    fn check(&self) -> Result<(), BankError> {
+        for p in &self.learners {
+            p.check().map_err(BankError::Invalid)?;
+        }
+        if self
+            .tile_sensors
+            .iter()
+            .any(|&s| usize::from(s) >= SENSOR_COUNT)
+        {
+            return Err(BankError::Invalid(Argument::Sensor));
+        }
+        Ok(())
     }
 
     /// The sensors a replay needs, ascending.
@@ -129,6 +137,9 @@ pub struct ThesisLearners<'b> {
     /// Running mean of |δ_t| per learner, Q16: m ← m + (|δ| − m)/64, about the last 64
     /// decisions (6.4 s).
     recent_abs_delta_q16: [u32; LEARNERS],
+    /// Saturations of every learner together, refreshed after each step (a sum of eight
+    /// counters, not a pass over the weights).
+    saturations: u64,
 }
 
 /// Weight of a new |δ_t| in the running mean: 1/2^6.
@@ -147,6 +158,7 @@ impl<'b> ThesisLearners<'b> {
             n_logged,
             step_errors: [0; LEARNERS],
             recent_abs_delta_q16: [0; LEARNERS],
+            saturations: 0,
         };
         learners.configure()?;
         Ok(learners)
@@ -164,15 +176,13 @@ impl<'b> ThesisLearners<'b> {
 
     /// A new configuration (weights zeroed). Refused when invalid; the old one stays.
     pub fn set_config(&mut self, config: BankConfig) -> Result<(), BankError> {
-        if !config.is_valid() {
-            return Err(BankError::InvalidConfig);
-        }
+        config.check()?;
         let old = self.config;
         self.config = config;
-        if self.configure().is_err() {
+        if let Err(e) = self.configure() {
             self.config = old;
             let _ = self.configure();
-            return Err(BankError::InvalidConfig);
+            return Err(e);
         }
         let (logged, n) = config.logged_sensors();
         self.logged = logged;
@@ -181,9 +191,7 @@ impl<'b> ThesisLearners<'b> {
     }
 
     fn configure(&mut self) -> Result<(), BankError> {
-        if !self.config.is_valid() {
-            return Err(BankError::InvalidConfig);
-        }
+        self.config.check()?;
         let input = |s: u8| {
             let (min, max) = range_of(&self.ranges, s);
             TileInput {
@@ -205,15 +213,15 @@ impl<'b> ThesisLearners<'b> {
                 p.alpha_theta / active,
                 p.alpha_w / active,
             );
-            (learner.kind, learner.behaviour) = match p.algorithm {
-                Algorithm::GreedyGq => (LearnerKind::GreedyGq, BehaviourMode::AssumedOne),
-                Algorithm::Gq => (LearnerKind::Gq, BehaviourMode::Given),
-                Algorithm::TdIs => (LearnerKind::TdIs, BehaviourMode::Given),
+            learner.kind = p.kind;
+            learner.behaviour = match p.kind {
+                LearnerKind::GreedyGq => BehaviourMode::AssumedOne,
+                LearnerKind::Gq | LearnerKind::TdIs | LearnerKind::OffPolicyTd => {
+                    BehaviourMode::Given
+                }
             };
             learner.target = TargetPolicy::Greedy;
-            if p.replacing_traces {
-                learner.trace = TraceKind::Replacing;
-            }
+            learner.trace = p.trace;
             learner.seed = self.config.seed.wrapping_add(k as u64);
             BankLearnerConfig {
                 learner,
@@ -226,7 +234,9 @@ impl<'b> ThesisLearners<'b> {
         });
         self.bank
             .configure(&tiles, &learners)
-            .map_err(|_| BankError::InvalidConfig)
+            .map_err(|_| BankError::Invalid(Argument::LearnerConfig))?;
+        self.saturations = self.bank.saturations().total();
+        Ok(())
     }
 
     fn count_error(&mut self) {
@@ -251,7 +261,7 @@ impl LearnerBank for ThesisLearners<'_> {
         if self.configure().is_err() {
             self.ranges = old;
             let _ = self.configure();
-            return Err(BankError::InvalidConfig);
+            return Err(BankError::Invalid(Argument::CalibrationRange));
         }
         self.step_errors = [0; LEARNERS];
         self.recent_abs_delta_q16 = [0; LEARNERS];
@@ -279,6 +289,7 @@ impl LearnerBank for ThesisLearners<'_> {
             self.count_error();
             return;
         }
+        self.saturations = self.bank.saturations().total();
         for (mean, slot) in self.recent_abs_delta_q16.iter_mut().zip(self.bank.slots()) {
             // δ_t is Q40 (WIDE_FRAC); |δ| in Q16, saturated to u32.
             let abs_delta =
@@ -362,8 +373,17 @@ impl LearnerBank for ThesisLearners<'_> {
             trace_evictions: c.trace_evictions,
             step_errors: self.step_errors[k],
             recent_abs_delta_q16: self.recent_abs_delta_q16[k],
-            weights_crc: weights_crc(l.theta(), l.w()),
         }
+    }
+
+    fn saturations(&self) -> u64 {
+        self.saturations
+    }
+
+    fn weights_crc(&self, k: usize) -> u32 {
+        self.bank.slots().get(k).map_or(0, |slot| {
+            weights_crc(slot.learner.theta(), slot.learner.w())
+        })
     }
 
     fn reset(&mut self) {
@@ -376,7 +396,7 @@ impl LearnerBank for ThesisLearners<'_> {
 
     fn set_learner_params(&mut self, k: usize, params: LearnerParams) -> Result<(), BankError> {
         if k >= LEARNERS {
-            return Err(BankError::InvalidConfig);
+            return Err(BankError::Invalid(Argument::Learner));
         }
         let mut config = self.config;
         config.learners[k] = params;
@@ -387,7 +407,15 @@ impl LearnerBank for ThesisLearners<'_> {
         let mut digest = critter_protocol::link::CRC32.digest();
         digest.update(b"critter thesis bank v1");
         for p in &self.config.learners {
-            digest.update(&[p.algorithm as u8, p.reward_sensor, p.replacing_traces as u8]);
+            // The codes of the first release, so that a configuration keeps its hash.
+            let kind: u8 = match p.kind {
+                LearnerKind::GreedyGq => 0,
+                LearnerKind::Gq => 1,
+                LearnerKind::TdIs => 2,
+                LearnerKind::OffPolicyTd => 3,
+            };
+            let trace = u8::from(p.trace == TraceKind::Replacing);
+            digest.update(&[kind, p.reward_sensor, trace]);
             for x in [p.gamma, p.lambda, p.alpha_theta, p.alpha_w] {
                 digest.update(&x.to_le_bytes());
             }
@@ -475,9 +503,24 @@ mod tests {
         let hash = l.config_hash();
         let mut p = l.learner_params(2).unwrap();
         p.gamma = 1.5;
-        assert_eq!(l.set_learner_params(2, p), Err(BankError::InvalidConfig));
+        assert_eq!(
+            l.set_learner_params(2, p),
+            Err(BankError::Invalid(Argument::Gamma))
+        );
         assert_eq!(l.config_hash(), hash, "a refused config leaves the old one");
         p.gamma = 0.9;
+        p.alpha_w = f64::NAN;
+        assert_eq!(
+            l.set_learner_params(2, p),
+            Err(BankError::Invalid(Argument::AlphaW)),
+            "the Nack names the parameter"
+        );
+        p.alpha_w = 0.001;
+        p.reward_sensor = 46;
+        assert_eq!(
+            l.set_learner_params(2, p),
+            Err(BankError::Invalid(Argument::RewardSensor))
+        );
         p.reward_sensor = 40;
         l.set_learner_params(2, p).unwrap();
         assert_ne!(l.config_hash(), hash);
@@ -486,7 +529,41 @@ mod tests {
             !l.logged_sensors().contains(&16),
             "IR distance 0 is no longer read"
         );
-        assert_eq!(l.set_learner_params(8, p), Err(BankError::InvalidConfig));
+        assert_eq!(
+            l.set_learner_params(8, p),
+            Err(BankError::Invalid(Argument::Learner))
+        );
+    }
+
+    #[test]
+    fn the_config_hash_is_that_of_the_first_release_and_kinds_map_one_to_one() {
+        let mut b = bank();
+        let mut l = ThesisLearners::new(&mut b, BankConfig::THESIS).unwrap();
+        // A host that pinned the thesis configuration's hash keeps it.
+        assert_eq!(l.config_hash(), 0x7e7e_45bf);
+        let mut p = l.learner_params(3).unwrap();
+        p.kind = LearnerKind::TdIs;
+        p.trace = TraceKind::Replacing;
+        l.set_learner_params(3, p).unwrap();
+        assert_eq!(l.config_hash(), 0x151f_62b9);
+        assert_eq!(l.learner_config(3).unwrap().kind, LearnerKind::TdIs);
+        assert_eq!(l.learner_config(3).unwrap().trace, TraceKind::Replacing);
+        assert_eq!(
+            l.learner_config(3).unwrap().behaviour,
+            BehaviourMode::Given,
+            "TD(λ)-IS uses the true behaviour probability"
+        );
+        assert_eq!(
+            l.learner_config(0).unwrap().behaviour,
+            BehaviourMode::AssumedOne,
+            "Greedy-GQ(λ) takes it as 1 (§5.2.7)"
+        );
+        // The prediction kind is not a control learner: refused, naming the configuration.
+        p.kind = LearnerKind::OffPolicyTd;
+        assert_eq!(
+            l.set_learner_params(3, p),
+            Err(BankError::Invalid(Argument::LearnerConfig))
+        );
     }
 
     #[test]
@@ -510,13 +587,13 @@ mod tests {
         let mut w = std::vec![0i32; l.weights_len()];
         assert_eq!(l.read_weights(0, 0, &mut w), l.weights_len());
         assert!(w.iter().any(|v| *v != 0), "learner 0 learned");
-        let crc = status.weights_crc;
+        let crc = l.weights_crc(0);
         let mut changed = w.clone();
         changed[5] += 1;
         assert_eq!(l.write_weights(0, 0, &changed), l.weights_len());
-        assert_ne!(l.status(0).weights_crc, crc);
+        assert_ne!(l.weights_crc(0), crc);
         l.write_weights(0, 0, &w);
-        assert_eq!(l.status(0).weights_crc, crc);
+        assert_eq!(l.weights_crc(0), crc);
         // Past the end nothing is written.
         assert_eq!(l.write_weights(0, l.weights_len(), &[1, 2]), 0);
         assert!(l.greedy_action(0, 0) < 3);

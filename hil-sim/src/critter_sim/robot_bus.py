@@ -302,7 +302,10 @@ class BusRunner:
             frames.append(layout.motor_status_payload(m, s.speed, min(s.current, 0xFFFF),
                                                       min(s.temperature, 0xFFFF), s.faults,
                                                       s.counter))  # fmt: skip
-        frames += protocol_bus.sample_payloads(n & 0xFFFFFFFF, sim.reading())
+        # In lockstep the world waits for the firmware: the TickMarker says so, and the firmware
+        # then never takes this runner's pauses for a dead bus under a moving robot.
+        flags = protocol_bus.TICK_FLAG_LOCKSTEP if self.mode == "lockstep" else 0
+        frames += protocol_bus.sample_payloads(n & 0xFFFFFFFF, sim.reading(), flags)
         if self.loss_rate or self.corrupt_rate:
             for frame_id, data in frames:
                 self._send(frame_id, data)
