@@ -432,21 +432,21 @@ class FallsSilentFirmware(ScriptedFirmware):
 
 def test_lockstep_watchdog_stops_the_wheels_when_the_firmware_is_late():
     """Lockstep: the controllers' watchdog runs on the runner's wall clock while it waits.
-    A firmware that answers within WATCHDOG_S never trips it; one that is 0.2 s later than
-    that has its wheels braked to a stop, and its next commands start them again."""
-    from critter_sim.physics import WATCHDOG_S
+    A firmware that answers within LOCKSTEP_WATCHDOG_S never trips it; one that is 0.2 s later
+    than that has its wheels braked to a stop, and its next commands start them again."""
+    from critter_sim.physics import LOCKSTEP_WATCHDOG_S
 
     prompt = ScriptedFirmware(0)
     runner = BusRunner(Simulator("lab", seed=1), prompt)
     assert runner.run(300).watchdog_stops == 0
     sim = Simulator("lab", seed=1)
-    late = FallsSilentFirmware(silent_tick=200, delay_s=WATCHDOG_S + 0.2)
+    late = FallsSilentFirmware(silent_tick=200, delay_s=LOCKSTEP_WATCHDOG_S + 0.2)
     runner = BusRunner(sim, late)
     runner.run(200)
     assert all(abs(m.speed - 10) < 1.5 for m in sim.true_state().motors)  # spinning
     start = time.monotonic()
     runner.run(1)  # tick 200: the answer comes late, the watchdog trips first
-    assert time.monotonic() - start >= WATCHDOG_S + 0.2
+    assert time.monotonic() - start >= LOCKSTEP_WATCHDOG_S + 0.2
     assert runner.stats.watchdog_stops == 3
     states = [sim.true_state()]
     runner.run(3)  # the late commands are still 3-4 ticks on their way

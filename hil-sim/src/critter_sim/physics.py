@@ -65,11 +65,15 @@ RIPPLE_SD = 0.12  # units per tick at full drive
 
 # The controllers' command watchdog: a controller that has had no WheelCommand for this long
 # stops its wheel by itself (brakes to a zero set point), as real motor controllers do when
-# their host goes quiet. In real time it counts simulated ticks; in lockstep the runner
-# measures it on its wall clock while it waits for the firmware (robot_bus.BusRunner), so a
-# firmware that answers in time never trips it and a lockstep run stays deterministic.
+# their host goes quiet. In real time it counts simulated ticks (0.5 s of robot time). In
+# lockstep simulated time waits for the firmware, so the runner measures the silence on its
+# wall clock while it waits (robot_bus.BusRunner); that wait includes the firmware's own
+# compute time, which under QEMU's emulation reaches several hundred ms for one tick (a
+# GetStatus), so lockstep allows 2 s: a firmware that is slow but alive never trips it, and a
+# lockstep run stays deterministic.
 WATCHDOG_S = 0.5
 WATCHDOG_TICKS = round(WATCHDOG_S / DT)
+LOCKSTEP_WATCHDOG_S = 2.0
 
 # Electrical model (raw current counts).
 CURRENT_IDLE = 4.0

@@ -14,11 +14,12 @@ LOCKSTEP it then waits for WheelCommand 0, 1 and 2 with TickEcho == n before sim
 10 ms. In REAL TIME it runs on a 10 ms wall clock, uses the latest commands it has and never
 waits; a tick that starts late is counted as an overrun.
 
-Each emulated motor controller has a command watchdog (``physics.WATCHDOG_S``, 0.5 s): with no
-WheelCommand for that long it brakes its wheel to a stop by itself, until the next command. In
-real time the silence is counted in simulated ticks; in lockstep (where simulated time waits for
-the firmware) it is the runner's wall-clock wait for the tick's commands, so a firmware that
-answers within 0.5 s never trips it and lockstep runs stay deterministic.
+Each emulated motor controller has a command watchdog: with no WheelCommand for a while it brakes
+its wheel to a stop by itself, until the next command. In real time the silence is counted in
+simulated ticks (``physics.WATCHDOG_S``, 0.5 s); in lockstep (where simulated time waits for the
+firmware) it is the runner's wall-clock wait for the tick's commands
+(``physics.LOCKSTEP_WATCHDOG_S``, 2 s, as QEMU can take hundreds of ms for one tick), so a
+firmware that is slow but alive never trips it and lockstep runs stay deterministic.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ from pathlib import Path
 import can
 
 from critter_protocol import bus as protocol_bus
-from critter_sim.physics import COMMAND_LIMIT, DT, WATCHDOG_S, WATCHDOG_TICKS
+from critter_sim.physics import COMMAND_LIMIT, DT, LOCKSTEP_WATCHDOG_S, WATCHDOG_TICKS
 from critter_sim.simulator import Simulator
 from critter_sim.slcan_bus import BufferedSlcanBus
 
@@ -339,7 +340,7 @@ class BusRunner:
         self._pending = {}
         waiting_since = time.monotonic()
         give_up = waiting_since + self.reply_timeout
-        watchdog = waiting_since + WATCHDOG_S
+        watchdog = waiting_since + LOCKSTEP_WATCHDOG_S
         while len(self._pending) < 3:
             if self._stop.is_set():
                 return

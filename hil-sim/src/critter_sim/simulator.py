@@ -269,7 +269,7 @@ class Simulator:
         self.stuck.pop(k, None)
 
     def watchdog_stop(self, motor: int) -> None:
-        """Controller ``motor``'s command watchdog expired (no WheelCommand for
+        """Controller ``motor``'s command watchdog expired (no WheelCommand for a while; see
         ``physics.WATCHDOG_S``): it brakes its wheel to a stop by itself until a new command
         arrives. The bus runner calls this; see robot_bus.BusRunner."""
         if motor not in (0, 1, 2):
