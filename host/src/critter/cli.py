@@ -2,6 +2,7 @@
 
 import typer
 
+from critter import commands, keys, trial
 from critter.mdp.cli import app as mdp_app
 
 app = typer.Typer(
@@ -9,13 +10,19 @@ app = typer.Typer(
     no_args_is_help=True,
     # Markdown joins the lines of a docstring paragraph, so --help reflows to the terminal.
     rich_markup_mode="markdown",
+    # Errors are one line that names the fix (critter.cli_common.command), never a traceback.
+    pretty_exceptions_enable=False,
 )
 app.add_typer(mdp_app, name="mdp")
+app.add_typer(keys.app, name="keys")
+commands.register(app)
+trial.register(app)
 
 
 @app.callback()
 def main() -> None:
-    """Subcommands are verbs; every one has --help."""
+    """Subcommands are verbs; every one has --help. Robot commands take --link and --key (or
+    CRITTER_LINK / CRITTER_KEY, or link and key in ./critter.toml) and --json."""
 
 
 @app.command()

@@ -1,0 +1,719 @@
+"""The robot commands: status, idle, params, weights, calibrate, learn, logs, replay."""
+
+from __future__ import annotations
+
+import time
+import tomllib
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import tomli_w
+import typer
+from rich.console import Console
+from rich.live import Live
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from critter import logs as logfiles
+from critter import params
+from critter.cli_common import (
+    EXIT_INTERRUPTED,
+    BaudOption,
+    JsonOption,
+    KeyOption,
+    LinkOption,
+    command,
+    connect,
+    emit,
+)
+from critter.errors import CritterError
+from critter.experiment import read_experiment
+from critter.replay import replay as replay_log
+from critter.replay import weights_of
+from critter.robot import Robot
+from critter.weights import Weights, q_formats
+from critter_protocol.messages import Fault, Mode, ModeKind, WeightVector
+from critter_protocol.sensors import SENSOR_COUNT, SENSOR_NAMES
+
+console = Console(stderr=True)
+Q16 = 65536.0
+# Calibration (§5.2.8): each of the 3 actions for 5 s at 100 ticks/s.
+CALIBRATION_TICKS = 3 * 500
+TICKS_PER_DECISION = 10
+
+
+def faults_of(bits: int) -> list[str]:
+    return [f.name.lower() for f in Fault if bits & f]
+
+
+def status_record(robot: Robot) -> dict:
+    s = robot.status()
+    learners = []
+    for k in range(s.learners):
+        ls = robot.learner_status(k)
+        learners.append(
+            {
+                "learner": k,
+                "steps": ls.steps,
+                "recent_abs_delta": ls.recent_abs_delta_q16 / Q16,
+                "saturations": ls.saturations,
+                "trace_len": ls.trace_len,
+                "weights_crc": ls.weights_crc,
+            }
+        )
+    return {
+        "firmware": {"version": robot.firmware_version, "config_hash": robot.config_hash},
+        "mode": ModeKind(s.mode).name,
+        "tick": s.tick,
+        "faults": faults_of(s.faults),
+        "counters": {
+            name: getattr(s, name)
+            for name in (
+                "refused_unsigned",
+                "refused_bad_tag",
+                "refused_replayed",
+                "link_errors",
+                "bus_errors",
+                "link_timeout_stops",
+                "motor_fault_stops",
+                "invalid_commands",
+            )
+        },
+        "telemetry_period_ticks": s.telemetry_period_ticks,
+        "safety_timeout_ms": s.safety_timeout_ms,
+        "learners": learners,
+        "link": {
+            "frames": robot.stats.frames,
+            "crc_errors": robot.stats.crc_errors,
+            "other_errors": robot.stats.other_errors,
+            "nacks": robot.stats.nacks,
+            "state_drops": robot.stats.state_drops,
+        },
+    }
+
+
+def status_table(rec: dict) -> Table:
+    t = Table(
+        title=f"robot {rec['mode']}, tick {rec['tick']}, firmware {rec['firmware']['version']} "
+        f"config {rec['firmware']['config_hash']:#010x}",
+        caption=f"faults: {', '.join(rec['faults']) or 'none'}; link: "
+        + ", ".join(f"{k} {v}" for k, v in rec["link"].items())
+        + "; "
+        + ", ".join(f"{k} {v}" for k, v in rec["counters"].items() if v),
+    )
+    for col in ("learner", "steps", "recent |δ|", "saturations", "trace"):
+        t.add_column(col, justify="right")
+    for ls in rec["learners"]:
+        t.add_row(
+            str(ls["learner"]),
+            str(ls["steps"]),
+            f"{ls['recent_abs_delta']:.4f}",
+            str(ls["saturations"]),
+            str(ls["trace_len"]),
+        )
+    return t
+
+
+def register(app: typer.Typer) -> None:
+    """Add the robot commands to the top-level app."""
+    params_app = typer.Typer(help="Read and set the robot's parameters.\n\n" + params.__doc__)
+    weights_app = typer.Typer(help="Move learner weights between the robot and a weights file.")
+    logs_app = typer.Typer(help="The robot's step log: list it, pull it (verified, resumable).")
+    app.add_typer(params_app, name="params")
+    app.add_typer(weights_app, name="weights")
+    app.add_typer(logs_app, name="logs")
+
+    @app.command()
+    @command
+    def status(
+        once: Annotated[bool, typer.Option(help="One read, then exit.")] = False,
+        period: Annotated[float, typer.Option(help="Seconds between refreshes.", min=0.05)] = 0.5,
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """The robot's mode, tick, faults, counters, learners and link statistics; a live view
+        unless --once (Ctrl-C ends it)."""
+        with connect(link, key, baud) as robot:
+            if once or as_json:
+                rec = status_record(robot)
+                emit(as_json, rec, lambda: Console().print(status_table(rec)))
+                return
+            try:
+                with Live(status_table(status_record(robot)), console=Console()) as live:
+                    while True:
+                        robot.pump(period)
+                        live.update(status_table(status_record(robot)))
+            except KeyboardInterrupt:
+                return
+
+    @app.command()
+    @command
+    def idle(
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """Put the robot in Idle and confirm from its telemetry that the wheels stopped."""
+        with connect(link, key, baud) as robot:
+            s = robot.stop_to_idle()
+            emit(
+                as_json,
+                {"mode": ModeKind(s.mode).name, "tick": s.tick, "wheels_stopped": True},
+                lambda: typer.echo(f"robot Idle at tick {s.tick}, wheels stopped"),
+            )
+
+    # ------------------------------------------------------------------ params
+    @params_app.command("get")
+    @command
+    def params_get(
+        names: Annotated[
+            list[str] | None, typer.Argument(help="Parameter names; none: all.")
+        ] = None,
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """Read parameters (all of them without names)."""
+        parsed = [params.parse_name(n) for n in names or []]
+        with connect(link, key, baud) as robot:
+            learners = robot.status().learners
+            for n in parsed:
+                if n.kind == "learner" and n.learner >= learners:
+                    raise CritterError(f"{n}: the robot has learners 0..{learners - 1}")
+            values = {}
+            cache: dict = {}
+            for n in parsed or params.all_names(learners):
+                pid = n.id
+                if repr(pid) not in cache:
+                    cache[repr(pid)] = robot.get_parameter(pid)
+                values[str(n)] = params.value_of(n, cache[repr(pid)])
+        emit(
+            as_json,
+            {"parameters": values},
+            lambda: [typer.echo(f"{k} = {v}") for k, v in values.items()],
+        )
+
+    @params_app.command("set")
+    @command
+    def params_set(
+        assignments: Annotated[list[str], typer.Argument(help="NAME=VALUE, one or more.")],
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """Set parameters (learner and range changes only in Idle; they start a new experiment)."""
+        pairs = []
+        for a in assignments:
+            name, sep, value = a.partition("=")
+            if not sep:
+                raise CritterError(f"{a!r}: write NAME=VALUE, for example learner.0.gamma=0.9")
+            pairs.append((params.parse_name(name), value))
+        # Values are checked before the robot is touched.
+        for n, v in pairs:
+            if n.kind != "learner":
+                params.new_parameter(n, v, None)
+        with connect(link, key, baud) as robot:
+            learners = robot.status().learners
+            stored = {}
+            for n, v in pairs:
+                if n.kind == "learner" and n.learner >= learners:
+                    raise CritterError(f"{n}: the robot has learners 0..{learners - 1}")
+                current = robot.get_parameter(n.id) if n.kind == "learner" else None
+                robot.set_parameter(params.new_parameter(n, v, current))
+                stored[str(n)] = params.value_of(n, robot.get_parameter(n.id))
+        emit(
+            as_json,
+            {"parameters": stored},
+            lambda: [typer.echo(f"{k} = {v}") for k, v in stored.items()],
+        )
+
+    # ------------------------------------------------------------------ weights
+    @weights_app.command("pull")
+    @command
+    def weights_pull(
+        out: Annotated[Path, typer.Argument(help="The weights file to write (.npz).")],
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """Every learner's θ and w, with the experiment they belong to."""
+        with connect(link, key, baud) as robot:
+            experiment = read_experiment(robot)
+            theta, w, crcs = [], [], []
+            for k in range(len(experiment.learners)):
+                theta.append(robot.read_weights(k, WeightVector.Theta))
+                w.append(robot.read_weights(k, WeightVector.W))
+                crcs.append(robot.learner_status(k).weights_crc)
+            steps = robot.learner_status(0).steps
+        theta_a, w_a = np.array(theta, np.int32), np.array(w, np.int32)
+        import zlib
+
+        for k, crc in enumerate(crcs):
+            got = zlib.crc32(theta_a[k].astype("<i4").tobytes() + w_a[k].astype("<i4").tobytes())
+            if got != crc:
+                raise CritterError(
+                    f"learner {k}'s weights changed during the pull (CRC {got:#010x}, robot "
+                    f"{crc:#010x}): put the robot in Idle (`critter idle`) and pull again"
+                )
+        Weights(experiment, theta_a, w_a, source={"kind": "robot", "decisions": steps}).save(out)
+        emit(
+            as_json,
+            {
+                "path": str(out),
+                "learners": len(crcs),
+                "weights": int(theta_a.shape[1]),
+                "decisions": steps,
+                "weights_crc": crcs,
+                "q_formats": q_formats(),
+            },
+            lambda: typer.echo(f"wrote {out}: {len(crcs)} learners × {theta_a.shape[1]} weights"),
+        )
+
+    @weights_app.command("push")
+    @command
+    def weights_push(
+        path: Annotated[
+            Path, typer.Argument(help="A weights file from `weights pull` or `replay`.")
+        ],
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """Write a weights file's θ and w to the robot (Idle only; same experiment only)."""
+        weights = Weights.load(path)
+        with connect(link, key, baud) as robot:
+            push_weights(robot, weights, read_experiment(robot), path)
+        emit(
+            as_json,
+            {"path": str(path), "learners": int(weights.theta.shape[0])},
+            lambda: typer.echo(f"wrote {path} to the robot"),
+        )
+
+    # ------------------------------------------------------------------ calibrate
+    @app.command()
+    @command
+    def calibrate(
+        out: Annotated[Path, typer.Option(help="Where to save the ranges.")] = Path("ranges.toml"),
+        upload: Annotated[
+            Path | None, typer.Option(help="Send these saved ranges instead of calibrating.")
+        ] = None,
+        timeout: Annotated[float, typer.Option(help="Seconds to wait for the routine.")] = 120.0,
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """The §5.2.8 calibration: each action for 5 s while every sensor's range is recorded;
+        prints and saves the ranges (`--upload FILE` sends saved ones instead)."""
+        uploaded = read_ranges(upload) if upload is not None else None
+        with connect(link, key, baud) as robot:
+            try:
+                if uploaded is not None:
+                    for s, (lo, hi) in uploaded.items():
+                        robot.set_parameter(
+                            params.new_parameter(params.Name("range", sensor=s), f"{lo},{hi}", None)
+                        )
+                        robot.keepalive()
+                else:
+                    run_calibration(robot, timeout, quiet=as_json)
+                ranges = robot.ranges(range(SENSOR_COUNT))
+            except KeyboardInterrupt:
+                leave_idle(robot)
+        if uploaded is None:
+            write_ranges(out, ranges)
+        rec = {
+            "ranges": {SENSOR_NAMES[s]: list(r) for s, r in ranges.items()},
+            "saved": None if uploaded is not None else str(out),
+            "uploaded": None if upload is None else str(upload),
+        }
+        emit(as_json, rec, lambda: print_ranges(ranges, out if uploaded is None else None))
+
+    # ------------------------------------------------------------------ learn
+    @app.command()
+    @command
+    def learn(
+        decisions: Annotated[
+            int, typer.Option(help="Decisions to learn from (10 per second of robot time).", min=1)
+        ],
+        timeout: Annotated[
+            float | None, typer.Option(help="Give up after this many seconds.")
+        ] = None,
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """Learn online under the behaviour policy for N decisions; Ctrl-C leaves the robot Idle
+        with the wheels stopped."""
+        with connect(link, key, baud) as robot:
+            rec = run_learning(robot, decisions, timeout, quiet=as_json)
+        emit(as_json, rec, lambda: print_learning(rec))
+
+    # ------------------------------------------------------------------ logs
+    @logs_app.command("list")
+    @command
+    def logs_list(
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """The robot's logs: epoch, byte range, record size, chunks lost to a full ring."""
+        with connect(link, key, baud) as robot:
+            infos = robot.list_logs().logs
+        rows = [
+            {
+                "log": i.log,
+                "epoch": i.epoch,
+                "start": i.start,
+                "end": i.end,
+                "record_len": i.record_len,
+                "overwritten_chunks": i.overwritten,
+            }
+            for i in infos
+        ]
+        emit(
+            as_json,
+            {"logs": rows},
+            lambda: [
+                typer.echo(
+                    f"log {r['log']}: epoch {r['epoch']}, bytes {r['start']}..{r['end']}, "
+                    f"records of {r['record_len']} B, {r['overwritten_chunks']} chunks overwritten"
+                )
+                for r in rows
+            ],
+        )
+
+    @logs_app.command("pull")
+    @command
+    def logs_pull(
+        out: Annotated[Path, typer.Argument(help="The log file to write.")],
+        fmt: Annotated[str, typer.Option("--format", help="parquet or csv.")] = "parquet",
+        log: Annotated[int, typer.Option(help="Which log.")] = 0,
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """Pull the step log, every reply's and chunk's CRC and sequence checked; pulling again
+        after a cut resumes from OUT.partial."""
+        if fmt not in logfiles.FORMATS:
+            raise CritterError(f"--format {fmt!r}: use one of {', '.join(logfiles.FORMATS)}")
+        t0 = time.monotonic()
+        with connect(link, key, baud) as robot, progress_bar(as_json) as bar:
+            task = bar.add_task("log", total=None)
+            result = logfiles.pull(
+                robot,
+                out,
+                fmt=fmt,
+                log=log,
+                progress=lambda done, total: bar.update(task, completed=done, total=total),
+            )
+        seconds = time.monotonic() - t0
+        rec = {
+            "path": str(out),
+            "format": fmt,
+            "epoch": result.epoch,
+            "bytes": result.bytes,
+            "records": result.records,
+            "resumed_from": result.resumed_from,
+            "overwritten_chunks": result.overwritten_chunks,
+            "seconds": seconds,
+        }
+        emit(
+            as_json,
+            rec,
+            lambda: typer.echo(
+                f"wrote {out}: {result.records} records ({result.bytes} B, epoch {result.epoch})"
+                + (f", resumed at byte {result.resumed_from}" if result.resumed_from else "")
+            ),
+        )
+
+    # ------------------------------------------------------------------ replay
+    @app.command()
+    @command
+    def replay(
+        log_file: Annotated[Path, typer.Argument(help="A log from `critter logs pull`.")],
+        scalar: Annotated[
+            str, typer.Option(help="fixed (bit-exact with the robot) or f64.")
+        ] = "fixed",
+        out: Annotated[Path, typer.Option(help="The weights file to write.")] = Path("replay.npz"),
+        checkpoints: Annotated[
+            str | None,
+            typer.Option(help="Decisions at which to also save weights, e.g. 10000,50000."),
+        ] = None,
+        compare: Annotated[
+            Path | None,
+            typer.Option(help="A weights file (`weights pull`) to compare bit for bit."),
+        ] = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """Rebuild the robot's bank from the log's configuration and ranges and replay the log
+        through critter_learn; exit 1 if --compare finds a difference."""
+        if scalar not in ("fixed", "f64"):
+            raise CritterError(f"--scalar {scalar!r}: use fixed or f64")
+        marks = parse_checkpoints(checkpoints)
+        against = Weights.load(compare) if compare is not None else None
+        records, experiment, _epoch = logfiles.read_records(log_file)
+        saved = []
+
+        def save_checkpoint(n: int, weights: Weights) -> None:
+            path = out.with_name(f"{out.stem}-{n}{out.suffix}")
+            weights.save(path)
+            saved.append({"decisions": n, "path": str(path)})
+
+        bank, updates = replay_log(
+            records, experiment, scalar=scalar, checkpoints=marks, on_checkpoint=save_checkpoint
+        )
+        weights = weights_of(bank, experiment, scalar, updates)
+        weights.save(out)
+        rec = {
+            "path": str(out),
+            "scalar": scalar,
+            "decisions": updates,
+            "checkpoints": saved,
+            "compare": None,
+        }
+        if against is not None:
+            rec["compare"] = compare_weights(weights, against)
+        emit(as_json, rec, lambda: print_replay(rec))
+        if against is not None and not rec["compare"]["identical"]:
+            raise typer.Exit(1)
+
+
+# ---------------------------------------------------------------------- helpers
+def progress_bar(quiet: bool, *extra) -> Progress:
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        TextColumn("{task.completed}/{task.total}"),
+        *extra,
+        TimeElapsedColumn(),
+        console=console,
+        disable=quiet,
+        transient=False,
+    )
+
+
+def push_weights(robot: Robot, weights: Weights, experiment, path: Path) -> None:
+    """Write a weights file to the robot, refusing one of another experiment."""
+    if weights.experiment.to_json() != experiment.to_json():
+        raise CritterError(
+            f"{path} belongs to another experiment (configuration "
+            f"{weights.experiment.config_hash:#010x}, or its learner settings or ranges differ): "
+            "set the robot up the same way first"
+        )
+    for k in range(weights.theta.shape[0]):
+        robot.write_weights(k, WeightVector.Theta, weights.theta[k].tolist())
+        robot.write_weights(k, WeightVector.W, weights.w[k].tolist())
+
+
+def leave_idle(robot: Robot) -> None:
+    """After Ctrl-C in a command that moved the robot: Idle, wheels stopped, and say so."""
+    try:
+        s = robot.stop_to_idle()
+    except CritterError as e:
+        typer.echo(f"interrupted; could not confirm the robot stopped: {e}", err=True)
+        raise typer.Exit(EXIT_INTERRUPTED) from None
+    typer.echo(f"interrupted: the robot is Idle with the wheels stopped (tick {s.tick})", err=True)
+    raise typer.Exit(EXIT_INTERRUPTED)
+
+
+def run_calibration(robot: Robot, timeout: float, quiet: bool) -> None:
+    robot.set_mode(Mode.Calibrate())
+    with progress_bar(quiet) as bar:
+        task = bar.add_task("calibrating (ticks)", total=CALIBRATION_TICKS)
+        first: list[int] = []
+
+        def show(s) -> None:
+            if s.mode == ModeKind.Calibrating:
+                first[:] = first or [s.tick]
+                bar.update(task, completed=min(s.tick - first[0], CALIBRATION_TICKS))
+
+        robot.wait_for(
+            lambda s: s.mode == ModeKind.Idle,
+            timeout,
+            "calibration to finish",
+            on_status=show,
+            poll_s=0.1,
+        )
+        bar.update(task, completed=CALIBRATION_TICKS)
+
+
+def read_ranges(path: Path) -> dict[int, tuple[int, int]]:
+    if not path.is_file():
+        raise CritterError(f"{path} does not exist: `critter calibrate --out {path}` writes it")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))["ranges"]
+    except (OSError, KeyError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise CritterError(
+            f"{path} is not a ranges file ({e}): write it with `critter calibrate`"
+        ) from None
+    out = {}
+    for name, value in data.items():
+        s = params.sensor_of(name)
+        if not (
+            isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) for v in value)
+        ):
+            raise CritterError(f"{path}: {name} must be [MIN, MAX] in raw sensor units")
+        params.new_parameter(params.Name("range", sensor=s), f"{value[0]},{value[1]}", None)
+        out[s] = (value[0], value[1])
+    return out
+
+
+def write_ranges(path: Path, ranges: dict[int, tuple[int, int]]) -> None:
+    doc = {"ranges": {SENSOR_NAMES[s]: list(r) for s, r in sorted(ranges.items())}}
+    path.write_text(
+        "# Raw sensor ranges from `critter calibrate` (§5.2.8); `critter calibrate --upload` "
+        "sends them back.\n" + tomli_w.dumps(doc)
+    )
+
+
+def print_ranges(ranges: dict[int, tuple[int, int]], saved: Path | None) -> None:
+    t = Table(title="calibrated ranges (raw)")
+    for c in ("sensor", "min", "max"):
+        t.add_column(c, justify="right")
+    for s, (lo, hi) in sorted(ranges.items()):
+        t.add_row(SENSOR_NAMES[s], str(lo), str(hi))
+    Console().print(t)
+    if saved is not None:
+        typer.echo(f"saved {saved}")
+
+
+def run_learning(robot: Robot, decisions: int, timeout: float | None, quiet: bool) -> dict:
+    """Learn until learner 0 has `decisions` more updates; Idle afterwards, on Ctrl-C too."""
+    s = robot.status()
+    n = s.learners
+    start = [robot.learner_status(k).steps for k in range(n)]
+    target = start[0] + decisions
+    t0 = time.monotonic()
+    deadline = None if timeout is None else t0 + timeout
+    robot.set_mode(Mode.Learn())
+    try:
+        with progress_bar(
+            quiet, TextColumn("{task.fields[rate]}"), TextColumn("{task.fields[delta]}")
+        ) as bar:
+            task = bar.add_task("decisions", total=decisions, rate="", delta="")
+            last_show = 0.0
+            while True:
+                steps = robot.learner_status(0).steps
+                if steps >= target:
+                    break
+                now = time.monotonic()
+                if deadline is not None and now > deadline:
+                    robot.stop_to_idle()
+                    raise CritterError(
+                        f"learned {steps - start[0]} of {decisions} decisions in {timeout:g} s: "
+                        "the robot is Idle; is the robot bus (or simulator) running?"
+                    )
+                if now - last_show > 0.5:
+                    last_show = now
+                    deltas = " ".join(
+                        f"{robot.learner_status(k).recent_abs_delta_q16 / Q16:.3f}"
+                        for k in range(n)
+                    )
+                    done = steps - start[0]
+                    bar.update(
+                        task,
+                        completed=done,
+                        rate=f"{done / max(now - t0, 1e-9):.1f}/s",
+                        delta=f"|δ| {deltas}",
+                    )
+                # Close to the end, poll without pausing so Idle lands before the next decision.
+                robot.pump(0.0 if target - steps <= 2 else 0.02)
+            robot.set_mode(Mode.Idle())
+            bar.update(task, completed=decisions)
+    except KeyboardInterrupt:
+        leave_idle(robot)
+    status = robot.stop_to_idle()
+    seconds = time.monotonic() - t0
+    learners = []
+    for k in range(n):
+        ls = robot.learner_status(k)
+        learners.append(
+            {
+                "learner": k,
+                "steps": ls.steps,
+                "decisions": ls.steps - start[k],
+                "recent_abs_delta": ls.recent_abs_delta_q16 / Q16,
+                "saturations": ls.saturations,
+            }
+        )
+    done = learners[0]["decisions"] if learners else 0
+    return {
+        "requested": decisions,
+        "decisions": done,
+        "seconds": seconds,
+        "decisions_per_second": done / seconds if seconds > 0 else 0.0,
+        "tick": status.tick,
+        "mode": ModeKind(status.mode).name,
+        "learners": learners,
+    }
+
+
+def print_learning(rec: dict) -> None:
+    typer.echo(
+        f"learned {rec['decisions']} decisions (asked {rec['requested']}) in "
+        f"{rec['seconds']:.1f} s ({rec['decisions_per_second']:.1f}/s); robot {rec['mode']}"
+    )
+    for ls in rec["learners"]:
+        typer.echo(
+            f"  learner {ls['learner']}: {ls['steps']} steps, |δ| "
+            f"{ls['recent_abs_delta']:.4f}, {ls['saturations']} saturations"
+        )
+
+
+def parse_checkpoints(text: str | None) -> tuple[int, ...]:
+    if not text:
+        return ()
+    try:
+        marks = tuple(int(x) for x in text.split(","))
+    except ValueError:
+        raise CritterError(
+            f"--checkpoints {text!r}: give decision counts like 10000,50000"
+        ) from None
+    if any(m <= 0 for m in marks):
+        raise CritterError("--checkpoints: each decision count must be positive")
+    return marks
+
+
+def compare_weights(mine: Weights, robot: Weights) -> dict:
+    if mine.theta.shape != robot.theta.shape:
+        return {"identical": False, "learners": [], "why": "different shapes"}
+    per = []
+    for k in range(mine.theta.shape[0]):
+        per.append(
+            {
+                "learner": k,
+                "theta_differences": int(np.count_nonzero(mine.theta[k] != robot.theta[k])),
+                "w_differences": int(np.count_nonzero(mine.w[k] != robot.w[k])),
+            }
+        )
+    same = all(p["theta_differences"] == 0 and p["w_differences"] == 0 for p in per)
+    same = same and mine.experiment.to_json() == robot.experiment.to_json()
+    return {
+        "identical": same,
+        "learners": per,
+        "why": None if same else "weights or experiment differ",
+    }
+
+
+def print_replay(rec: dict) -> None:
+    typer.echo(f"replayed {rec['decisions']} decisions ({rec['scalar']}); wrote {rec['path']}")
+    for c in rec["checkpoints"]:
+        typer.echo(f"  checkpoint {c['decisions']}: {c['path']}")
+    if rec["compare"] is not None:
+        cmp = rec["compare"]
+        typer.echo(
+            "identical to the robot's weights, bit for bit"
+            if cmp["identical"]
+            else f"DIFFERS from the robot's weights: {cmp['learners']}"
+        )

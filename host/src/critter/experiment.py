@@ -1,0 +1,135 @@
+"""What defines one experiment on the robot: the bank's configuration and the sensor ranges.
+
+Weights files, pulled logs and replays all carry this record, so a replay rebuilds exactly the
+robot's bank. The tile coder and the rounding seeds are firmware constants that the wire does not
+carry (firmware/app/src/thesis_bank.rs, `BankConfig::THESIS`); they are mirrored here, once.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from critter.errors import CritterError
+from critter.params import ALGORITHMS, TRACES
+from critter_protocol.messages import Algorithm, ParameterId, TraceKind
+from critter_protocol.sensors import SENSOR_COUNT, SENSOR_NAMES
+
+# BankConfig::THESIS: the tile-coded sensors in input order, bins, tilings, actions.
+TILE_SENSORS = (SENSOR_NAMES.index("MagX"), SENSOR_NAMES.index("IrDistance2"), 0)
+TILE_BINS = 8
+TILE_TILINGS = 4
+N_ACTIONS = 3
+TRACE_CAPACITY = 128
+# Learner k's stochastic-rounding generator is seeded with ROUNDING_SEED + k.
+ROUNDING_SEED = 1
+
+
+@dataclass(frozen=True)
+class LearnerSpec:
+    algorithm: str
+    reward_sensor: int
+    gamma: float
+    lam: float
+    alpha_theta: float
+    alpha_w: float
+    trace: str
+
+
+@dataclass(frozen=True)
+class Experiment:
+    config_hash: int
+    firmware_version: str
+    learners: tuple[LearnerSpec, ...]
+    # Raw calibrated [min, max] of every sensor, as the robot holds them.
+    ranges: tuple[tuple[int, int], ...]
+
+    def to_json(self) -> dict:
+        d = asdict(self)
+        d["learners"] = [asdict(s) for s in self.learners]
+        d["ranges"] = [list(r) for r in self.ranges]
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> Experiment:
+        try:
+            return cls(
+                config_hash=int(d["config_hash"]),
+                firmware_version=str(d["firmware_version"]),
+                learners=tuple(LearnerSpec(**s) for s in d["learners"]),
+                ranges=tuple((int(lo), int(hi)) for lo, hi in d["ranges"]),
+            )
+        except (KeyError, TypeError, ValueError) as e:
+            raise CritterError(
+                f"the file's experiment record is incomplete ({e!r}): it was not written by "
+                "this critter version; pull it again"
+            ) from None
+
+    def logged_sensors(self) -> list[int]:
+        """The sensors the firmware's step log holds, ascending (thesis_bank.rs)."""
+        return sorted({*TILE_SENSORS, *(s.reward_sensor for s in self.learners)})
+
+    def range_of(self, sensor: int) -> tuple[int, int]:
+        """As the firmware's `range_of`: a range that never opened is one unit wide."""
+        lo, hi = self.ranges[sensor]
+        return lo, max(hi, lo + 1)
+
+
+def read_experiment(robot) -> Experiment:
+    """The robot's current experiment, parameter by parameter."""
+    n = robot.status().learners
+    learners = []
+    for k in range(n):
+        c = robot.get_parameter(ParameterId.Learner(learner=k)).config
+        learners.append(
+            LearnerSpec(
+                algorithm={a: name for name, a in ALGORITHMS.items()}[Algorithm(c.algorithm)],
+                reward_sensor=int(c.reward_sensor),
+                gamma=float(np.float32(c.gamma)),
+                lam=float(np.float32(c.lambda_)),
+                alpha_theta=float(np.float32(c.alpha_theta)),
+                alpha_w=float(np.float32(c.alpha_w)),
+                trace={t: name for name, t in TRACES.items()}[TraceKind(c.trace)],
+            )
+        )
+        robot.keepalive()
+    ranges = robot.ranges(range(SENSOR_COUNT))
+    return Experiment(
+        config_hash=robot.config_hash,
+        firmware_version=robot.firmware_version,
+        learners=tuple(learners),
+        ranges=tuple(ranges[s] for s in range(SENSOR_COUNT)),
+    )
+
+
+def build_bank(experiment: Experiment, scalar: str = "fixed"):
+    """critter_learn's Bank as the robot built it for `experiment`."""
+    import critter_learn as cl
+
+    tc = cl.TileCoder(
+        inputs=[(s, *experiment.range_of(s)) for s in TILE_SENSORS],
+        bins=TILE_BINS,
+        tilings=TILE_TILINGS,
+        n_actions=N_ACTIONS,
+    )
+    active = tc.active_per_state
+    # The firmware's Algorithm -> learner kind and behaviour handling (thesis_bank.rs).
+    kinds = {"greedy_gq": ("greedy_gq", "one"), "gq": ("gq", "given"), "td": ("td_is", "given")}
+    learners = []
+    for k, s in enumerate(experiment.learners):
+        learners.append(
+            dict(
+                reward=(s.reward_sensor, *experiment.range_of(s.reward_sensor)),
+                kind=kinds[s.algorithm][0],
+                behaviour=kinds[s.algorithm][1],
+                gamma=s.gamma,
+                lam=s.lam,
+                # The robot divides both step sizes by the active features (README, Bank).
+                alpha_theta=s.alpha_theta / active,
+                alpha_w=s.alpha_w / active,
+                trace=s.trace,
+                seed=ROUNDING_SEED + k,
+            )
+        )
+    return cl.Bank(tc, learners=learners, scalar=scalar, trace_capacity=TRACE_CAPACITY)

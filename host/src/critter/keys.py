@@ -1,0 +1,85 @@
+"""`critter keys`: the robot's signing key (HMAC-SHA256, 32 bytes as 64 hex digits)."""
+
+from __future__ import annotations
+
+import enum
+import os
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from critter.cli_common import JsonOption, command, emit
+from critter.errors import CritterError
+from critter_protocol.auth import Key
+from critter_protocol.errors import KeyFileError
+
+app = typer.Typer(help="Make and install the robot's signing key.", no_args_is_help=True)
+
+KEY_MODE = 0o600
+# Where `keys install --board native` puts the key; the native board reads it with --key-file.
+NATIVE_KEY_PATH = Path("~/.config/critter/native.key")
+
+
+class Board(enum.StrEnum):
+    native = "native"
+    qemu = "qemu"
+
+
+def write_key_file(path: Path, text: str, force: bool) -> None:
+    """Write a key file readable only by its owner; refuse to replace one without force."""
+    path = path.expanduser()
+    if path.exists() and not force:
+        raise CritterError(f"{path} exists: pass --force to replace the key (the old one is lost)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, KEY_MODE)
+    try:
+        os.fchmod(fd, KEY_MODE)
+        os.write(fd, text.encode("ascii"))
+    finally:
+        os.close(fd)
+    os.replace(tmp, path)
+
+
+@app.command("new")
+@command
+def keys_new(
+    path: Annotated[Path, typer.Argument(help="Where to write the key file (0600).")],
+    force: Annotated[bool, typer.Option(help="Replace an existing key file.")] = False,
+    as_json: JsonOption = False,
+) -> None:
+    """Write a new random key; the firmware boards take the same file."""
+    write_key_file(path, Key.generate().to_file_text(), force)
+    emit(as_json, {"path": str(path), "mode": "0600"}, lambda: typer.echo(f"wrote {path} (0600)"))
+
+
+@app.command("install")
+@command
+def keys_install(
+    key: Annotated[Path, typer.Argument(help="The key file to install (from `keys new`).")],
+    board: Annotated[Board, typer.Option(help="Which board takes the key.")],
+    to: Annotated[
+        Path | None, typer.Option(help=f"Destination; default {NATIVE_KEY_PATH} (native).")
+    ] = None,
+    force: Annotated[bool, typer.Option(help="Replace a key already installed.")] = False,
+    as_json: JsonOption = False,
+) -> None:
+    """Put the key where a board reads it; refuses to replace an installed key without --force."""
+    try:
+        parsed = Key.from_file(key)
+    except KeyFileError as e:
+        raise CritterError(f"{e}; `critter keys new FILE` writes a valid key") from None
+    if board == Board.qemu:
+        raise CritterError(
+            "the QEMU image has the public development key compiled in and no way yet to take "
+            "another; use --board native, or run QEMU with firmware/app/dev-key.txt as --key"
+        )
+    dest = (to or NATIVE_KEY_PATH).expanduser()
+    write_key_file(dest, parsed.to_file_text(), force)
+    run = f"critter-native --host-port 7000 --bus-port 7001 --key-file {dest}"
+    emit(
+        as_json,
+        {"board": board.value, "path": str(dest), "run": run},
+        lambda: typer.echo(f"installed the key at {dest} (0600); start the board with\n  {run}"),
+    )

@@ -1,0 +1,92 @@
+"""Replaying a pulled step log through critter_learn's bank: the robot's learning, offline.
+
+The bank is rebuilt from the log's experiment record (critter.experiment.build_bank); each record
+either starts an episode (`Bank.start`) or completes the transition from the previous record
+(`Bank.step` with the previous action and its behaviour probability), exactly as the firmware's
+decision loop did, so the fixed-point replay gives the robot's weights bit for bit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from critter.errors import CritterError
+from critter.experiment import Experiment, build_bank
+from critter.steplog import (
+    FLAG_EPISODE_START,
+    FLAG_EVALUATING,
+    FLAG_FAULTED,
+    FLAG_LEARNED,
+    MU_ONE_Q15,
+    Records,
+)
+from critter.weights import Weights
+
+
+def replay(
+    records: Records,
+    experiment: Experiment,
+    *,
+    scalar: str = "fixed",
+    checkpoints: tuple[int, ...] = (),
+    on_checkpoint: Callable[[int, Weights], None] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+):
+    """Replay every learned transition; returns (bank, updates)."""
+    bank = build_bank(experiment, scalar=scalar)
+    pending = sorted(set(checkpoints))
+    updates = 0
+    prev = -1  # index of the previous record of the running episode
+    sensors = records.sensors.astype(np.int32)
+    flags = records.flags
+    last_action = records.last_action
+    n = len(records)
+    for i in range(n):
+        kind = int(flags[i]) & 0x0F
+        if kind & (FLAG_EVALUATING | FLAG_FAULTED):
+            prev = -1
+            continue
+        if kind & FLAG_EPISODE_START:
+            bank.start(sensors[i], int(last_action[i]))
+        elif kind & FLAG_LEARNED:
+            if prev < 0 or int(last_action[i]) != int(records.action[prev]):
+                raise CritterError(
+                    f"log record {records.decision[i]} completes a transition whose start is "
+                    "not in the log: the log has a gap; pull it again"
+                )
+            bank.step(
+                sensors[i], int(records.action[prev]), b_t=int(records.mu_q15[prev]) / MU_ONE_Q15
+            )
+            updates += 1
+            while pending and updates == pending[0]:
+                pending.pop(0)
+                if on_checkpoint is not None:
+                    on_checkpoint(updates, weights_of(bank, experiment, scalar, updates))
+        prev = i
+        if progress is not None and i % 1000 == 0:
+            progress(i, n)
+    return bank, updates
+
+
+def weights_of(bank, experiment: Experiment, scalar: str, updates: int) -> Weights:
+    """The bank's weights in the weights file format (f64 weights rounded to the Q-formats)."""
+    from critter.weights import q_formats
+
+    q = q_formats()
+    k_n = bank.n_learners
+    if scalar == "fixed":
+        theta = np.stack([bank.theta_raw(k) for k in range(k_n)]).astype(np.int32)
+        w_frac = q["w"][1]
+        w = np.stack([np.round(bank.w(k) * 2.0**w_frac) for k in range(k_n)]).astype(np.int32)
+    else:
+        # f64 weights in the file's Q-formats, saturated as the fixed-point words would be.
+        def words(values: np.ndarray, frac: int) -> np.ndarray:
+            return np.clip(np.round(values * 2.0**frac), -(2**31), 2**31 - 1).astype(np.int32)
+
+        theta = np.stack([words(bank.theta(k), q["theta"][1]) for k in range(k_n)])
+        w = np.stack([words(bank.w(k), q["w"][1]) for k in range(k_n)])
+    return Weights(
+        experiment, theta, w, source={"kind": "replay", "scalar": scalar, "decisions": updates}
+    )

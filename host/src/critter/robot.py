@@ -1,0 +1,300 @@
+"""`critter.Robot`: one robot link, the operations every CLI command is made of.
+
+Signing, counters and framing stay inside `critter_protocol.LinkClient`; this class adds what a
+session on the robot needs around it: the handshake, signed keep-alives (only signed messages
+refresh the robot's link-silence stop), the latest telemetry, link statistics and typed errors
+that name the fix.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from critter.errors import CritterError
+from critter.settings import Settings
+from critter.transport import open_transport
+from critter_protocol.auth import Key
+from critter_protocol.client import LinkClient
+from critter_protocol.errors import (
+    BadCrcError,
+    HandshakeError,
+    KeyFileError,
+    LinkTimeoutError,
+    NackError,
+    ProtocolError,
+)
+from critter_protocol.messages import (
+    Command,
+    ControlDrop,
+    Frame,
+    HelloAck,
+    LearnerStatus,
+    LogList,
+    Mode,
+    ModeKind,
+    Parameter,
+    ParameterId,
+    StateDrop,
+    Status,
+    WeightsChunk,
+    WeightVector,
+)
+
+# Signed keep-alive period: well inside the robot's default 1 s link-silence stop.
+KEEPALIVE_S = 0.2
+WEIGHTS_CHUNK_VALUES = 32
+LOG_READ_BYTES = 128
+
+# What each refusal means for the user (NackReason names from critter_protocol).
+NACK_FIX = {
+    "Unsigned": "the command was not signed: pass the robot's key with --key",
+    "BadTag": "the signature does not match: this is not the robot's key (--key)",
+    "Replayed": "the robot saw this counter already: reconnect so the handshake resyncs it",
+    "Busy": "the robot is busy in another mode: run `critter idle` (or wait) and retry",
+    "InvalidArgument": "a value is out of range for the robot: see `critter params --help`",
+    "OutOfBudget": "the robot has no such learner or room for it",
+    "Faulted": "the robot is in a fault state: see `critter status` and clear the fault",
+    "UnknownParameter": "the firmware does not know this parameter: update host or firmware",
+    "NoHello": "the robot expects a Hello first: reconnect",
+    "LogUnavailable": "that part of the log is gone or not written yet: list it again",
+}
+
+
+@dataclass
+class LinkStats:
+    frames: int = 0
+    crc_errors: int = 0
+    other_errors: int = 0
+    nacks: int = 0
+    state_drops: int = 0
+
+
+def _protocol_error(e: ProtocolError, link: str) -> CritterError:
+    if isinstance(e, NackError):
+        reason = str(e.reason)
+        return CritterError(f"robot refused the command ({reason}): {NACK_FIX.get(reason, '')}")
+    if isinstance(e, LinkTimeoutError):
+        return CritterError(f"{e} (link {link})")
+    return CritterError(str(e))
+
+
+class Robot:
+    """A handshaken link to one robot. Use as a context manager, or call close()."""
+
+    def __init__(self, transport: Any, key: Key, *, link: str = "", timeout: float = 1.0):
+        self.link = link
+        self.transport = transport
+        self.stats = LinkStats()
+        self.last_drop: StateDrop | None = None
+        self.drop_listeners: list[Callable[[StateDrop], None]] = []
+        self.client = LinkClient(transport, key, timeout=timeout, on_frame=self._on_frame)
+        self._last_signed = 0.0
+        self.hello_ack: HelloAck = self._call(self.client.hello)
+        self._last_signed = time.monotonic()
+
+    @classmethod
+    def connect(cls, settings: Settings, *, timeout: float = 1.0) -> Robot:
+        try:
+            key = Key.from_file(settings.key_file)
+        except KeyFileError as e:
+            raise CritterError(f"{e}; `critter keys new FILE` writes a valid key") from None
+        transport = open_transport(settings)
+        try:
+            return cls(transport, key, link=settings.link, timeout=timeout)
+        except CritterError:
+            _close(transport)
+            raise
+
+    def __enter__(self) -> Robot:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        _close(self.transport)
+
+    # ------------------------------------------------------------ plumbing
+    def _on_frame(self, frame: Frame) -> None:
+        if isinstance(frame.message, StateDrop):
+            self.stats.state_drops += 1
+            self.last_drop = frame.message
+            for listener in self.drop_listeners:
+                listener(frame.message)
+
+    def _call(self, fn: Callable[..., Any], *args: Any, **kw: Any) -> Any:
+        try:
+            return fn(*args, **kw)
+        except HandshakeError as e:
+            raise CritterError(f"the robot refused the handshake: {e}") from None
+        except NackError as e:
+            self.stats.nacks += 1
+            raise _protocol_error(e, self.link) from None
+        except ProtocolError as e:
+            raise _protocol_error(e, self.link) from None
+        finally:
+            self._count_link_errors()
+
+    def _count_link_errors(self) -> None:
+        errors = self.client.link_errors
+        if errors:
+            for e in errors:
+                if isinstance(e, BadCrcError):
+                    self.stats.crc_errors += 1
+                else:
+                    self.stats.other_errors += 1
+            errors.clear()
+        self.stats.frames = self.client.decoder.frames
+
+    def command(self, body: Command, *, sign: bool | None = None) -> Any:
+        answer = self._call(self.client.command, body, sign=sign)
+        if sign or body.requires_signature():
+            self._last_signed = time.monotonic()
+        return answer
+
+    def keepalive(self) -> None:
+        """A signed GetStatus when the last signed message is older than KEEPALIVE_S."""
+        if time.monotonic() - self._last_signed >= KEEPALIVE_S:
+            self.command(Command.GetStatus(), sign=True)
+
+    def pump(self, seconds: float) -> None:
+        """Read telemetry and keep the link alive for `seconds`."""
+        deadline = time.monotonic() + seconds
+        while True:
+            self.keepalive()
+            for frame in self._call(self.client.poll):
+                self._on_frame(frame)
+            if time.monotonic() >= deadline:
+                return
+
+    # ------------------------------------------------------------ queries
+    @property
+    def config_hash(self) -> int:
+        return self.hello_ack.config_hash
+
+    @property
+    def firmware_version(self) -> str:
+        v = self.hello_ack.firmware_version
+        return f"{v.major}.{v.minor}.{v.patch}"
+
+    def status(self) -> Status:
+        return self.command(Command.GetStatus())
+
+    def learner_status(self, k: int) -> LearnerStatus:
+        return self.command(Command.GetLearnerStatus(learner=k))
+
+    def get_parameter(self, pid: ParameterId) -> Parameter:
+        return self.command(Command.GetParameter(id=pid))
+
+    def set_parameter(self, parameter: Parameter) -> None:
+        self.command(Command.SetParameter(parameter=parameter))
+
+    def ranges(self, sensors: range | list[int]) -> dict[int, tuple[int, int]]:
+        out = {}
+        for s in sensors:
+            p = self.get_parameter(ParameterId.CalibrationRange(sensor=s))
+            out[s] = (p.min, p.max)
+        return out
+
+    def list_logs(self) -> LogList:
+        return self.command(Command.ListLogs())
+
+    def read_log(self, log: int, offset: int, length: int = LOG_READ_BYTES) -> Any:
+        return self.command(Command.ReadLog(log=log, offset=offset, len=length))
+
+    # ------------------------------------------------------------ modes
+    def set_mode(self, mode: Mode) -> None:
+        self.command(Command.SetMode(mode=mode))
+
+    def wait_for(
+        self,
+        done: Callable[[Status], bool],
+        timeout: float,
+        what: str,
+        on_status: Callable[[Status], None] | None = None,
+        poll_s: float = 0.05,
+    ) -> Status:
+        """Poll Status (keeping the link alive) until `done`; CritterError after `timeout` s."""
+        deadline = time.monotonic() + timeout
+        while True:
+            s = self.status()
+            if on_status is not None:
+                on_status(s)
+            if done(s):
+                return s
+            if time.monotonic() > deadline:
+                raise CritterError(
+                    f"timed out after {timeout:g} s waiting for {what} (robot mode "
+                    f"{ModeKind(s.mode).name}, tick {s.tick}); is the robot bus (or simulator) "
+                    "running?"
+                )
+            self.pump(poll_s)
+
+    def stop_to_idle(self, timeout: float = 3.0) -> Status:
+        """Idle with the wheels stopped, confirmed by the robot's own telemetry."""
+        self.set_mode(Mode.Idle())
+        status = self.wait_for(lambda s: s.mode == ModeKind.Idle, timeout, "Idle")
+        seen: list[StateDrop] = []
+        self.drop_listeners.append(seen.append)
+        try:
+            deadline = time.monotonic() + timeout
+            while not any(d.mode == ModeKind.Idle and d.wheel_commands == (0, 0, 0) for d in seen):
+                if time.monotonic() > deadline:
+                    raise CritterError(
+                        "the robot reports Idle but no telemetry shows the wheels stopped; "
+                        "check it and run `critter idle`"
+                    )
+                self.pump(0.02)
+        finally:
+            self.drop_listeners.remove(seen.append)
+        return status
+
+    def drive(self, wheels: tuple[int, int, int]) -> None:
+        """Manual wheel commands (Idle only), signed."""
+        self._call(self.client.drive, ControlDrop.Wheels(commands=tuple(wheels)))
+        self._last_signed = time.monotonic()
+
+    # ------------------------------------------------------------ weights
+    def read_weights(self, k: int, vector: WeightVector) -> list[int]:
+        values: list[int] = []
+        total = None
+        while total is None or len(values) < total:
+            chunk = self.command(
+                Command.ReadWeights(
+                    learner=k, vector=vector, offset=len(values), len=WEIGHTS_CHUNK_VALUES
+                )
+            )
+            if chunk.offset != len(values) or (total is not None and chunk.total != total):
+                raise CritterError(
+                    f"learner {k} weights arrived out of order (offset {chunk.offset}, expected "
+                    f"{len(values)}): retry the pull"
+                )
+            total = chunk.total
+            if not chunk.values and len(values) < total:
+                raise CritterError(f"learner {k}: the robot sent an empty weights chunk")
+            values.extend(chunk.values)
+            self.keepalive()
+        return values
+
+    def write_weights(self, k: int, vector: WeightVector, values: list[int]) -> None:
+        total = len(values)
+        for offset in range(0, total, WEIGHTS_CHUNK_VALUES):
+            chunk = WeightsChunk(
+                learner=k,
+                vector=vector,
+                offset=offset,
+                total=total,
+                values=list(values[offset : offset + WEIGHTS_CHUNK_VALUES]),
+            )
+            self.command(Command.WriteWeights(chunk=chunk))
+
+
+def _close(transport: Any) -> None:
+    close = getattr(transport, "close", None)
+    if close is not None:
+        with contextlib.suppress(OSError):
+            close()

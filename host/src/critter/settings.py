@@ -1,0 +1,99 @@
+"""Where the robot is and which key signs for it: `--link`/`--key`, else `CRITTER_LINK` /
+`CRITTER_KEY`, else `critter.toml` in the working directory.
+
+`critter.toml`::
+
+    link = "tcp://127.0.0.1:7000"   # or "/dev/ttyUSB0", "socket://host:port", "rfc2217://host:port"
+    baud = 115200                   # serial devices only
+    key = "robot.key"               # relative to the file's folder
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from critter.errors import CritterError
+
+CONFIG_FILE = "critter.toml"
+DEFAULT_BAUD = 115_200
+LINK_SCHEMES = ("tcp://", "socket://", "rfc2217://")
+
+
+@dataclass(frozen=True)
+class Settings:
+    link: str
+    key_file: Path
+    baud: int = DEFAULT_BAUD
+
+
+def _config_file(cwd: Path) -> dict:
+    path = cwd / CONFIG_FILE
+    if not path.is_file():
+        return {}
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+        raise CritterError(f"cannot read {path}: {e}; fix or remove the file") from None
+    unknown = sorted(set(data) - {"link", "baud", "key"})
+    if unknown:
+        raise CritterError(f"{path} has unknown keys {unknown}: it takes only link, baud and key")
+    for name, kind in (("link", str), ("key", str), ("baud", int)):
+        if name in data and not isinstance(data[name], kind):
+            raise CritterError(f"{path}: {name} must be a {kind.__name__}")
+    if "key" in data:
+        data["key"] = str((path.parent / data["key"]).resolve())
+    return data
+
+
+def check_link(link: str) -> str:
+    """A link string's form, checked before anything is opened."""
+    if "://" in link:
+        if not link.startswith(LINK_SCHEMES):
+            raise CritterError(
+                f"link {link!r}: use a serial device (/dev/ttyUSB0), tcp://host:port, "
+                "socket://host:port or rfc2217://host:port"
+            )
+        if link.startswith(("tcp://", "socket://")):
+            _host, sep, port = link.split("://", 1)[1].rpartition(":")
+            if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+                raise CritterError(f"link {link!r} needs a port: tcp://host:port")
+    elif not link:
+        raise CritterError("the link is empty: pass --link /dev/ttyUSB0 or tcp://host:port")
+    return link
+
+
+def resolve(
+    link: str | None,
+    key: Path | None,
+    baud: int | None,
+    *,
+    cwd: Path | None = None,
+    environ: dict[str, str] | None = None,
+) -> Settings:
+    """Flags first, then the environment, then critter.toml."""
+    env = os.environ if environ is None else environ
+    conf = _config_file(cwd or Path.cwd())
+    link = link or env.get("CRITTER_LINK") or conf.get("link")
+    if not link:
+        raise CritterError(
+            "no robot link: pass --link tcp://HOST:PORT (or a serial device), set CRITTER_LINK, "
+            f'or write link = "..." in {CONFIG_FILE}'
+        )
+    key_text = str(key) if key else env.get("CRITTER_KEY") or conf.get("key")
+    if not key_text:
+        raise CritterError(
+            'no signing key: pass --key FILE, set CRITTER_KEY, or write key = "FILE" in '
+            f"{CONFIG_FILE} (`critter keys new FILE` makes one)"
+        )
+    key_file = Path(key_text)
+    if not key_file.is_file():
+        raise CritterError(
+            f"key file {key_file} does not exist: `critter keys new {key_file}` makes one"
+        )
+    baud = baud or conf.get("baud") or DEFAULT_BAUD
+    if not 300 <= baud <= 12_000_000:
+        raise CritterError(f"baud {baud} is out of range: use a rate such as 115200")
+    return Settings(link=check_link(link), key_file=key_file, baud=baud)

@@ -1,0 +1,82 @@
+"""The one weights file format: `critter weights pull`, `push`, `replay` and `trial` share it.
+
+A NumPy .npz archive (no pickles) with
+- `meta`: JSON: format "critter-weights", version, the experiment (configuration hash, learner
+  configurations, sensor ranges), the fixed-point formats of θ and w as (integer bits,
+  fraction bits), and where the weights came from (robot, replay and at which decision);
+- `theta`, `w`: int32 arrays, learners × weights, the raw fixed-point words.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from critter.errors import CritterError
+from critter.experiment import Experiment
+
+WEIGHTS_FORMAT = "critter-weights"
+WEIGHTS_VERSION = 1
+
+
+def q_formats() -> dict[str, list[int]]:
+    import critter_learn as cl
+
+    return {"theta": list(cl.FORMATS["theta"]), "w": list(cl.FORMATS["w"])}
+
+
+@dataclass
+class Weights:
+    experiment: Experiment
+    theta: np.ndarray  # int32, learners × n
+    w: np.ndarray  # int32, learners × n
+    source: dict = field(default_factory=dict)
+
+    def save(self, path: str | Path) -> None:
+        meta = {
+            "format": WEIGHTS_FORMAT,
+            "version": WEIGHTS_VERSION,
+            "experiment": self.experiment.to_json(),
+            "q_formats": q_formats(),
+            "source": self.source,
+        }
+        with open(path, "wb") as f:
+            np.savez(
+                f,
+                meta=np.array(json.dumps(meta, sort_keys=True)),
+                theta=self.theta.astype("<i4"),
+                w=self.w.astype("<i4"),
+            )
+
+    @classmethod
+    def load(cls, path: str | Path) -> Weights:
+        path = Path(path)
+        if not path.is_file():
+            raise CritterError(
+                f"weights file {path} does not exist: `critter weights pull` makes one"
+            )
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["meta"]))
+                theta, w = z["theta"], z["w"]
+        except (OSError, KeyError, ValueError) as e:
+            raise CritterError(f"{path} is not a critter weights file ({e})") from None
+        if meta.get("format") != WEIGHTS_FORMAT or meta.get("version") != WEIGHTS_VERSION:
+            raise CritterError(f"{path} is not a version-{WEIGHTS_VERSION} critter weights file")
+        if meta.get("q_formats") != q_formats():
+            raise CritterError(
+                f"{path} holds weights in Q-formats {meta.get('q_formats')}, this learner core "
+                f"uses {q_formats()}: convert them or use the matching critter version"
+            )
+        if theta.dtype != np.int32 or theta.shape != w.shape or theta.ndim != 2:
+            raise CritterError(f"{path}: theta and w must be int32 arrays of one shape")
+        return cls(Experiment.from_json(meta["experiment"]), theta, w, meta.get("source", {}))
+
+    def theta_f64(self) -> np.ndarray:
+        return self.theta / 2.0 ** q_formats()["theta"][1]
+
+    def w_f64(self) -> np.ndarray:
+        return self.w / 2.0 ** q_formats()["w"][1]

@@ -1,0 +1,242 @@
+"""The host tool without a robot: settings, parameter names, keys, the step-log reader, the
+weights file, the trial statistics and one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import struct
+import zlib
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from critter.cli import app
+from critter.errors import CritterError
+from critter.experiment import Experiment, LearnerSpec
+from critter.params import new_parameter, parse_name, value_of
+from critter.settings import resolve
+from critter.steplog import CHUNK_BYTES, parse_chunks
+from critter.trial import average_return, bootstrap_ci
+from critter.weights import Weights
+from critter_protocol.messages import Parameter
+
+runner = CliRunner()
+
+
+def run(*args: str):
+    return runner.invoke(app, list(args))
+
+
+# ---------------------------------------------------------------- settings
+def test_flags_beat_environment_beat_critter_toml(tmp_path: Path) -> None:
+    key = tmp_path / "k.key"
+    key.write_text("00" * 32 + "\n")
+    (tmp_path / "critter.toml").write_text('link = "tcp://10.0.0.1:7000"\nkey = "k.key"\n')
+    s = resolve(None, None, None, cwd=tmp_path, environ={})
+    assert (s.link, s.key_file, s.baud) == ("tcp://10.0.0.1:7000", key.resolve(), 115_200)
+    s = resolve(None, None, None, cwd=tmp_path, environ={"CRITTER_LINK": "/dev/ttyUSB0"})
+    assert s.link == "/dev/ttyUSB0"
+    s = resolve("socket://h:9", key, 9600, cwd=tmp_path, environ={"CRITTER_LINK": "/dev/x"})
+    assert (s.link, s.baud) == ("socket://h:9", 9600)
+
+
+@pytest.mark.parametrize(
+    ("link", "says"),
+    [("http://x:1", "tcp://host:port"), ("tcp://host", "needs a port"), ("tcp://h:0", "port")],
+)
+def test_bad_links_are_refused_before_anything_opens(tmp_path: Path, link: str, says: str) -> None:
+    key = tmp_path / "k.key"
+    key.write_text("00" * 32)
+    with pytest.raises(CritterError, match=says):
+        resolve(link, key, None, cwd=tmp_path, environ={})
+
+
+def test_missing_link_and_key_name_the_fix(tmp_path: Path) -> None:
+    with pytest.raises(CritterError, match="CRITTER_LINK"):
+        resolve(None, None, None, cwd=tmp_path, environ={})
+    with pytest.raises(CritterError, match="keys new"):
+        resolve("tcp://h:1", None, None, cwd=tmp_path, environ={})
+    with pytest.raises(CritterError, match="does not exist"):
+        resolve("tcp://h:1", tmp_path / "nope", None, cwd=tmp_path, environ={})
+
+
+# ---------------------------------------------------------------- errors
+def test_unreachable_robot_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    key = tmp_path / "k.key"
+    assert run("keys", "new", str(key)).exit_code == 0
+    result = run("status", "--once", "--link", "tcp://127.0.0.1:1", "--key", str(key))
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: cannot reach the robot"), lines
+    assert "Traceback" not in result.output
+
+
+def test_bad_key_file_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    key = tmp_path / "k.key"
+    key.write_text("not a key\n")
+    result = run("status", "--once", "--link", "tcp://127.0.0.1:1", "--key", str(key))
+    assert result.exit_code == 2
+    assert result.stderr.startswith("error: ") and "keys new" in result.stderr
+
+
+# ---------------------------------------------------------------- keys
+def test_keys_new_writes_0600_and_refuses_to_overwrite(tmp_path: Path) -> None:
+    key = tmp_path / "robot.key"
+    result = run("keys", "new", str(key), "--json")
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["path"] == str(key)
+    assert stat.S_IMODE(os.stat(key).st_mode) == 0o600
+    first = key.read_text()
+    again = run("keys", "new", str(key))
+    assert again.exit_code == 2 and "--force" in again.stderr
+    assert key.read_text() == first
+    assert run("keys", "new", str(key), "--force").exit_code == 0
+    assert key.read_text() != first
+
+
+def test_keys_install_native_and_refusals(tmp_path: Path) -> None:
+    key = tmp_path / "robot.key"
+    run("keys", "new", str(key))
+    dest = tmp_path / "board" / "native.key"
+    args = ("keys", "install", str(key), "--board", "native", "--to", str(dest))
+    result = run(*args, "--json")
+    assert result.exit_code == 0, result.output
+    assert dest.read_text() == key.read_text()
+    assert stat.S_IMODE(os.stat(dest).st_mode) == 0o600
+    assert f"--key-file {dest}" in json.loads(result.stdout)["run"]
+    refused = run(*args)
+    assert refused.exit_code == 2 and "--force" in refused.stderr
+    qemu = run("keys", "install", str(key), "--board", "qemu")
+    assert qemu.exit_code == 2 and "development key" in qemu.stderr
+
+
+# ---------------------------------------------------------------- parameters
+def test_parameter_names_values_and_ranges() -> None:
+    assert str(parse_name("range.MagX")) == "range.MagX"
+    assert parse_name("range.13") == parse_name("range.MagX")
+    for bad, says in [
+        ("learner.x.gamma", "learner index"),
+        ("learner.0.speed", "a learner has"),
+        ("range.Nose", "unknown sensor"),
+        ("volume", "unknown parameter"),
+    ]:
+        with pytest.raises(CritterError, match=says):
+            parse_name(bad)
+    with pytest.raises(CritterError, match="0..7"):
+        parse_name("learner.8.gamma", learners=8)
+    p = new_parameter(parse_name("range.MagX"), "-120,340", None)
+    assert p == Parameter.CalibrationRange(sensor=13, min=-120, max=340)
+    assert value_of(parse_name("range.MagX"), p) == [-120, 340]
+    for name, value, says in [
+        ("range.MagX", "5,1", "above MAX"),
+        ("range.MagX", "1", "MIN,MAX"),
+        ("range.MagX", "0,40000", "outside"),
+        ("telemetry_period", "0", "outside 1..65535"),
+        ("safety_timeout", "0", "outside 1..65535"),
+        ("behaviour", "uniform:2", "outside"),
+        ("behaviour", "sometimes", "uniform:BIAS"),
+    ]:
+        with pytest.raises(CritterError, match=says):
+            new_parameter(parse_name(name), value, None)
+    b = new_parameter(parse_name("behaviour"), "uniform:0.5", None)
+    assert b.policy.repeat_bias_q15 == 16384
+    assert value_of(parse_name("behaviour"), b) == "uniform:0.5"
+
+
+def test_params_set_checks_values_before_connecting(tmp_path: Path) -> None:
+    # The link is unreachable: a bad value must be reported first, as the bad value.
+    key = tmp_path / "k.key"
+    run("keys", "new", str(key))
+    result = run("params", "set", "telemetry_period=0", "--link", "tcp://127.0.0.1:1",
+                 "--key", str(key))  # fmt: skip
+    assert result.exit_code == 2 and "telemetry_period: 0 is outside" in result.stderr
+
+
+# ---------------------------------------------------------------- step log
+def chunk(seq: int, epoch: int, first: int, records: list[bytes], record_len: int) -> bytes:
+    """A chunk as firmware/app/src/step_log.rs writes it."""
+    head = struct.pack("<IHBBI", seq, epoch, record_len, len(records), first)
+    body = b"".join(records)
+    crc = zlib.crc32(head + body) & 0xFFFFFFFF
+    out = head + struct.pack("<I", crc) + body
+    return out + bytes(CHUNK_BYTES - len(out))
+
+
+def record(tick: int, action: int, flags: int, mu: int, sensors: list[int]) -> bytes:
+    return struct.pack(f"<IBBH{len(sensors)}h", tick, action, flags, mu, *sensors)
+
+
+LOGGED = [0, 13, 18]
+
+
+def test_step_log_records_by_sensor_and_checks() -> None:
+    rl = 8 + 2 * len(LOGGED)
+    a = [record(10 * i, i % 3, 1 | (2 << 4), 10923, [i, -i, 7]) for i in range(3)]
+    b = [record(30, 2, 2, 32768, [100, 200, 300])]
+    data = chunk(0, 4, 0, a, rl) + chunk(1, 4, 3, b, rl)
+    r = parse_chunks(data, LOGGED, epoch=4)
+    assert r.tick.tolist() == [0, 10, 20, 30] and r.decision.tolist() == [0, 1, 2, 3]
+    assert r.sensors[:, 13].tolist() == [0, -1, -2, 200]
+    assert r.sensors[:, 1].tolist() == [0, 0, 0, 0], "sensors not logged read as 0"
+    assert r.last_action.tolist() == [2, 2, 2, 0] and r.mu_q15.tolist()[-1] == 32768
+    corrupt = bytearray(data)
+    corrupt[20] ^= 1
+    with pytest.raises(CritterError, match="fails its CRC"):
+        parse_chunks(bytes(corrupt), LOGGED)
+    with pytest.raises(CritterError, match="a gap"):
+        parse_chunks(chunk(0, 4, 0, a, rl) + chunk(2, 4, 3, b, rl), LOGGED)
+    with pytest.raises(CritterError, match="does not continue"):
+        parse_chunks(chunk(0, 4, 0, a, rl) + chunk(1, 4, 9, b, rl), LOGGED)
+    with pytest.raises(CritterError, match="epoch"):
+        parse_chunks(data, LOGGED, epoch=5)
+    with pytest.raises(CritterError, match="another configuration"):
+        parse_chunks(data, [0, 13])
+    # Records of all 46 sensors (the format the log is moving to) read the same way.
+    full = [record(0, 1, 2, 1, list(range(46)))]
+    assert parse_chunks(chunk(0, 1, 0, full, 8 + 92), LOGGED).sensors[0, 45] == 45
+
+
+# ---------------------------------------------------------------- weights file
+def experiment() -> Experiment:
+    spec = LearnerSpec("greedy_gq", 13, 0.98, 0.4, 0.1, 0.001, "accumulating")
+    return Experiment(0x1234ABCD, "0.1.0", (spec, spec), tuple((0, 100) for _ in range(46)))
+
+
+def test_weights_file_round_trips_exactly_and_checks_its_format(tmp_path: Path) -> None:
+    rng = np.random.default_rng(1)
+    theta = rng.integers(-(2**31), 2**31, size=(2, 50), dtype=np.int32)
+    w = rng.integers(-(2**31), 2**31, size=(2, 50), dtype=np.int32)
+    Weights(experiment(), theta, w, {"kind": "robot", "decisions": 7}).save(tmp_path / "w.npz")
+    back = Weights.load(tmp_path / "w.npz")
+    np.testing.assert_array_equal(back.theta, theta)
+    np.testing.assert_array_equal(back.w, w)
+    assert back.experiment == experiment() and back.source["decisions"] == 7
+    (tmp_path / "bad.npz").write_bytes(b"not a zip")
+    with pytest.raises(CritterError, match="not a critter weights file"):
+        Weights.load(tmp_path / "bad.npz")
+    with pytest.raises(CritterError, match="does not exist"):
+        Weights.load(tmp_path / "none.npz")
+
+
+# ---------------------------------------------------------------- trial statistics
+def test_average_return_matches_the_closed_form() -> None:
+    # Constant reward 1 for n steps: G_t = (1 − γ^(n−t)) / (1 − γ).
+    gamma, n = 0.98, 250
+    exact = np.mean([(1 - gamma ** (n - t)) / (1 - gamma) for t in range(n)])
+    assert average_return(np.ones(n), gamma) == pytest.approx(exact, rel=1e-12)
+    # One reward at the end only: G_t = γ^(n−1−t).
+    r = np.zeros(5)
+    r[-1] = 1.0
+    assert average_return(r, 0.5) == pytest.approx(np.mean([0.5**k for k in range(5)]))
+
+
+def test_bootstrap_interval_brackets_the_mean_and_is_seeded() -> None:
+    x = [0.2, 0.4, 0.35, 0.5, 0.3, 0.45]
+    lo, hi = bootstrap_ci(x)
+    assert lo < np.mean(x) < hi and hi - lo < 0.2
+    assert bootstrap_ci(x) == [lo, hi]
+    assert bootstrap_ci([0.3, 0.3, 0.3]) == [pytest.approx(0.3)] * 2
