@@ -126,7 +126,7 @@ def test_parameter_names_values_and_ranges() -> None:
     ]:
         with pytest.raises(CritterError, match=says):
             parse_name(bad)
-    with pytest.raises(CritterError, match="0..7"):
+    with pytest.raises(CritterError, match=r"0\.\.7"):
         parse_name("learner.8.gamma", learners=8)
     p = new_parameter(parse_name("range.MagX"), "-120,340", None)
     assert p == Parameter.CalibrationRange(sensor=13, min=-120, max=340)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import json
+import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -44,6 +45,17 @@ BaudOption = Annotated[
     ),
 ]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object for scripts.")]
+
+
+def _interrupt(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def motion_signals() -> None:
+    """A command that moves the robot must always answer Ctrl-C (and SIGTERM) by stopping it,
+    even when started with SIGINT ignored (a background job of a non-interactive shell)."""
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
 
 
 def connect(link: str | None, key: Path | None, baud: int | None) -> Robot:

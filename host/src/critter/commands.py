@@ -26,6 +26,7 @@ from critter.cli_common import (
     command,
     connect,
     emit,
+    motion_signals,
 )
 from critter.errors import CritterError
 from critter.experiment import read_experiment
@@ -314,6 +315,7 @@ def register(app: typer.Typer) -> None:
         """The §5.2.8 calibration: each action for 5 s while every sensor's range is recorded;
         prints and saves the ranges (`--upload FILE` sends saved ones instead)."""
         uploaded = read_ranges(upload) if upload is not None else None
+        motion_signals()
         with connect(link, key, baud) as robot:
             try:
                 if uploaded is not None:
@@ -353,6 +355,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Learn online under the behaviour policy for N decisions; Ctrl-C leaves the robot Idle
         with the wheels stopped."""
+        motion_signals()
         with connect(link, key, baud) as robot:
             rec = run_learning(robot, decisions, timeout, quiet=as_json)
         emit(as_json, rec, lambda: print_learning(rec))

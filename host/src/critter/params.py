@@ -27,6 +27,8 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from critter.errors import CritterError
 from critter_protocol.messages import (
     Algorithm,
@@ -138,7 +140,8 @@ def value_of(name: Name, parameter: Any) -> Any:
             return {t: n for n, t in TRACES.items()}[TraceKind(v)]
         if name.field == "reward_sensor":
             return SENSOR_NAMES[v]
-        return float(v)
+        # Stored as f32: show the shortest decimal that is that f32 (0.98, not 0.98000001907).
+        return float(str(np.float32(v)))
     if name.kind == "range":
         return [parameter.min, parameter.max]
     if name.kind == "behaviour":

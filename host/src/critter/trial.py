@@ -22,7 +22,16 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from critter.cli_common import BaudOption, JsonOption, KeyOption, LinkOption, command, connect, emit
+from critter.cli_common import (
+    BaudOption,
+    JsonOption,
+    KeyOption,
+    LinkOption,
+    command,
+    connect,
+    emit,
+    motion_signals,
+)
 from critter.commands import leave_idle, progress_bar, push_weights
 from critter.errors import CritterError
 from critter.experiment import Experiment, read_experiment
@@ -109,7 +118,12 @@ def wait_ticks(robot: Robot, ticks: int) -> None:
 
 
 def evaluation_rewards(
-    robot: Robot, log_from: int, experiment: Experiment, learner: int, reward_sum: float
+    robot: Robot,
+    log_from: int,
+    experiment: Experiment,
+    learner: int,
+    steps: int,
+    reward_sum: float,
 ) -> np.ndarray | None:
     """r_1..r_n of the evaluation just run: the logged states 1..n−1 give r_1..r_{n−1}; the final
     state is not logged, so r_n is the robot's sum minus the logged ones."""
@@ -125,13 +139,22 @@ def evaluation_rewards(
         robot.keepalive()
     records = parse_chunks(bytes(data), experiment.logged_sensors())
     evaluated = np.flatnonzero(records.flags & FLAG_EVALUATING)
-    if len(evaluated) == 0:
-        return None
+    if len(evaluated) != steps:
+        raise CritterError(
+            f"the step log holds {len(evaluated)} records of an evaluation of {steps} steps: "
+            "something else drove the robot meanwhile; run the trial again"
+        )
     sensor = experiment.learners[learner].reward_sensor
     lo, hi = experiment.range_of(sensor)
     x = records.sensors[evaluated[1:], sensor].astype(np.float64)
     logged = np.clip((x - lo) / (hi - lo), 0.0, 1.0)
-    return np.append(logged, reward_sum - logged.sum())
+    last = reward_sum - logged.sum()
+    if not -1e-3 <= last <= 1 + 1e-3:
+        raise CritterError(
+            f"the step log's rewards do not add up to the robot's sum ({reward_sum:.4f}): the "
+            "log and the evaluation disagree; run the trial again"
+        )
+    return np.append(logged, last)
 
 
 def run_trials(
@@ -181,7 +204,9 @@ def run_trials(
                         )
                         reward_sum = s.evaluation_reward_sum_q16 / Q16
                         done = max(s.evaluation_steps_done, 1)
-                        rewards = evaluation_rewards(robot, log_from, experiment, k, reward_sum)
+                        rewards = evaluation_rewards(
+                            robot, log_from, experiment, k, s.evaluation_steps_done, reward_sum
+                        )
                         gamma = experiment.learners[k].gamma
                         evaluations.append(
                             {
@@ -313,6 +338,7 @@ def register(app: typer.Typer) -> None:
                     "`critter replay` makes one"
                 )
         checkpoints: list[Path | None] = list(weights) if weights else [None]
+        motion_signals()
         sim = SimControl(sim_control) if orient == Orient.sim else None
         try:
             with connect(link, key, baud) as robot:
