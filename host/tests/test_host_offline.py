@@ -240,3 +240,40 @@ def test_bootstrap_interval_brackets_the_mean_and_is_seeded() -> None:
     assert lo < np.mean(x) < hi and hi - lo < 0.2
     assert bootstrap_ci(x) == [lo, hi]
     assert bootstrap_ci([0.3, 0.3, 0.3]) == [pytest.approx(0.3)] * 2
+
+
+# ---------------------------------------------------------------- JSON schemas
+SCHEMAS = Path(__file__).resolve().parents[1] / "src" / "critter" / "schemas"
+
+
+def test_every_json_command_has_a_valid_schema() -> None:
+    import jsonschema
+    import typer
+
+    missing = []
+
+    def walk(cmd, path: list[str]) -> None:
+        if hasattr(cmd, "commands"):  # a group
+            for name, sub in cmd.commands.items():
+                if path or name != "mdp":  # `critter mdp` has its own output tests
+                    walk(sub, [*path, name])
+        elif any("--json" in p.opts for p in cmd.params):
+            f = SCHEMAS / f"{'_'.join(path)}.json"
+            if f.is_file():
+                jsonschema.Draft202012Validator.check_schema(json.loads(f.read_text()))
+            else:
+                missing.append(" ".join(path))
+
+    walk(typer.main.get_command(app), [])
+    assert not missing, f"commands with --json but no schema: {missing}"
+
+
+def test_keys_json_matches_its_schemas(tmp_path: Path) -> None:
+    import jsonschema
+
+    key = tmp_path / "k.key"
+    out = json.loads(run("keys", "new", str(key), "--json").stdout)
+    jsonschema.validate(out, json.loads((SCHEMAS / "keys_new.json").read_text()))
+    args = ["keys", "install", str(key), "--board", "native", "--to", str(tmp_path / "n.key")]
+    out = json.loads(run(*args, "--json").stdout)
+    jsonschema.validate(out, json.loads((SCHEMAS / "keys_install.json").read_text()))

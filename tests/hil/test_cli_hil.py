@@ -1,0 +1,236 @@
+"""The `critter` command line against the native firmware and the simulator in lockstep, through
+its own entry points (Typer's CliRunner, and a subprocess for Ctrl-C): calibrate, learn 2,000
+decisions, trial a learner with --orient sim, pull the log, replay it bit for bit against
+`weights pull`; resume a cut pull; SIGINT during learn; every --json against its schema.
+
+One firmware + simulator session serves the whole module (CI time is tight), so the tests run
+in file order and build on each other's state.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import jsonschema
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from critter.cli import app
+
+pytestmark = [pytest.mark.hil, pytest.mark.slow]
+
+SCHEMAS = Path(__file__).resolve().parents[2] / "host" / "src" / "critter" / "schemas"
+DECISIONS = 2_000
+GROUPS = ("keys", "params", "weights", "logs")
+
+
+def schema(name: str) -> dict:
+    return json.loads((SCHEMAS / f"{name}.json").read_text())
+
+
+class Cli:
+    """`critter ...` in process, with the robot's link and key in the environment."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        self.env = env
+        self.runner = CliRunner()
+
+    def __call__(self, *args: str, schema_name: str | None = None, code: int = 0):
+        result = self.runner.invoke(app, list(args), env=self.env)
+        assert result.exit_code == code, (args, result.output)
+        if code == 0 and "--json" in args:
+            out = json.loads(result.stdout)
+            name = f"{args[0]}_{args[1]}" if args[0] in GROUPS else args[0]
+            jsonschema.validate(out, schema(schema_name or name))
+            return out
+        return result
+
+
+@pytest.fixture(scope="module")
+def session(native_binary, harness, tmp_path_factory):
+    """Native firmware + simulator (with its control channel), shared by the module."""
+    proc, host_port, bus_port = harness.start_native(native_binary)
+    control_port = harness.free_port()
+    sim = harness.start_sim(bus_port, control_port=control_port)
+    work = tmp_path_factory.mktemp("cli")
+    env = {"CRITTER_LINK": f"tcp://127.0.0.1:{host_port}", "CRITTER_KEY": str(harness.key_file)}
+    try:
+        harness.connect(control_port).close()  # the simulator is up
+        yield Cli(env), work, control_port, env
+    finally:
+        harness.stop_process(sim)
+        harness.stop_process(proc)
+
+
+def sim_state(control_port: int) -> dict:
+    import socket
+
+    with socket.create_connection(("127.0.0.1", control_port), timeout=5) as s:
+        f = s.makefile("rw")
+        f.write('{"op": "state"}\n')
+        f.flush()
+        return json.loads(f.readline())["state"]
+
+
+def test_status_params_and_bad_input(session) -> None:
+    cli, _work, _port, _env = session
+    s = cli("status", "--once", "--json", schema_name="status")
+    assert len(s["learners"]) == 8 and s["firmware"]["config_hash"] > 0
+    got = cli("params", "get", "learner.3.gamma", "learner.3.reward_sensor", "--json")
+    assert got["parameters"] == {"learner.3.gamma": 0.98, "learner.3.reward_sensor": "IrDistance2"}
+    every = cli("params", "get", "--json")["parameters"]
+    assert len(every) == 8 * 7 + 3 + 46
+    cli("params", "set", "telemetry_period=4", "--json")
+    assert cli("params", "get", "telemetry_period", "--json")["parameters"] == {
+        "telemetry_period": 4
+    }
+    cli("params", "set", "telemetry_period=2", "--json")
+    # Bad input: exit 2 with one line naming the fix, the robot untouched.
+    bad = cli("params", "get", "learner.8.gamma", code=2)
+    assert bad.stderr.startswith("error: learner.8.gamma: the robot has learners 0..7")
+    assert cli("trial", "--learner", "Nose", "--orient", "manual", code=2).stderr.count("\n") == 1
+    cli("idle", "--json")
+
+
+def test_calibrate_learn_pull_log_and_replay_bit_exact(session) -> None:
+    cli, work, _port, _env = session
+    cal = cli("calibrate", "--out", str(work / "ranges.toml"), "--json")
+    assert cal["ranges"]["MagX"][1] - cal["ranges"]["MagX"][0] > 100
+    assert (work / "ranges.toml").is_file()
+    # The saved ranges upload back unchanged.
+    up = cli("calibrate", "--upload", str(work / "ranges.toml"), "--json")
+    assert up["ranges"] == cal["ranges"]
+
+    learned = cli("learn", "--decisions", str(DECISIONS), "--timeout", "300", "--json")
+    # The robot's own count; the host stops it within a decision of the target.
+    assert DECISIONS <= learned["decisions"] <= DECISIONS + 2, learned
+    assert all(ls["decisions"] == learned["decisions"] for ls in learned["learners"])
+    assert learned["mode"] == "Idle"
+
+    listed = cli("logs", "list", "--json")["logs"]
+    assert listed[0]["end"] > 0
+    log = work / "log.parquet"
+    pulled = cli("logs", "pull", str(log), "--json")
+    table = pq.read_table(log)
+    assert table.num_rows == pulled["records"] >= DECISIONS
+    assert {"tick", "action", "behaviour_prob", "MagX", "IrDistance2", "WheelSpeed0"} <= set(
+        table.column_names
+    )
+    assert int(table.column("learned").to_numpy().sum()) == learned["decisions"]
+    csv = cli("logs", "pull", str(work / "log.csv"), "--format", "csv", "--json")
+    assert csv["records"] == pulled["records"]
+
+    weights = cli("weights", "pull", str(work / "robot.npz"), "--json")
+    assert weights["decisions"] == learned["learners"][0]["steps"]
+    out = work / "replay.npz"
+    replayed = cli(
+        "replay", str(log), "--out", str(out), "--compare", str(work / "robot.npz"),
+        "--checkpoints", "500,1000", "--json",
+    )  # fmt: skip
+    assert replayed["compare"]["identical"], replayed["compare"]
+    assert replayed["decisions"] == learned["decisions"]
+    assert [c["decisions"] for c in replayed["checkpoints"]] == [500, 1000]
+    # The CSV log replays to the same weights.
+    from_csv = cli("replay", str(work / "log.csv"), "--out", str(work / "csv.npz"),
+                   "--compare", str(work / "robot.npz"), "--json")  # fmt: skip
+    assert from_csv["compare"]["identical"]
+    f64 = cli("replay", str(log), "--scalar", "f64", "--out", str(work / "f64.npz"), "--json")
+    assert f64["decisions"] == learned["decisions"]
+    # Weights go back to the robot (Idle, same experiment) and read back the same.
+    cli("weights", "push", str(work / "robot.npz"), "--json")
+    again = cli("weights", "pull", str(work / "again.npz"), "--json")
+    assert again["weights_crc"] == weights["weights_crc"]
+
+
+def test_a_cut_pull_resumes_to_the_same_file_and_refuses_a_new_epoch(session) -> None:
+    cli, work, _port, env = session
+    from critter import logs
+    from critter.robot import Robot
+    from critter.settings import resolve
+
+    out = work / "cut.parquet"
+
+    def cut(done: int, total: int) -> None:
+        if done >= total // 2:
+            raise KeyboardInterrupt
+
+    settings = resolve(env["CRITTER_LINK"], Path(env["CRITTER_KEY"]), None)
+    with Robot.connect(settings) as robot, pytest.raises(KeyboardInterrupt):
+        logs.pull(robot, out, progress=cut)
+    partial = out.with_name(out.name + ".partial")
+    cut_at = partial.stat().st_size
+    assert cut_at > 0 and not out.exists()
+    resumed = cli("logs", "pull", str(out), "--json")
+    assert resumed["resumed_from"] == cut_at
+    assert out.read_bytes() == (work / "log.parquet").read_bytes(), "byte-identical"
+    assert not partial.exists()
+    # A partial file of another epoch is refused, and kept.
+    partial.write_bytes(b"\0" * 512)
+    meta = out.with_name(out.name + ".partial.json")
+    meta.write_text(json.dumps({"epoch": 999, "start": 0, "experiment": {}}))
+    refused = cli("logs", "pull", str(out), code=2)
+    assert "epoch 999" in refused.stderr and "delete" in refused.stderr
+    assert partial.exists()
+    partial.unlink()
+    meta.unlink()
+
+
+def test_trial_one_learner_with_orient_sim(session) -> None:
+    cli, work, control_port, _env = session
+    plot = work / "trial.png"
+    rec = cli(
+        "trial", "--learner", "MagX", "--steps", "30", "--orientations", "3", "--trials", "2",
+        "--orient", "sim", "--sim-control", f"127.0.0.1:{control_port}",
+        "--weights", str(work / "replay-500.npz"), "--weights", str(work / "robot.npz"),
+        "--plot", str(plot), "--json",
+    )  # fmt: skip
+    first, second = rec["results"]
+    assert first["decisions"] == 500 and second["decisions"] >= DECISIONS
+    for r in rec["results"]:
+        assert r["learner"] == 1 and len(r["evaluations"]) == 6
+        assert {e["steps"] for e in r["evaluations"]} == {30}
+        assert r["avg_reward"]["ci95"][0] <= r["avg_reward"]["mean"] <= r["avg_reward"]["ci95"][1]
+        # Mean over t of the truncated return of rewards in [0, 1] lies in [0, 1/(1−γ)].
+        assert all(0 <= e["avg_return"] <= 50 for e in r["evaluations"])
+    headings = {round(e["heading_deg"]) for e in rec["results"][0]["evaluations"]}
+    assert headings == {0, 120, 240}
+    assert plot.stat().st_size > 1000
+
+
+def test_sigint_during_learn_leaves_the_robot_idle_with_wheels_stopped(session) -> None:
+    cli, _work, control_port, env = session
+    critter = shutil.which("critter") or str(Path(sys.executable).parent / "critter")
+    proc = subprocess.Popen(
+        [critter, "learn", "--decisions", "1000000"],
+        env={**os.environ, **env},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        deadline = time.monotonic() + 60
+        while not any(abs(m["setpoint"]) > 0 for m in sim_state(control_port)["motors"]):
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "the robot never moved"
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)
+        _out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err
+    assert "interrupted: the robot is Idle with the wheels stopped" in err
+    # The simulator's ground truth: every motor's set point is 0.
+    time.sleep(0.3)
+    assert all(m["setpoint"] == 0 for m in sim_state(control_port)["motors"])
+    s = cli("status", "--once", "--json", schema_name="status")
+    assert s["mode"] in ("Idle", "Stopped"), s  # Stopped: link silence after the CLI exited
+    assert all(ls["steps"] > 0 for ls in s["learners"])
