@@ -150,6 +150,26 @@ def test_calibrate_learn_pull_log_and_replay_bit_exact(session) -> None:
     assert again["weights_crc"] == weights["weights_crc"]
 
 
+def test_a_lossy_link_pulls_the_same_log(session) -> None:
+    """Through a relay that cuts the stream into 1-64-byte chunks, drops 5% and corrupts 1% of
+    them and cuts the connection for 2 s once, the pull gives the same bytes: lost commands and
+    answers are sent again (re-signed), and the cut link is reopened."""
+    _cli, work, _port, env = session
+    from critter.fault_proxy import FaultProxy
+
+    host_port = int(env["CRITTER_LINK"].rsplit(":", 1)[1])
+    proxy = FaultProxy(("127.0.0.1", host_port), seed=7, cut_after_bytes=15_000).start()
+    lossy = Cli({**env, "CRITTER_LINK": f"tcp://127.0.0.1:{proxy.port}", "CRITTER_TIMEOUT": "0.15"})
+    try:
+        pulled = lossy("logs", "pull", str(work / "lossy.parquet"), "--json")
+    finally:
+        proxy.stop()
+    assert proxy.counts.dropped > 0 and proxy.counts.corrupted > 0 and proxy.counts.cuts == 1
+    assert proxy.counts.connections >= 2, "the cut connection was reopened"
+    assert pulled["resumed_from"] == 0
+    assert (work / "lossy.parquet").read_bytes() == (work / "log.parquet").read_bytes()
+
+
 def test_a_cut_pull_resumes_to_the_same_file_and_refuses_a_new_epoch(session) -> None:
     cli, work, _port, env = session
     from critter import logs

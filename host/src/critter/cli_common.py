@@ -59,7 +59,8 @@ def motion_signals() -> None:
 
 
 def connect(link: str | None, key: Path | None, baud: int | None) -> Robot:
-    return Robot.connect(resolve(link, key, baud))
+    settings = resolve(link, key, baud)
+    return Robot.connect(settings, timeout=settings.timeout)
 
 
 def fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:

@@ -27,6 +27,7 @@ from critter_protocol.errors import (
     NackError,
     ProtocolError,
 )
+from critter_protocol.link import FrameDecoder
 from critter_protocol.messages import (
     Command,
     ControlDrop,
@@ -44,6 +45,10 @@ from critter_protocol.messages import (
     WeightVector,
 )
 
+# Attempts after the first for a command whose answer did not come, and how long to try to
+# reopen a cut link.
+RETRIES = 8
+RECONNECT_S = 10.0
 # Signed keep-alive period: well inside the robot's default 1 s link-silence stop.
 KEEPALIVE_S = 0.2
 WEIGHTS_CHUNK_VALUES = 32
@@ -85,9 +90,20 @@ def _protocol_error(e: ProtocolError, link: str) -> CritterError:
 class Robot:
     """A handshaken link to one robot. Use as a context manager, or call close()."""
 
-    def __init__(self, transport: Any, key: Key, *, link: str = "", timeout: float = 1.0):
+    def __init__(
+        self,
+        transport: Any,
+        key: Key,
+        *,
+        link: str = "",
+        timeout: float = 1.0,
+        settings: Settings | None = None,
+    ):
         self.link = link
+        self.settings = settings
         self.transport = transport
+        self.retries = 0
+        self.reconnects = 0
         self.stats = LinkStats()
         self.last_drop: StateDrop | None = None
         self.drop_listeners: list[Callable[[StateDrop], None]] = []
@@ -98,13 +114,14 @@ class Robot:
 
     @classmethod
     def connect(cls, settings: Settings, *, timeout: float = 1.0) -> Robot:
+        """A handshaken link; with `settings` kept, a cut link is reopened by `command`."""
         try:
             key = Key.from_file(settings.key_file)
         except KeyFileError as e:
             raise CritterError(f"{e}; `critter keys new FILE` writes a valid key") from None
         transport = open_transport(settings)
         try:
-            return cls(transport, key, link=settings.link, timeout=timeout)
+            return cls(transport, key, link=settings.link, timeout=timeout, settings=settings)
         except CritterError:
             _close(transport)
             raise
@@ -150,11 +167,88 @@ class Robot:
             errors.clear()
         self.stats.frames = self.client.decoder.frames
 
-    def command(self, body: Command, *, sign: bool | None = None) -> Any:
-        answer = self._call(self.client.command, body, sign=sign)
-        if sign or body.requires_signature():
-            self._last_signed = time.monotonic()
-        return answer
+    def command(
+        self,
+        body: Command,
+        *,
+        sign: bool | None = None,
+        applied: Callable[[], bool] | None = None,
+        accept: Callable[[Any], bool] | None = None,
+    ) -> Any:
+        """Send `body` and return the answer, retrying a lost command or answer.
+
+        A retry is a new frame, re-signed by LinkClient with a fresh counter, so the robot's
+        replay protection accepts it. Queries and WriteWeights are safe to repeat. A command
+        that changes state otherwise is retried only with `applied`, a check (by query) that the
+        first attempt did not take effect, so it is never applied twice; without one, a lost
+        answer is an error. `accept` rejects a stale answer (one meant for an earlier attempt).
+        """
+        repeatable = not body.requires_signature() or isinstance(body, Command.WriteWeights)
+        for attempt in range(RETRIES + 1):
+            try:
+                answer = self.client.command(body, sign=sign)
+            except LinkTimeoutError as e:
+                self._count_link_errors()
+                if attempt == RETRIES:
+                    raise _protocol_error(e, self.link) from None
+                self.retries += 1
+                if attempt >= 1:
+                    self._reconnect()
+                if not repeatable:
+                    if applied is None:
+                        raise CritterError(
+                            f"no answer to {type(body).__name__} from the robot (link {self.link})"
+                            ": check `critter status` before repeating it"
+                        ) from None
+                    if self._query_safely(applied):
+                        return None
+                continue
+            except NackError as e:
+                self.stats.nacks += 1
+                self._count_link_errors()
+                raise _protocol_error(e, self.link) from None
+            except ProtocolError as e:
+                self._count_link_errors()
+                raise _protocol_error(e, self.link) from None
+            self._count_link_errors()
+            if accept is not None and not accept(answer):
+                self.retries += 1
+                continue
+            if sign or body.requires_signature():
+                self._last_signed = time.monotonic()
+            return answer
+        raise CritterError(
+            f"the robot kept answering {type(body).__name__} out of turn (link {self.link}): "
+            "is another host connected?"
+        )
+
+    def _query_safely(self, check: Callable[[], bool]) -> bool:
+        try:
+            return check()
+        except CritterError:
+            return False
+
+    def _reconnect(self) -> None:
+        """Reopen a link that went silent (a cut connection) and say Hello again."""
+        if self.settings is None:
+            return
+        deadline = time.monotonic() + RECONNECT_S
+        while True:
+            _close(self.transport)
+            try:
+                self.transport = open_transport(self.settings)
+                self.client.transport = self.transport
+                self.client.decoder = FrameDecoder()
+                self.hello_ack = self.client.hello()
+                self.reconnects += 1
+                return
+            except (CritterError, ProtocolError) as e:
+                if time.monotonic() > deadline:
+                    raise CritterError(
+                        f"lost the robot link {self.link} and could not reopen it in "
+                        f"{RECONNECT_S:g} s: {e}"
+                    ) from None
+                time.sleep(0.2)
 
     def keepalive(self) -> None:
         """A signed GetStatus when the last signed message is older than KEEPALIVE_S."""
@@ -188,10 +282,20 @@ class Robot:
         return self.command(Command.GetLearnerStatus(learner=k))
 
     def get_parameter(self, pid: ParameterId) -> Parameter:
-        return self.command(Command.GetParameter(id=pid))
+        # The answer must be the parameter asked for, not a late one for an earlier request.
+        def same(p: Any) -> bool:
+            return type(p).__name__ == type(pid).__name__ and all(
+                getattr(p, f) == getattr(pid, f) for f in ("learner", "sensor") if hasattr(pid, f)
+            )
+
+        return self.command(Command.GetParameter(id=pid), accept=same)
 
     def set_parameter(self, parameter: Parameter) -> None:
-        self.command(Command.SetParameter(parameter=parameter))
+        pid = _parameter_id(parameter)
+        self.command(
+            Command.SetParameter(parameter=parameter),
+            applied=lambda: self.get_parameter(pid) == parameter,
+        )
 
     def ranges(self, sensors: range | list[int]) -> dict[int, tuple[int, int]]:
         out = {}
@@ -204,11 +308,17 @@ class Robot:
         return self.command(Command.ListLogs())
 
     def read_log(self, log: int, offset: int, length: int = LOG_READ_BYTES) -> Any:
-        return self.command(Command.ReadLog(log=log, offset=offset, len=length))
+        return self.command(
+            Command.ReadLog(log=log, offset=offset, len=length),
+            accept=lambda c: c.offset == offset and c.log == log,
+        )
 
     # ------------------------------------------------------------ modes
     def set_mode(self, mode: Mode) -> None:
-        self.command(Command.SetMode(mode=mode))
+        self.command(
+            Command.SetMode(mode=mode),
+            applied=lambda: self.status().mode == MODE_KIND_OF[type(mode).__name__],
+        )
 
     def wait_for(
         self,
@@ -263,15 +373,16 @@ class Robot:
         values: list[int] = []
         total = None
         while total is None or len(values) < total:
+            offset = len(values)
             chunk = self.command(
                 Command.ReadWeights(
-                    learner=k, vector=vector, offset=len(values), len=WEIGHTS_CHUNK_VALUES
-                )
+                    learner=k, vector=vector, offset=offset, len=WEIGHTS_CHUNK_VALUES
+                ),
+                accept=lambda c, o=offset: (c.learner, c.vector, c.offset) == (k, vector, o),
             )
-            if chunk.offset != len(values) or (total is not None and chunk.total != total):
+            if total is not None and chunk.total != total:
                 raise CritterError(
-                    f"learner {k} weights arrived out of order (offset {chunk.offset}, expected "
-                    f"{len(values)}): retry the pull"
+                    f"learner {k}'s weight count changed during the pull: pull again"
                 )
             total = chunk.total
             if not chunk.values and len(values) < total:
@@ -291,6 +402,25 @@ class Robot:
                 values=list(values[offset : offset + WEIGHTS_CHUNK_VALUES]),
             )
             self.command(Command.WriteWeights(chunk=chunk))
+
+
+# The mode a SetMode leads to, as Status reports it (Evaluate may already be over: Idle).
+MODE_KIND_OF = {
+    "Idle": ModeKind.Idle,
+    "Calibrate": ModeKind.Calibrating,
+    "Learn": ModeKind.Learning,
+    "Evaluate": ModeKind.Evaluating,
+    "Stop": ModeKind.Stopped,
+}
+
+
+def _parameter_id(parameter: Parameter) -> ParameterId:
+    name = type(parameter).__name__
+    if name == "Learner":
+        return ParameterId.Learner(learner=parameter.learner)
+    if name == "CalibrationRange":
+        return ParameterId.CalibrationRange(sensor=parameter.sensor)
+    return getattr(ParameterId, name)()
 
 
 def _close(transport: Any) -> None:

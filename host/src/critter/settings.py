@@ -6,6 +6,7 @@
     link = "tcp://127.0.0.1:7000"   # or "/dev/ttyUSB0", "socket://host:port", "rfc2217://host:port"
     baud = 115200                   # serial devices only
     key = "robot.key"               # relative to the file's folder
+    timeout = 1.0                   # seconds to wait for each answer (CRITTER_TIMEOUT)
 """
 
 from __future__ import annotations
@@ -19,6 +20,7 @@ from critter.errors import CritterError
 
 CONFIG_FILE = "critter.toml"
 DEFAULT_BAUD = 115_200
+DEFAULT_TIMEOUT_S = 1.0
 LINK_SCHEMES = ("tcp://", "socket://", "rfc2217://")
 
 
@@ -27,6 +29,8 @@ class Settings:
     link: str
     key_file: Path
     baud: int = DEFAULT_BAUD
+    # Seconds to wait for each answer before the command is sent again.
+    timeout: float = DEFAULT_TIMEOUT_S
 
 
 def _config_file(cwd: Path) -> dict:
@@ -37,12 +41,14 @@ def _config_file(cwd: Path) -> dict:
         data = tomllib.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise CritterError(f"cannot read {path}: {e}; fix or remove the file") from None
-    unknown = sorted(set(data) - {"link", "baud", "key"})
+    unknown = sorted(set(data) - {"link", "baud", "key", "timeout"})
     if unknown:
-        raise CritterError(f"{path} has unknown keys {unknown}: it takes only link, baud and key")
-    for name, kind in (("link", str), ("key", str), ("baud", int)):
+        raise CritterError(
+            f"{path} has unknown keys {unknown}: it takes only link, baud, key and timeout"
+        )
+    for name, kind in (("link", str), ("key", str), ("baud", int), ("timeout", (int, float))):
         if name in data and not isinstance(data[name], kind):
-            raise CritterError(f"{path}: {name} must be a {kind.__name__}")
+            raise CritterError(f"{path}: {name} has the wrong type")
     if "key" in data:
         data["key"] = str((path.parent / data["key"]).resolve())
     return data
@@ -96,4 +102,11 @@ def resolve(
     baud = baud or conf.get("baud") or DEFAULT_BAUD
     if not 300 <= baud <= 12_000_000:
         raise CritterError(f"baud {baud} is out of range: use a rate such as 115200")
-    return Settings(link=check_link(link), key_file=key_file, baud=baud)
+    timeout_text = env.get("CRITTER_TIMEOUT") or conf.get("timeout") or DEFAULT_TIMEOUT_S
+    try:
+        timeout = float(timeout_text)
+    except ValueError:
+        raise CritterError(f"CRITTER_TIMEOUT {timeout_text!r} is not a number of seconds") from None
+    if not 0.01 <= timeout <= 60:
+        raise CritterError(f"timeout {timeout:g} s is out of range: use 0.01 to 60 seconds")
+    return Settings(link=check_link(link), key_file=key_file, baud=baud, timeout=timeout)
