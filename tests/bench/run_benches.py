@@ -25,6 +25,7 @@ BENCHES: list[tuple[str, list[str]]] = [
     ),
     ("simulator speed (lockstep ticks/s)", [sys.executable, "tests/bench/sim_speed.py"]),
     ("host-link protocol (sizes, frames/s)", [sys.executable, "tests/bench/protocol.py"]),
+    ("step-log pull over the 115,200-baud budget", [sys.executable, "tests/bench/log_pull.py"]),
     ("thesis Figure 4.2: random walk convergence times (Rust learners)", FIGURE_4_2),
     ("gridworld: episodes until GQ(0) settles on its fixed point (§6.2)", SETTLE_GQ),
     ("gridworld: episodes until TD(0)-IS settles (10^6 episodes, minutes)", SETTLE_TD_IS),

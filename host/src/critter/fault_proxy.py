@@ -1,6 +1,7 @@
 """A seeded lossy TCP relay for testing the host link: it cuts the byte stream into random chunks
 of 1-64 bytes regardless of frame boundaries, in both directions, drops 5% of the chunks,
-corrupts 1% (one byte flipped), and cuts the connection once for 2 s.
+corrupts 1% (one byte flipped), and cuts the connection once for 2 s. With drop = corrupt = 0
+and `rate_bytes_per_s` it is a serial link's pace instead (the log-pull benchmark).
 
     proxy = FaultProxy(("127.0.0.1", robot_port), seed=1, cut_after_bytes=20_000)
     proxy.start()       # listens on proxy.port; the host connects to tcp://127.0.0.1:PORT
@@ -38,6 +39,7 @@ class FaultProxy:
         max_chunk: int = 64,
         cut_after_bytes: int | None = None,
         cut_seconds: float = 2.0,
+        rate_bytes_per_s: float | None = None,
     ) -> None:
         self.upstream = upstream
         self.seed = seed
@@ -46,6 +48,8 @@ class FaultProxy:
         self.max_chunk = max_chunk
         self.cut_after_bytes = cut_after_bytes
         self.cut_seconds = cut_seconds
+        # A serial link's pace: at 115,200 baud and 10 bits a byte, 11,520 bytes/s each way.
+        self.rate_bytes_per_s = rate_bytes_per_s
         self.counts = FaultCounts()
         self._relayed = 0
         self._cut_until = 0.0
@@ -99,6 +103,7 @@ class FaultProxy:
                 self._threads.append(t)
 
     def _pump(self, src: socket.socket, dst: socket.socket, rng: random.Random, pair) -> None:
+        next_send = time.monotonic()
         while not self._stop.is_set():
             try:
                 data = src.recv(4096)
@@ -121,6 +126,11 @@ class FaultProxy:
                 if roll < self.drop + self.corrupt:
                     self.counts.corrupted += 1
                     chunk[rng.randrange(len(chunk))] ^= rng.randint(1, 255)
+                if self.rate_bytes_per_s is not None:
+                    next_send = (
+                        max(next_send, time.monotonic()) + len(chunk) / self.rate_bytes_per_s
+                    )
+                    time.sleep(max(0.0, next_send - time.monotonic()))
                 try:
                     dst.sendall(chunk)
                 except OSError:
