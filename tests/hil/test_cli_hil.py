@@ -254,3 +254,54 @@ def test_sigint_during_learn_leaves_the_robot_idle_with_wheels_stopped(session) 
     s = cli("status", "--once", "--json", schema_name="status")
     assert s["mode"] in ("Idle", "Stopped"), s  # Stopped: link silence after the CLI exited
     assert all(ls["steps"] > 0 for ls in s["learners"])
+
+
+def test_mavlink_bridge_is_seen_by_a_ground_station_and_sets_parameters(session) -> None:
+    cli, _work, _port, env = session
+    import socket
+
+    from pymavlink import mavutil
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    critter = shutil.which("critter") or str(Path(sys.executable).parent / "critter")
+    bridge = subprocess.Popen(
+        [critter, "mavlink", "--out", f"udp:127.0.0.1:{port}", "--allow-param-set",
+         "--period", "0.3", "--seconds", "60"],
+        env={**os.environ, **env}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        hb = gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=30)
+        assert hb is not None, "no HEARTBEAT from the bridge"
+        assert hb.type == mavutil.mavlink.MAV_TYPE_GROUND_ROVER
+        names = set()
+        deadline = time.monotonic() + 10
+        while not {"L1_DELTA", "L1_REW"} <= names and time.monotonic() < deadline:
+            m = gcs.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=1)
+            if m is not None:
+                names.add(m.name)
+        assert {"L1_DELTA", "L1_REW"} <= names, names
+
+        def param(name: str, timeout: float = 10):
+            deadline = time.monotonic() + timeout
+            while time.monotonic() < deadline:
+                m = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=1)
+                if m is not None and m.param_id == name:
+                    return m
+            bridge.terminate()
+            raise AssertionError(f"no PARAM_VALUE {name}; bridge: {bridge.communicate()}")
+
+        gcs.mav.param_request_read_send(1, 1, b"L1_GAMMA", -1)
+        assert param("L1_GAMMA").param_value == pytest.approx(0.98, abs=1e-6)
+        gcs.mav.param_set_send(1, 1, b"TELEM_PERIOD", 3.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        assert param("TELEM_PERIOD").param_value == 3.0
+    finally:
+        bridge.terminate()
+        bridge.wait(timeout=10)
+        gcs.close()
+    # What the ground station set is what the robot holds.
+    got = cli("params", "get", "telemetry_period", "--json")["parameters"]
+    assert got == {"telemetry_period": 3}
+    cli("params", "set", "telemetry_period=2", "--json")

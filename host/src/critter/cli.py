@@ -2,7 +2,7 @@
 
 import typer
 
-from critter import commands, keys, trial
+from critter import commands, keys, mavlink, trial
 from critter.mdp.cli import app as mdp_app
 
 app = typer.Typer(
@@ -17,6 +17,7 @@ app.add_typer(mdp_app, name="mdp")
 app.add_typer(keys.app, name="keys")
 commands.register(app)
 trial.register(app)
+mavlink.register(app)
 
 
 @app.callback()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 import tomllib
+import zlib
 from pathlib import Path
 from typing import Annotated
 
@@ -254,8 +255,6 @@ def register(app: typer.Typer) -> None:
                 crcs.append(robot.learner_status(k).weights_crc)
             steps = robot.learner_status(0).steps
         theta_a, w_a = np.array(theta, np.int32), np.array(w, np.int32)
-        import zlib
-
         for k, crc in enumerate(crcs):
             got = zlib.crc32(theta_a[k].astype("<i4").tobytes() + w_a[k].astype("<i4").tobytes())
             if got != crc:

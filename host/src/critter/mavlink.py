@@ -1,0 +1,227 @@
+"""`critter mavlink`: a MAVLink 2 bridge so that a ground station (QGroundControl, MAVProxy) sees
+the robot.
+
+- HEARTBEAT each second: MAV_TYPE_GROUND_ROVER, custom_mode = the robot's mode (ModeKind),
+  system_status CRITICAL while a fault is raised;
+- SYS_STATUS: errors_count1 = the fault bits, errors_comm = host-link CRC errors;
+- NAMED_VALUE_FLOAT per learner k: `L{k}_DELTA` (recent |δ|) and `L{k}_REW` (its normalized
+  reward sensor in the latest telemetry);
+- STATUSTEXT when a fault is raised or clears, and for refused parameter writes;
+- the PARAM protocol over the robot's parameters: `L{k}_ALGO` (0 gq, 1 greedy_gq, 2 td),
+  `L{k}_REWARD` (sensor index), `L{k}_GAMMA`, `L{k}_LAMBDA`, `L{k}_ALPHA_TH`, `L{k}_ALPHA_W`,
+  `L{k}_TRACE` (0 accumulating, 1 replacing), `TELEM_PERIOD`, `SAFETY_MS`. PARAM_VALUE always
+  echoes what the robot stored.
+
+MAVLink arrives unsigned over UDP, so a PARAM_SET becomes a signed SetParameter only with
+--allow-param-set and only from a loopback address; the robot refuses it outside Idle, and the
+bridge says so in a STATUSTEXT.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Annotated, Any
+
+import numpy as np
+import typer
+
+from critter import params
+from critter.cli_common import BaudOption, KeyOption, LinkOption, command, connect
+from critter.errors import CritterError
+from critter.experiment import read_experiment
+from critter.robot import Robot
+from critter_protocol.messages import Fault
+
+os.environ.setdefault("MAVLINK20", "1")
+LEARNER_PARAMS = {
+    "ALGO": "algorithm",
+    "REWARD": "reward_sensor",
+    "GAMMA": "gamma",
+    "LAMBDA": "lambda",
+    "ALPHA_TH": "alpha_theta",
+    "ALPHA_W": "alpha_w",
+    "TRACE": "trace",
+}
+GLOBAL_PARAMS = {"TELEM_PERIOD": "telemetry_period", "SAFETY_MS": "safety_timeout"}
+LOOPBACK = ("127.0.0.1", "::1", "localhost")
+
+
+def param_names(learners: int) -> list[tuple[str, params.Name]]:
+    out = [
+        (f"L{k}_{short}", params.Name("learner", learner=k, field=field))
+        for k in range(learners)
+        for short, field in LEARNER_PARAMS.items()
+    ]
+    return out + [(short, params.Name(name)) for short, name in GLOBAL_PARAMS.items()]
+
+
+def as_float(name: params.Name, value: Any) -> float:
+    """A parameter's value as PARAM_VALUE's float."""
+    if name.field == "algorithm":
+        return float(list(params.ALGORITHMS).index(value))
+    if name.field == "trace":
+        return float(list(params.TRACES).index(value))
+    if name.field == "reward_sensor":
+        return float(params.SENSOR_NAMES.index(value))
+    return float(value)
+
+
+def as_text(name: params.Name, value: float) -> str:
+    """PARAM_SET's float as the text params.new_parameter checks."""
+    if name.field in ("algorithm", "trace"):
+        choices = list(params.ALGORITHMS if name.field == "algorithm" else params.TRACES)
+        i = round(value)
+        if not 0 <= i < len(choices):
+            raise CritterError(f"{name}: {value:g} is not one of 0..{len(choices) - 1}")
+        return choices[i]
+    if name.kind in ("telemetry_period", "safety_timeout") or name.field == "reward_sensor":
+        return str(round(value))
+    return repr(float(np.float32(value)))
+
+
+class Bridge:
+    def __init__(self, robot: Robot, out: str, allow_param_set: bool) -> None:
+        from pymavlink import mavutil
+
+        self.mavutil = mavutil
+        self.robot = robot
+        self.allow_param_set = allow_param_set
+        self.conn = mavutil.mavlink_connection(out, source_system=1, source_component=1)
+        self.mav = self.conn.mav
+        self.learners = robot.status().learners
+        self.names = param_names(self.learners)
+        self.by_id = {n: (i, name) for i, (n, name) in enumerate(self.names)}
+        self.experiment = read_experiment(robot)
+        self.faults = 0
+        self.t0 = time.monotonic()
+
+    def ms(self) -> int:
+        return int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
+
+    def text(self, severity: int, message: str) -> None:
+        self.mav.statustext_send(severity, message.encode()[:50])
+
+    def send_param(self, index: int) -> None:
+        short, name = self.names[index]
+        value = params.value_of(name, self.robot.get_parameter(name.id))
+        self.mav.param_value_send(
+            short.encode(),
+            as_float(name, value),
+            self.mavutil.mavlink.MAV_PARAM_TYPE_REAL32,
+            len(self.names),
+            index,
+        )
+
+    def telemetry(self) -> None:
+        ml = self.mavutil.mavlink
+        s = self.robot.status()
+        severity_status = ml.MAV_STATE_CRITICAL if s.faults else ml.MAV_STATE_ACTIVE
+        self.mav.heartbeat_send(
+            ml.MAV_TYPE_GROUND_ROVER, ml.MAV_AUTOPILOT_GENERIC,
+            ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(s.mode), severity_status,
+        )  # fmt: skip
+        self.mav.sys_status_send(
+            0, 0, 0, 0, 0, -1, -1, 0, self.robot.stats.crc_errors, s.faults, 0, 0, 0
+        )
+        for bit in Fault:
+            if (s.faults ^ self.faults) & bit:
+                raised = bool(s.faults & bit)
+                self.text(
+                    ml.MAV_SEVERITY_WARNING if raised else ml.MAV_SEVERITY_INFO,
+                    f"fault {bit.name.lower()} {'raised' if raised else 'cleared'}",
+                )
+        self.faults = s.faults
+        drop = self.robot.last_drop
+        for k in range(self.learners):
+            ls = self.robot.learner_status(k)
+            self.mav.named_value_float_send(
+                self.ms(), f"L{k}_DELTA".encode(), ls.recent_abs_delta_q16 / 65536.0
+            )
+            if drop is not None:
+                sensor = self.experiment.learners[k].reward_sensor
+                lo, hi = self.experiment.range_of(sensor)
+                r = min(max((drop.sensors[sensor] - lo) / (hi - lo), 0.0), 1.0)
+                self.mav.named_value_float_send(self.ms(), f"L{k}_REW".encode(), r)
+
+    def handle(self, msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "PARAM_REQUEST_LIST":
+            for i in range(len(self.names)):
+                self.send_param(i)
+                self.robot.keepalive()
+        elif kind == "PARAM_REQUEST_READ":
+            pid = msg.param_id.rstrip("\x00") if isinstance(msg.param_id, str) else ""
+            if msg.param_index >= 0 and msg.param_index < len(self.names):
+                self.send_param(msg.param_index)
+            elif pid in self.by_id:
+                self.send_param(self.by_id[pid][0])
+        elif kind == "PARAM_SET":
+            self.param_set(msg)
+
+    def param_set(self, msg: Any) -> None:
+        ml = self.mavutil.mavlink
+        pid = msg.param_id.rstrip("\x00")
+        if pid not in self.by_id:
+            self.text(ml.MAV_SEVERITY_WARNING, f"PARAM_SET {pid}: no such parameter")
+            return
+        index, name = self.by_id[pid]
+        # The bridge's UDP socket is connected to --out, so the kernel delivers datagrams from
+        # that address only: the sender is the --out host.
+        source = (self.conn.last_address or self.conn.destination_addr)[0]
+        if not self.allow_param_set:
+            self.text(ml.MAV_SEVERITY_WARNING, f"PARAM_SET {pid} refused: no --allow-param-set")
+        elif source not in LOOPBACK:
+            self.text(ml.MAV_SEVERITY_WARNING, f"PARAM_SET {pid} refused: not from loopback")
+        else:
+            try:
+                current = self.robot.get_parameter(name.id) if name.kind == "learner" else None
+                self.robot.set_parameter(
+                    params.new_parameter(name, as_text(name, msg.param_value), current)
+                )
+                self.experiment = read_experiment(self.robot)
+            except CritterError as e:
+                self.text(ml.MAV_SEVERITY_WARNING, f"PARAM_SET {pid} refused: {e}"[:50])
+        self.send_param(index)
+
+    def run(self, period: float, seconds: float | None) -> None:
+        end = None if seconds is None else time.monotonic() + seconds
+        next_telemetry = 0.0
+        while end is None or time.monotonic() < end:
+            now = time.monotonic()
+            if now >= next_telemetry:
+                next_telemetry = now + period
+                self.telemetry()
+            while (msg := self.conn.recv_match(blocking=False)) is not None:
+                self.handle(msg)
+            self.robot.pump(0.02)
+
+
+def register(app: typer.Typer) -> None:
+    @app.command()
+    @command
+    def mavlink(
+        out: Annotated[
+            str, typer.Option(help="Where the ground station listens: udp:HOST:PORT.")
+        ] = "udp:127.0.0.1:14550",
+        allow_param_set: Annotated[
+            bool, typer.Option(help="Let loopback PARAM_SETs change the robot's parameters.")
+        ] = False,
+        period: Annotated[float, typer.Option(help="Seconds between telemetry.", min=0.1)] = 1.0,
+        seconds: Annotated[
+            float | None, typer.Option(help="Stop after this long (default: Ctrl-C).")
+        ] = None,
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+    ) -> None:
+        """A MAVLink 2 bridge: HEARTBEAT, SYS_STATUS, NAMED_VALUE_FLOAT per learner, STATUSTEXT
+        and the PARAM protocol onto the robot's parameters."""
+        if not out.startswith("udp:") or out.count(":") != 2:
+            raise CritterError(f"--out {out!r}: give udp:HOST:PORT, e.g. udp:127.0.0.1:14550")
+        with connect(link, key, baud) as robot:
+            bridge = Bridge(robot, "udpout:" + out.removeprefix("udp:"), allow_param_set)
+            try:
+                bridge.run(period, seconds)
+            except KeyboardInterrupt:
+                return
