@@ -277,3 +277,55 @@ def test_keys_json_matches_its_schemas(tmp_path: Path) -> None:
     args = ["keys", "install", str(key), "--board", "native", "--to", str(tmp_path / "n.key")]
     out = json.loads(run(*args, "--json").stdout)
     jsonschema.validate(out, json.loads((SCHEMAS / "keys_install.json").read_text()))
+
+
+# ---------------------------------------------------------------- human output
+def test_status_and_trial_tables_render_what_the_json_holds() -> None:
+    from rich.console import Console
+
+    from critter.commands import status_table
+    from critter.trial import print_trials
+
+    rec = {
+        "firmware": {"version": "0.1.0", "config_hash": 0x7E7E45BF},
+        "mode": "Learning",
+        "tick": 1234,
+        "faults": ["motor"],
+        "counters": {"bus_errors": 3, "link_errors": 0},
+        "learners": [
+            {
+                "learner": 0,
+                "steps": 17,
+                "recent_abs_delta": 0.25,
+                "saturations": 0,
+                "trace_len": 6,
+                "weights_crc": 1,
+            }
+        ],
+        "link": {"frames": 10, "crc_errors": 1, "other_errors": 0, "nacks": 0, "state_drops": 9},
+    }
+    console = Console(width=120, record=True)
+    console.print(status_table(rec))
+    text = console.export_text()
+    for shown in ("Learning", "tick 1234", "0x7e7e45bf", "motor", "bus_errors 3", "0.2500"):
+        assert shown in text, shown
+    trial = {
+        "ci_method": "percentile bootstrap", "steps": 250, "orientations": 3, "trials": 10,
+        "plot": None,
+        "results": [{"learner": 1, "reward_sensor": "MagX", "decisions": 5000,
+                     "avg_reward": {"mean": 0.5, "ci95": [0.4, 0.6]}, "avg_return": None}],
+    }  # fmt: skip
+    result = runner.invoke(typer_app_printing(print_trials, trial), [])
+    assert "MagX" in result.stdout and "0.500" in result.stdout and "n/a" in result.stdout
+
+
+def typer_app_printing(fn, rec):
+    import typer
+
+    app = typer.Typer()
+
+    @app.command()
+    def show() -> None:
+        fn(rec)
+
+    return app

@@ -9,6 +9,7 @@ in file order and build on each other's state.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import shutil
@@ -146,6 +147,16 @@ def test_calibrate_learn_pull_log_and_replay_bit_exact(session) -> None:
     assert f64["decisions"] == learned["decisions"]
     # Weights go back to the robot (Idle, same experiment) and read back the same.
     cli("weights", "push", str(work / "robot.npz"), "--json")
+    # A weights file of another experiment (other ranges) is refused, naming why.
+    from critter.weights import Weights
+
+    other = Weights.load(work / "robot.npz")
+    ranges = list(other.experiment.ranges)
+    ranges[13] = (ranges[13][0], ranges[13][1] + 1)
+    other.experiment = dataclasses.replace(other.experiment, ranges=tuple(ranges))
+    other.save(work / "other.npz")
+    refused = cli("weights", "push", str(work / "other.npz"), code=2)
+    assert "another experiment" in refused.stderr
     again = cli("weights", "pull", str(work / "again.npz"), "--json")
     assert again["weights_crc"] == weights["weights_crc"]
 
@@ -305,3 +316,26 @@ def test_mavlink_bridge_is_seen_by_a_ground_station_and_sets_parameters(session)
     got = cli("params", "get", "telemetry_period", "--json")["parameters"]
     assert got == {"telemetry_period": 3}
     cli("params", "set", "telemetry_period=2", "--json")
+    # Without --allow-param-set a PARAM_SET is refused with a STATUSTEXT, and the robot keeps
+    # its value (echoed in PARAM_VALUE).
+    bridge = subprocess.Popen(
+        [critter, "mavlink", "--out", f"udp:127.0.0.1:{port}", "--period", "0.3",
+         "--seconds", "60"],
+        env={**os.environ, **env}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    try:
+        assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=30) is not None
+        gcs.mav.param_set_send(1, 1, b"TELEM_PERIOD", 7.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
+        texts = []
+        deadline = time.monotonic() + 10
+        while not any("refused" in t for t in texts) and time.monotonic() < deadline:
+            m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
+            if m is not None:
+                texts.append(m.text)
+        assert "TELEM_PERIOD refused: needs --allow-param-set" in texts, texts
+        assert param("TELEM_PERIOD").param_value == 2.0
+    finally:
+        bridge.terminate()
+        bridge.wait(timeout=10)
+        gcs.close()

@@ -100,6 +100,7 @@ class Bridge:
         return int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
 
     def text(self, severity: int, message: str) -> None:
+        # STATUSTEXT holds 50 bytes.
         self.mav.statustext_send(severity, message.encode()[:50])
 
     def send_param(self, index: int) -> None:
@@ -163,16 +164,16 @@ class Bridge:
         ml = self.mavutil.mavlink
         pid = msg.param_id.rstrip("\x00")
         if pid not in self.by_id:
-            self.text(ml.MAV_SEVERITY_WARNING, f"PARAM_SET {pid}: no such parameter")
+            self.text(ml.MAV_SEVERITY_WARNING, f"{pid}: no such parameter")
             return
         index, name = self.by_id[pid]
         # The bridge's UDP socket is connected to --out, so the kernel delivers datagrams from
         # that address only: the sender is the --out host.
         source = (self.conn.last_address or self.conn.destination_addr)[0]
         if not self.allow_param_set:
-            self.text(ml.MAV_SEVERITY_WARNING, f"PARAM_SET {pid} refused: no --allow-param-set")
+            self.text(ml.MAV_SEVERITY_WARNING, f"{pid} refused: needs --allow-param-set")
         elif source not in LOOPBACK:
-            self.text(ml.MAV_SEVERITY_WARNING, f"PARAM_SET {pid} refused: not from loopback")
+            self.text(ml.MAV_SEVERITY_WARNING, f"{pid} refused: not from loopback")
         else:
             try:
                 current = self.robot.get_parameter(name.id) if name.kind == "learner" else None
@@ -181,7 +182,7 @@ class Bridge:
                 )
                 self.experiment = read_experiment(self.robot)
             except CritterError as e:
-                self.text(ml.MAV_SEVERITY_WARNING, f"PARAM_SET {pid} refused: {e}"[:50])
+                self.text(ml.MAV_SEVERITY_WARNING, f"{pid} refused: {e}")
         self.send_param(index)
 
     def run(self, period: float, seconds: float | None) -> None:
