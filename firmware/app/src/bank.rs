@@ -7,8 +7,9 @@ use critter_learn::{LearnerKind, TraceKind};
 use critter_protocol::messages::Argument;
 use critter_protocol::sensors::SENSOR_COUNT;
 
-/// Most actions an action set may have (the compiled budget of the state-action features).
-pub const MAX_ACTIONS: usize = 3;
+/// Most actions an action set may have: the learner core's limit. A bank's state-action
+/// features have blocks for [`LearnerBank::actions`] of them (3 for the thesis bank).
+pub use critter_learn::MAX_ACTIONS;
 
 /// Why a bank refused a configuration: the argument that was wrong.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -81,6 +82,10 @@ impl LearnerParams {
 pub trait LearnerBank {
     /// Learners in the bank.
     fn learners(&self) -> usize;
+
+    /// Actions the bank's state-action features have a block for; an action set must have
+    /// exactly this many.
+    fn actions(&self) -> usize;
 
     /// The sensors the bank reads (tile-coder inputs and reward sensors), in the order the
     /// step log stores them. A replay needs exactly these.

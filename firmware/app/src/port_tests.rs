@@ -23,6 +23,9 @@ impl LearnerBank for NoLearners {
     fn learners(&self) -> usize {
         1
     }
+    fn actions(&self) -> usize {
+        3
+    }
     fn logged_sensors(&self) -> &[u8] {
         &[]
     }

@@ -35,10 +35,10 @@ impl ActionSet {
         } else {
             speed
         };
-        Self {
-            count: 3,
-            wheels: [[0; MOTOR_COUNT], [s; MOTOR_COUNT], [-s; MOTOR_COUNT]],
-        }
+        let mut wheels = [[0; MOTOR_COUNT]; MAX_ACTIONS];
+        wheels[1] = [s; MOTOR_COUNT];
+        wheels[2] = [-s; MOTOR_COUNT];
+        Self { count: 3, wheels }
     }
 
     /// An action set from explicit wheel commands, at most `MAX_ACTIONS`, each in [-25, 25].
@@ -816,6 +816,9 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
     /// A new action set (Idle only); the bank's action count must match.
     pub fn set_actions(&mut self, actions: ActionSet) -> Result<(), CommandError> {
         self.require_idle()?;
+        if usize::from(actions.count()) != self.bank.actions() {
+            return Err(CommandError::OutOfBudget(Argument::Action));
+        }
         self.actions = actions;
         self.new_log_epoch();
         Ok(())

@@ -59,6 +59,9 @@ impl LearnerBank for BankDouble {
     fn learners(&self) -> usize {
         8
     }
+    fn actions(&self) -> usize {
+        3
+    }
     fn logged_sensors(&self) -> &[u8] {
         &self.sensors
     }
@@ -288,19 +291,22 @@ fn calibration_runs_each_action_and_sets_the_ranges() {
 
 #[test]
 fn calibration_order_moves_then_stops_then_moves_back() {
-    let spin = crate::robot::ActionSet::spin(10);
+    let order = |set: crate::robot::ActionSet| {
+        let (order, n) = set.calibration_order();
+        order[..usize::from(n)].to_vec()
+    };
     assert_eq!(
-        spin.calibration_order(),
-        ([1, 0, 2], 3),
+        order(crate::robot::ActionSet::spin(10)),
+        [1, 0, 2],
         "LEFT, STOP, RIGHT"
     );
     // The stop goes second wherever it is in the set; a set without one runs in order.
     let set = crate::robot::ActionSet::new(&[[5, 5, 5], [-5, -5, -5], [0; 3]]).unwrap();
-    assert_eq!(set.calibration_order(), ([0, 2, 1], 3));
+    assert_eq!(order(set), [0, 2, 1]);
     let set = crate::robot::ActionSet::new(&[[5, 0, 0], [0, 5, 0]]).unwrap();
-    assert_eq!(set.calibration_order(), ([0, 1, 0], 2));
+    assert_eq!(order(set), [0, 1]);
     let set = crate::robot::ActionSet::new(&[[0; 3]]).unwrap();
-    assert_eq!(set.calibration_order(), ([0, 0, 0], 1));
+    assert_eq!(order(set), [0]);
 }
 
 #[test]
@@ -644,4 +650,26 @@ fn an_evaluation_cut_short_by_another_mode_is_kept_as_ended() {
     run(&mut r, &mut bus, 30, |_| [0; SENSOR_COUNT]);
     assert_eq!(r.evaluation(), Some(ended), "learning leaves it alone");
     assert_eq!(r.calibration_progress(), None);
+}
+
+#[test]
+fn an_action_set_must_match_the_banks_action_blocks() {
+    let mut mem = vec![0u8; 8 * CHUNK_BYTES];
+    let mut r = robot(&mut mem);
+    // The double's features have blocks for 3 actions: 2 or 4 actions are refused, and the
+    // thesis set stays.
+    let two = crate::robot::ActionSet::new(&[[5, 5, 5], [0; 3]]).unwrap();
+    assert_eq!(
+        r.set_actions(two),
+        Err(CommandError::OutOfBudget(Argument::Action))
+    );
+    let four = crate::robot::ActionSet::new(&[[5; 3], [-5; 3], [0; 3], [1, 0, 0]]).unwrap();
+    assert_eq!(
+        r.set_actions(four),
+        Err(CommandError::OutOfBudget(Argument::Action))
+    );
+    assert_eq!(*r.actions(), crate::robot::ActionSet::spin(10));
+    let three = crate::robot::ActionSet::new(&[[7; 3], [-7; 3], [0; 3]]).unwrap();
+    assert_eq!(r.set_actions(three), Ok(()));
+    assert_eq!(*r.actions(), three);
 }

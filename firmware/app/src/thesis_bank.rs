@@ -251,6 +251,10 @@ impl LearnerBank for ThesisLearners<'_> {
         LEARNERS
     }
 
+    fn actions(&self) -> usize {
+        self.bank.tile_coder().n_actions()
+    }
+
     fn logged_sensors(&self) -> &[u8] {
         &self.logged[..self.n_logged]
     }
