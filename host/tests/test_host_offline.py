@@ -6,8 +6,6 @@ from __future__ import annotations
 import json
 import os
 import stat
-import struct
-import zlib
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +17,12 @@ from critter.errors import CritterError
 from critter.experiment import Experiment, LearnerSpec
 from critter.params import new_parameter, parse_name, value_of
 from critter.settings import resolve
-from critter.steplog import CHUNK_BYTES, parse_chunks
+from critter.steplog import CHUNK_BYTES, Flag, parse_chunks
 from critter.trial import average_return, bootstrap_ci
 from critter.weights import Weights
 from critter_protocol.messages import Parameter
+from critter_protocol.sensors import SENSOR_COUNT
+from critter_protocol.step_log import Record, encode_chunk
 
 runner = CliRunner()
 
@@ -157,47 +157,35 @@ def test_params_set_checks_values_before_connecting(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- step log
-def chunk(seq: int, epoch: int, first: int, records: list[bytes], record_len: int) -> bytes:
-    """A chunk as firmware/app/src/step_log.rs writes it."""
-    head = struct.pack("<IHBBI", seq, epoch, record_len, len(records), first)
-    body = b"".join(records)
-    crc = zlib.crc32(head + body) & 0xFFFFFFFF
-    out = head + struct.pack("<I", crc) + body
-    return out + bytes(CHUNK_BYTES - len(out))
-
-
-def record(tick: int, action: int, flags: int, mu: int, sensors: list[int]) -> bytes:
-    return struct.pack(f"<IBBH{len(sensors)}h", tick, action, flags, mu, *sensors)
-
-
-LOGGED = [0, 13, 18]
+def record(tick: int, action: int, flags: int, mu: int, first: list[int]) -> Record:
+    """A record whose first sensors are `first` and the rest their index (46 in all)."""
+    return Record(tick, action, flags, mu, (*first, *range(len(first), SENSOR_COUNT)))
 
 
 def test_step_log_records_by_sensor_and_checks() -> None:
-    rl = 8 + 2 * len(LOGGED)
     a = [record(10 * i, i % 3, 1 | (2 << 4), 10923, [i, -i, 7]) for i in range(3)]
     b = [record(30, 2, 2, 32768, [100, 200, 300])]
-    data = chunk(0, 4, 0, a, rl) + chunk(1, 4, 3, b, rl)
-    r = parse_chunks(data, LOGGED, epoch=4)
+    data = encode_chunk(0, 4, 0, a) + encode_chunk(1, 4, 3, b)
+    assert len(data) == 2 * CHUNK_BYTES
+    r = parse_chunks(data, epoch=4)
     assert r.tick.tolist() == [0, 10, 20, 30] and r.decision.tolist() == [0, 1, 2, 3]
-    assert r.sensors[:, 13].tolist() == [0, -1, -2, 200]
-    assert r.sensors[:, 1].tolist() == [0, 0, 0, 0], "sensors not logged read as 0"
+    assert r.sensors[:, 1].tolist() == [0, -1, -2, 200]
+    assert r.sensors[:, 45].tolist() == [45] * 4 and r.logged == list(range(SENSOR_COUNT))
     assert r.last_action.tolist() == [2, 2, 2, 0] and r.mu_q15.tolist()[-1] == 32768
+    assert (r.flags & Flag.LEARNED).tolist() == [1, 1, 1, 0]
     corrupt = bytearray(data)
     corrupt[20] ^= 1
-    with pytest.raises(CritterError, match="fails its CRC"):
-        parse_chunks(bytes(corrupt), LOGGED)
+    with pytest.raises(CritterError, match="CRC .* pull it again"):
+        parse_chunks(bytes(corrupt))
     with pytest.raises(CritterError, match="a gap"):
-        parse_chunks(chunk(0, 4, 0, a, rl) + chunk(2, 4, 3, b, rl), LOGGED)
+        parse_chunks(encode_chunk(0, 4, 0, a) + encode_chunk(2, 4, 3, b))
     with pytest.raises(CritterError, match="does not continue"):
-        parse_chunks(chunk(0, 4, 0, a, rl) + chunk(1, 4, 9, b, rl), LOGGED)
-    with pytest.raises(CritterError, match="epoch"):
-        parse_chunks(data, LOGGED, epoch=5)
-    with pytest.raises(CritterError, match="another configuration"):
-        parse_chunks(data, [0, 13])
-    # Records of all 46 sensors (the format the log is moving to) read the same way.
-    full = [record(0, 1, 2, 1, list(range(46)))]
-    assert parse_chunks(chunk(0, 1, 0, full, 8 + 92), LOGGED).sensors[0, 45] == 45
+        parse_chunks(encode_chunk(0, 4, 0, a) + encode_chunk(1, 4, 9, b))
+    with pytest.raises(CritterError, match="epoch 4, not 5"):
+        parse_chunks(data, epoch=5)
+    with pytest.raises(CritterError, match="cut off; pull again"):
+        parse_chunks(data[:-1])
+    assert len(parse_chunks(b"")) == 0
 
 
 # ---------------------------------------------------------------- weights file

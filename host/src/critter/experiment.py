@@ -66,10 +66,6 @@ class Experiment:
                 "this critter version; pull it again"
             ) from None
 
-    def logged_sensors(self) -> list[int]:
-        """The sensors the firmware's step log holds, ascending (thesis_bank.rs)."""
-        return sorted({*TILE_SENSORS, *(s.reward_sensor for s in self.learners)})
-
     def range_of(self, sensor: int) -> tuple[int, int]:
         """As the firmware's `range_of`: a range that never opened is one unit wide."""
         lo, hi = self.ranges[sensor]

@@ -23,11 +23,8 @@ from critter.errors import CritterError
 from critter.experiment import Experiment, read_experiment
 from critter.steplog import (
     CHUNK_BYTES,
-    FLAG_EPISODE_START,
-    FLAG_EVALUATING,
-    FLAG_FAULTED,
-    FLAG_LEARNED,
     MU_ONE_Q15,
+    Flag,
     Records,
     parse_chunks,
 )
@@ -111,7 +108,7 @@ def pull(
             if progress is not None:
                 progress(offset - info.start, info.end - info.start)
     whole = bytes(data[: len(data) - len(data) % CHUNK_BYTES])
-    records = parse_chunks(whole, experiment.logged_sensors(), epoch=info.epoch)
+    records = parse_chunks(whole, epoch=info.epoch)
     write(out, records, experiment, epoch=info.epoch, fmt=fmt)
     data_path.unlink()
     meta_path.unlink()
@@ -135,10 +132,10 @@ def to_table(records: Records, experiment: Experiment, epoch: int):
         "behaviour_prob": pa.array(records.mu_q15 / MU_ONE_Q15, pa.float64()),
         "mu_q15": pa.array(records.mu_q15, pa.uint16()),
         "flags": pa.array(records.flags, pa.uint8()),
-        "learned": pa.array((records.flags & FLAG_LEARNED) != 0),
-        "episode_start": pa.array((records.flags & FLAG_EPISODE_START) != 0),
-        "evaluating": pa.array((records.flags & FLAG_EVALUATING) != 0),
-        "faulted": pa.array((records.flags & FLAG_FAULTED) != 0),
+        "learned": pa.array((records.flags & Flag.LEARNED) != 0),
+        "episode_start": pa.array((records.flags & Flag.EPISODE_START) != 0),
+        "evaluating": pa.array((records.flags & Flag.EVALUATING) != 0),
+        "faulted": pa.array((records.flags & Flag.FAULTED) != 0),
         "last_action": pa.array(records.last_action, pa.uint8()),
     }
     for s in records.logged:

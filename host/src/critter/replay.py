@@ -15,11 +15,8 @@ import numpy as np
 from critter.errors import CritterError
 from critter.experiment import Experiment, build_bank
 from critter.steplog import (
-    FLAG_EPISODE_START,
-    FLAG_EVALUATING,
-    FLAG_FAULTED,
-    FLAG_LEARNED,
     MU_ONE_Q15,
+    Flag,
     Records,
 )
 from critter.weights import Weights
@@ -45,12 +42,12 @@ def replay(
     n = len(records)
     for i in range(n):
         kind = int(flags[i]) & 0x0F
-        if kind & (FLAG_EVALUATING | FLAG_FAULTED):
+        if kind & (Flag.EVALUATING | Flag.FAULTED):
             prev = -1
             continue
-        if kind & FLAG_EPISODE_START:
+        if kind & Flag.EPISODE_START:
             bank.start(sensors[i], int(last_action[i]))
-        elif kind & FLAG_LEARNED:
+        elif kind & Flag.LEARNED:
             if prev < 0 or int(last_action[i]) != int(records.action[prev]):
                 raise CritterError(
                     f"log record {records.decision[i]} completes a transition whose start is "

@@ -29,14 +29,21 @@ from critter_protocol.errors import (
 )
 from critter_protocol.link import FrameDecoder
 from critter_protocol.messages import (
+    BUS_SILENCE_MS_RANGE,
+    SAFETY_TIMEOUT_MS_RANGE,
+    Argument,
     Command,
     ControlDrop,
+    ErrorCode,
+    ErrorReport,
+    Fault,
     Frame,
     HelloAck,
     LearnerStatus,
     LogList,
     Mode,
     ModeKind,
+    NackDetail,
     Parameter,
     ParameterId,
     StateDrop,
@@ -54,19 +61,63 @@ KEEPALIVE_S = 0.2
 WEIGHTS_CHUNK_VALUES = 32
 LOG_READ_BYTES = 128
 
-# What each refusal means for the user (NackReason names from critter_protocol).
+# What each refusal means for the user (NackReason names from critter_protocol); a Nack's
+# detail, when it has one, says more (`nack_message`).
 NACK_FIX = {
     "Unsigned": "the command was not signed: pass the robot's key with --key",
     "BadTag": "the signature does not match: this is not the robot's key (--key)",
-    "Replayed": "the robot saw this counter already: reconnect so the handshake resyncs it",
+    "Replayed": "the robot saw this counter already in this session: run the command again "
+    "(a new connection starts a new session)",
     "Busy": "the robot is busy in another mode: run `critter idle` (or wait) and retry",
     "InvalidArgument": "a value is out of range for the robot: see `critter params --help`",
     "OutOfBudget": "the robot has no such learner or room for it",
     "Faulted": "the robot is in a fault state: see `critter status` and clear the fault",
     "UnknownParameter": "the firmware does not know this parameter: update host or firmware",
-    "NoHello": "the robot expects a Hello first: reconnect",
+    "NoHello": "the robot expects a Hello first: run the command again (it reconnects)",
     "LogUnavailable": "that part of the log is gone or not written yet: list it again",
 }
+# What to do about an argument a Nack names as out of range (NackDetail.Argument).
+ARGUMENT_FIX = {
+    Argument.SafetyTimeout: (
+        f"safety_timeout must be {SAFETY_TIMEOUT_MS_RANGE[0]}..{SAFETY_TIMEOUT_MS_RANGE[1]} ms "
+        "and is set in Idle: run `critter idle`, then `critter params set safety_timeout=MS`"
+    ),
+    Argument.BusSilence: (
+        f"bus_silence must be {BUS_SILENCE_MS_RANGE[0]}..{BUS_SILENCE_MS_RANGE[1]} ms"
+    ),
+    Argument.Learner: "the robot has no such learner: `critter status` lists its learners",
+    Argument.LearnerConfig: "a learner setting is out of range: see `critter params --help`",
+    Argument.CalibrationRange: "a range needs MIN <= MAX: run `critter calibrate` or fix it",
+    Argument.Log: "the robot has no such log: run `critter logs list`",
+    Argument.LogOffset: "that part of the log is gone or not written yet: list it again",
+    Argument.WeightsRange: "the weights do not fit this learner: pull them from the robot "
+    "(`critter weights pull`) to see its size",
+}
+
+
+def nack_message(reason: str, detail: Any) -> str:
+    """One line for a Nack: what the robot refused and, from its detail, what to do."""
+    if isinstance(detail, NackDetail.Mode):
+        mode = ModeKind(detail.mode).name
+        return (
+            f"robot refused the command ({reason}): it cannot run while the robot is in "
+            f"{mode}; run `critter idle` (or wait for {mode} to end) and retry"
+        )
+    if isinstance(detail, NackDetail.Argument):
+        arg = Argument(detail.argument)
+        fix = ARGUMENT_FIX.get(arg, f"{arg.name} is out of range: see `critter params --help`")
+        return f"robot refused the command ({reason}, {arg.name}): {fix}"
+    if isinstance(detail, NackDetail.Faults):
+        names = ", ".join(f.name.lower() for f in Fault if detail.faults & f) or "none"
+        return (
+            f"robot refused the command ({reason}): faults active ({names}); see "
+            "`critter status`, remove the cause and run `critter idle` to clear them"
+        )
+    return f"robot refused the command ({reason}): {NACK_FIX.get(reason, '')}"
+
+
+class LinkBusyError(CritterError):
+    """The robot already has a host connection and closed this one (Error(LinkBusy))."""
 
 
 @dataclass
@@ -80,8 +131,7 @@ class LinkStats:
 
 def _protocol_error(e: ProtocolError, link: str) -> CritterError:
     if isinstance(e, NackError):
-        reason = str(e.reason)
-        return CritterError(f"robot refused the command ({reason}): {NACK_FIX.get(reason, '')}")
+        return CritterError(nack_message(str(e.reason), e.detail))
     if isinstance(e, LinkTimeoutError):
         return CritterError(f"{e} (link {link})")
     return CritterError(str(e))
@@ -109,8 +159,15 @@ class Robot:
         self.drop_listeners: list[Callable[[StateDrop], None]] = []
         self.client = LinkClient(transport, key, timeout=timeout, on_frame=self._on_frame)
         self._last_signed = 0.0
-        self.hello_ack: HelloAck = self._call(self.client.hello)
+        self._call(self.client.hello)
         self._last_signed = time.monotonic()
+
+    @property
+    def hello_ack(self) -> HelloAck:
+        """The HelloAck of the current session (LinkClient says Hello again when a session's
+        counter is spent, and `_reconnect` after a cut)."""
+        assert self.client.hello_ack is not None
+        return self.client.hello_ack
 
     @classmethod
     def connect(cls, settings: Settings, *, timeout: float = 1.0) -> Robot:
@@ -137,6 +194,12 @@ class Robot:
 
     # ------------------------------------------------------------ plumbing
     def _on_frame(self, frame: Frame) -> None:
+        m = frame.message
+        if isinstance(m, ErrorReport) and m.code == ErrorCode.LinkBusy:
+            raise LinkBusyError(
+                f"the robot at {self.link} already has a host connection and closed this one: "
+                "end the other `critter` command (or program) on it and retry"
+            )
         if isinstance(frame.message, StateDrop):
             self.stats.state_drops += 1
             self.last_drop = frame.message
@@ -172,18 +235,21 @@ class Robot:
         body: Command,
         *,
         sign: bool | None = None,
-        applied: Callable[[], bool] | None = None,
         accept: Callable[[Any], bool] | None = None,
     ) -> Any:
-        """Send `body` and return the answer, retrying a lost command or answer.
+        """Send `body` and return the answer, sending it again when a command or its answer is
+        lost.
 
-        A retry is a new frame, re-signed by LinkClient with a fresh counter, so the robot's
-        replay protection accepts it. Queries and WriteWeights are safe to repeat. A command
-        that changes state otherwise is retried only with `applied`, a check (by query) that the
-        first attempt did not take effect, so it is never applied twice; without one, a lost
-        answer is an error. `accept` rejects a stale answer (one meant for an earlier attempt).
+        A state-changing command is sent again by LinkClient with the same request id,
+        re-signed under a fresh counter: the robot answers a retry of a request it already
+        applied with its remembered answer, so it is never applied twice. The robot remembers
+        per session, so after a cut link (a new session) only WriteWeights, which writes the
+        same values again, is repeated; any other state change is an error that says to check.
+        Queries are repeated freely, reopening a link that stays silent. Their answers carry no
+        request id: `accept` rejects one that answers an earlier query (a late answer).
         """
-        repeatable = not body.requires_signature() or isinstance(body, Command.WriteWeights)
+        if body.requires_signature():
+            return self._state_change(body)
         for attempt in range(RETRIES + 1):
             try:
                 answer = self.client.command(body, sign=sign)
@@ -194,39 +260,50 @@ class Robot:
                 self.retries += 1
                 if attempt >= 1:
                     self._reconnect()
-                if not repeatable:
-                    if applied is None:
-                        raise CritterError(
-                            f"no answer to {type(body).__name__} from the robot (link {self.link})"
-                            ": check `critter status` before repeating it"
-                        ) from None
-                    if self._query_safely(applied):
-                        return None
                 continue
-            except NackError as e:
-                self.stats.nacks += 1
-                self._count_link_errors()
-                raise _protocol_error(e, self.link) from None
             except ProtocolError as e:
-                self._count_link_errors()
-                raise _protocol_error(e, self.link) from None
+                self._raise(e)
             self._count_link_errors()
             if accept is not None and not accept(answer):
                 self.retries += 1
                 continue
-            if sign or body.requires_signature():
+            if sign:
                 self._last_signed = time.monotonic()
             return answer
         raise CritterError(
             f"the robot kept answering {type(body).__name__} out of turn (link {self.link}): "
-            "is another host connected?"
+            "is another program connected to it?"
         )
 
-    def _query_safely(self, check: Callable[[], bool]) -> bool:
-        try:
-            return check()
-        except CritterError:
-            return False
+    def _state_change(self, body: Command) -> Any:
+        resends = self.client.resends
+        while True:
+            try:
+                answer = self.client.command(body, retries=RETRIES)
+            except LinkTimeoutError as e:
+                self._count_link_errors()
+                self.retries += self.client.resends - resends
+                resends = self.client.resends
+                if not isinstance(body, Command.WriteWeights):
+                    raise CritterError(
+                        f"no answer to {type(body).__name__} from the robot (link {self.link}, "
+                        f"{e}): check `critter status` before repeating it"
+                    ) from None
+                self._reconnect()
+                continue
+            except ProtocolError as e:
+                self.retries += self.client.resends - resends
+                self._raise(e)
+            self.retries += self.client.resends - resends
+            self._count_link_errors()
+            self._last_signed = time.monotonic()
+            return answer
+
+    def _raise(self, e: ProtocolError) -> None:
+        if isinstance(e, NackError):
+            self.stats.nacks += 1
+        self._count_link_errors()
+        raise _protocol_error(e, self.link) from None
 
     def _reconnect(self) -> None:
         """Reopen a link that went silent (a cut connection) and say Hello again."""
@@ -239,9 +316,11 @@ class Robot:
                 self.transport = open_transport(self.settings)
                 self.client.transport = self.transport
                 self.client.decoder = FrameDecoder()
-                self.hello_ack = self.client.hello()
+                self.client.hello()
                 self.reconnects += 1
                 return
+            except LinkBusyError:
+                raise
             except (CritterError, ProtocolError) as e:
                 if time.monotonic() > deadline:
                     raise CritterError(
@@ -291,11 +370,7 @@ class Robot:
         return self.command(Command.GetParameter(id=pid), accept=same)
 
     def set_parameter(self, parameter: Parameter) -> None:
-        pid = _parameter_id(parameter)
-        self.command(
-            Command.SetParameter(parameter=parameter),
-            applied=lambda: self.get_parameter(pid) == parameter,
-        )
+        self.command(Command.SetParameter(parameter=parameter))
 
     def ranges(self, sensors: range | list[int]) -> dict[int, tuple[int, int]]:
         out = {}
@@ -315,10 +390,7 @@ class Robot:
 
     # ------------------------------------------------------------ modes
     def set_mode(self, mode: Mode) -> None:
-        self.command(
-            Command.SetMode(mode=mode),
-            applied=lambda: self.status().mode == MODE_KIND_OF[type(mode).__name__],
-        )
+        self.command(Command.SetMode(mode=mode))
 
     def wait_for(
         self,
@@ -402,25 +474,6 @@ class Robot:
                 values=list(values[offset : offset + WEIGHTS_CHUNK_VALUES]),
             )
             self.command(Command.WriteWeights(chunk=chunk))
-
-
-# The mode a SetMode leads to, as Status reports it (Evaluate may already be over: Idle).
-MODE_KIND_OF = {
-    "Idle": ModeKind.Idle,
-    "Calibrate": ModeKind.Calibrating,
-    "Learn": ModeKind.Learning,
-    "Evaluate": ModeKind.Evaluating,
-    "Stop": ModeKind.Stopped,
-}
-
-
-def _parameter_id(parameter: Parameter) -> ParameterId:
-    name = type(parameter).__name__
-    if name == "Learner":
-        return ParameterId.Learner(learner=parameter.learner)
-    if name == "CalibrationRange":
-        return ParameterId.CalibrationRange(sensor=parameter.sensor)
-    return getattr(ParameterId, name)()
 
 
 def _close(transport: Any) -> None:

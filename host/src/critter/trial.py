@@ -37,7 +37,7 @@ from critter.errors import CritterError
 from critter.experiment import Experiment, read_experiment
 from critter.params import sensor_of
 from critter.robot import Robot
-from critter.steplog import FLAG_EVALUATING, parse_chunks
+from critter.steplog import Flag, parse_chunks
 from critter.weights import Weights
 from critter_protocol.messages import Mode, ModeKind
 from critter_protocol.sensors import SENSOR_NAMES
@@ -137,8 +137,8 @@ def evaluation_rewards(
         data += bytes(chunk.data)
         offset += len(chunk.data)
         robot.keepalive()
-    records = parse_chunks(bytes(data), experiment.logged_sensors())
-    evaluated = np.flatnonzero(records.flags & FLAG_EVALUATING)
+    records = parse_chunks(bytes(data))
+    evaluated = np.flatnonzero(records.flags & Flag.EVALUATING)
     if len(evaluated) != steps:
         raise CritterError(
             f"the step log holds {len(evaluated)} records of an evaluation of {steps} steps: "

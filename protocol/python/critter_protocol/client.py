@@ -119,6 +119,8 @@ class LinkClient:
         self.hello_ack: HelloAck | None = None
         self._seq = 0
         self._request_id = 0
+        # Commands sent again by `command(..., retries=N)` because an answer did not come.
+        self.resends = 0
 
     def _next_seq(self) -> int:
         self._seq = (self._seq + 1) & 0xFFFF
@@ -219,9 +221,10 @@ class LinkClient:
                 if retries_left == 0:
                     raise
                 retries_left -= 1
+                self.resends += 1
                 continue
             if isinstance(answer, Nack):
-                raise NackError(answer.command_seq, answer.reason.name)
+                raise NackError(answer.command_seq, answer.reason.name, answer.detail)
             return answer
 
     def drive(self, control: ControlDrop) -> int:

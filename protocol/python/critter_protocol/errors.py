@@ -112,10 +112,12 @@ class HandshakeError(ProtocolError):
 class NackError(ProtocolError):
     """The robot refused a command with a Nack."""
 
-    def __init__(self, command_seq: int, reason: object) -> None:
-        super().__init__(f"robot refused command {command_seq}: {reason}")
+    def __init__(self, command_seq: int, reason: object, detail: object = None) -> None:
+        said = f" ({detail})" if detail is not None else ""
+        super().__init__(f"robot refused command {command_seq}: {reason}{said}")
         self.command_seq = command_seq
         self.reason = reason
+        self.detail = detail  # the Nack's NackDetail (Mode / Argument / Faults), if it had one
 
 
 class LinkTimeoutError(ProtocolError):
