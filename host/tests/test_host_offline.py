@@ -136,12 +136,20 @@ def test_parameter_names_values_and_ranges() -> None:
         ("range.MagX", "1", "MIN,MAX"),
         ("range.MagX", "0,40000", "outside"),
         ("telemetry_period", "0", "outside 1..65535"),
-        ("safety_timeout", "0", "outside 1..65535"),
+        ("safety_timeout", "199", "outside 200..10000"),
+        ("safety_timeout", "10001", "outside 200..10000"),
+        ("bus_silence", "49", "outside 50..10000"),
         ("behaviour", "uniform:2", "outside"),
         ("behaviour", "sometimes", "uniform:BIAS"),
     ]:
         with pytest.raises(CritterError, match=says):
             new_parameter(parse_name(name), value, None)
+    silence = new_parameter(parse_name("bus_silence"), "250", None)
+    assert silence == Parameter.BusSilence(ms=250)
+    assert value_of(parse_name("bus_silence"), silence) == 250
+    assert new_parameter(parse_name("safety_timeout"), "200", None) == Parameter.SafetyTimeout(
+        ms=200
+    )
     b = new_parameter(parse_name("behaviour"), "uniform:0.5", None)
     assert b.policy.repeat_bias_q15 == 16384
     assert value_of(parse_name("behaviour"), b) == "uniform:0.5"
@@ -175,7 +183,7 @@ def test_step_log_records_by_sensor_and_checks() -> None:
     assert (r.flags & Flag.LEARNED).tolist() == [1, 1, 1, 0]
     corrupt = bytearray(data)
     corrupt[20] ^= 1
-    with pytest.raises(CritterError, match="CRC .* pull it again"):
+    with pytest.raises(CritterError, match=r"CRC .* pull it again"):
         parse_chunks(bytes(corrupt))
     with pytest.raises(CritterError, match="a gap"):
         parse_chunks(encode_chunk(0, 4, 0, a) + encode_chunk(2, 4, 3, b))

@@ -80,10 +80,14 @@ def status_record(robot: Robot) -> dict:
                 "link_timeout_stops",
                 "motor_fault_stops",
                 "invalid_commands",
+                "bus_frames_rejected",
+                "slcan_lines_refused",
+                "bus_silence_stops",
             )
         },
         "telemetry_period_ticks": s.telemetry_period_ticks,
         "safety_timeout_ms": s.safety_timeout_ms,
+        "bus_silence_ms": s.bus_silence_ms,
         "learners": learners,
         "link": {
             "frames": robot.stats.frames,

@@ -13,11 +13,13 @@ Names (K is a learner index, SENSOR a sensor name such as MagX or its index 0..4
 | learner.K.trace | accumulating, replacing | |
 | behaviour | uniform:BIAS or fixed:ACTION | repeat bias in [0, 1]; action index |
 | telemetry_period | integer | ticks (10 ms) between StateDrops, 1..65535 |
-| safety_timeout | integer | ms of host-link silence before the wheels stop, 1..65535 |
+| safety_timeout | integer | ms of host-link silence before the wheels stop, 200..10000 |
+| bus_silence | integer | ms without a bus tick before the robot stops, 50..10000 |
 | range.SENSOR | MIN,MAX | raw i16 range, MIN ≤ MAX |
 
-A change of a learner parameter or a range starts a new experiment on the robot (zero weights,
-new log epoch) and is accepted only in Idle.
+safety_timeout and bus_silence are accepted only in Idle. A change of a learner parameter or a
+range starts a new experiment on the robot (zero weights, new log epoch) and is accepted only in
+Idle.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ import numpy as np
 
 from critter.errors import CritterError
 from critter_protocol.messages import (
+    BUS_SILENCE_MS_RANGE,
+    SAFETY_TIMEOUT_MS_RANGE,
     Algorithm,
     BehaviourPolicy,
     Parameter,
@@ -55,7 +59,10 @@ LEARNER_FIELDS = {
 GLOBAL_NAMES = {
     "behaviour": "uniform:BIAS (repeat bias in [0, 1]) or fixed:ACTION",
     "telemetry_period": "ticks (10 ms) between StateDrops, 1..65535",
-    "safety_timeout": "ms of host-link silence before the wheels stop, 1..65535",
+    "safety_timeout": "ms of host-link silence before the wheels stop, "
+    f"{SAFETY_TIMEOUT_MS_RANGE[0]}..{SAFETY_TIMEOUT_MS_RANGE[1]} (Idle only)",
+    "bus_silence": "ms without a bus tick before the robot stops, "
+    f"{BUS_SILENCE_MS_RANGE[0]}..{BUS_SILENCE_MS_RANGE[1]} (Idle only)",
 }
 
 
@@ -99,6 +106,7 @@ class Name:
             "behaviour": ParameterId.BehaviourPolicy(),
             "telemetry_period": ParameterId.TelemetryRate(),
             "safety_timeout": ParameterId.SafetyTimeout(),
+            "bus_silence": ParameterId.BusSilence(),
         }[self.kind]
 
 
@@ -119,7 +127,7 @@ def parse_name(text: str, learners: int | None = None) -> Name:
         return Name(text)
     raise CritterError(
         f"unknown parameter {text!r}: use learner.K.FIELD, range.SENSOR, behaviour, "
-        "telemetry_period or safety_timeout (`critter params --help` lists them)"
+        "telemetry_period, safety_timeout or bus_silence (`critter params --help` lists them)"
     )
 
 
@@ -219,5 +227,6 @@ def new_parameter(name: Name, text: str, current: Any | None) -> Any:
         raise CritterError(f"{name}: give uniform:BIAS (0..1) or fixed:ACTION")
     if name.kind == "telemetry_period":
         return Parameter.TelemetryRate(period_ticks=_integer(name, text, 1, 65535))
-    ms = _integer(name, text, 1, 65535)
-    return Parameter.SafetyTimeout(ms=ms)
+    if name.kind == "bus_silence":
+        return Parameter.BusSilence(ms=_integer(name, text, *BUS_SILENCE_MS_RANGE))
+    return Parameter.SafetyTimeout(ms=_integer(name, text, *SAFETY_TIMEOUT_MS_RANGE))
