@@ -88,7 +88,14 @@ def test_status_params_and_bad_input(session) -> None:
     got = cli("params", "get", "learner.3.gamma", "learner.3.reward_sensor", "--json")
     assert got["parameters"] == {"learner.3.gamma": 0.98, "learner.3.reward_sensor": "IrDistance2"}
     every = cli("params", "get", "--json")["parameters"]
-    assert len(every) == 8 * 7 + 3 + 46
+    assert len(every) == 8 * 7 + 4 + 46
+    silence = every["bus_silence"]
+    cli("params", "set", "bus_silence=250", "safety_timeout=800", "--json")
+    assert cli("params", "get", "bus_silence", "safety_timeout", "--json")["parameters"] == {
+        "bus_silence": 250,
+        "safety_timeout": 800,
+    }
+    cli("params", "set", f"bus_silence={silence}", f"safety_timeout={every['safety_timeout']}")
     cli("params", "set", "telemetry_period=4", "--json")
     assert cli("params", "get", "telemetry_period", "--json")["parameters"] == {
         "telemetry_period": 4

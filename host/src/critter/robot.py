@@ -319,9 +319,8 @@ class Robot:
                 self.client.hello()
                 self.reconnects += 1
                 return
-            except LinkBusyError:
-                raise
             except (CritterError, ProtocolError) as e:
+                # (LinkBusy included: the robot may not have seen the cut connection close yet)
                 if time.monotonic() > deadline:
                     raise CritterError(
                         f"lost the robot link {self.link} and could not reopen it in "
