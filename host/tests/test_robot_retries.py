@@ -6,10 +6,12 @@ re-signed with a fresh counter, and a state change is never applied twice."""
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import pytest
 
 from critter.errors import CritterError
-from critter.robot import Robot
+from critter.robot import RETRIES, Robot
 from critter_protocol.auth import COUNTER_MAX, Key, Verifier, nack_reason
 from critter_protocol.errors import AuthError, FrameError
 from critter_protocol.link import PROTOCOL_VERSION, FrameDecoder, encode_frame
@@ -230,3 +232,21 @@ def test_a_second_host_connection_is_told_the_link_is_busy() -> None:
     with pytest.raises(CritterError, match="already has a host connection") as e:
         robot_on(LossyRobot(busy=True))
     assert "\n" not in str(e.value)
+
+
+def test_after_a_cut_only_a_stop_is_repeated_in_the_new_session(monkeypatch) -> None:
+    link = LossyRobot()
+    # Reopening the link reaches the same robot: a new Hello, a new session.
+    monkeypatch.setattr("critter.robot.open_transport", lambda settings: link)
+    robot = Robot(link, KEY, link="test", timeout=0.02, settings=SimpleNamespace())
+    robot.set_mode(Mode.Learn())
+    every_attempt = 1 + RETRIES
+    link.lose_answer += ["SetMode"] * every_attempt
+    robot.set_mode(Mode.Idle())
+    assert link.hellos == 2 and link.mode == ModeKind.Idle and robot.reconnects == 1
+    link.lose_answer += ["SetParameter"] * every_attempt
+    with pytest.raises(CritterError, match="check `critter status` before repeating it"):
+        robot.set_parameter(Parameter.TelemetryRate(period_ticks=7))
+    assert link.hellos == 2 and link.telemetry_period == 7
+    # Learn once, Idle once in each session (harmless), the parameter once and never again.
+    assert link.applied == 4

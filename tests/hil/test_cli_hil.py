@@ -346,3 +346,21 @@ def test_mavlink_bridge_is_seen_by_a_ground_station_and_sets_parameters(session)
         bridge.terminate()
         bridge.wait(timeout=10)
         gcs.close()
+
+
+def test_a_second_host_is_told_the_link_is_busy(session) -> None:
+    """The firmware takes one host connection and closes a second with Error(LinkBusy): the CLI
+    says so in one line while another connection holds the robot, and connects after it ends."""
+    cli, _work, _port, env = session
+    from critter.robot import Robot
+    from critter.settings import resolve
+
+    settings = resolve(env["CRITTER_LINK"], Path(env["CRITTER_KEY"]), None)
+    with Robot.connect(settings) as holder:
+        busy = cli("status", "--once", code=2)
+        holder.status()  # the first connection keeps working (CritterError otherwise)
+    assert "already has a host connection" in busy.stderr and busy.stderr.count("\n") == 1
+    deadline = time.monotonic() + 5
+    while cli.runner.invoke(app, ["status", "--once"], env=cli.env).exit_code != 0:
+        assert time.monotonic() < deadline, "the robot never took a new connection"
+        time.sleep(0.2)

@@ -243,8 +243,9 @@ class Robot:
         A state-changing command is sent again by LinkClient with the same request id,
         re-signed under a fresh counter: the robot answers a retry of a request it already
         applied with its remembered answer, so it is never applied twice. The robot remembers
-        per session, so after a cut link (a new session) only WriteWeights, which writes the
-        same values again, is repeated; any other state change is an error that says to check.
+        per session, so after a cut link (a new session) only a command that one more
+        application leaves the same (WriteWeights, Idle, Stop) is repeated; any other state
+        change left unanswered is an error that says to check.
         Queries are repeated freely, reopening a link that stays silent. Their answers carry no
         request id: `accept` rejects one that answers an earlier query (a late answer).
         """
@@ -277,14 +278,14 @@ class Robot:
 
     def _state_change(self, body: Command) -> Any:
         resends = self.client.resends
-        while True:
+        for session in range(2):
             try:
                 answer = self.client.command(body, retries=RETRIES)
             except LinkTimeoutError as e:
                 self._count_link_errors()
                 self.retries += self.client.resends - resends
                 resends = self.client.resends
-                if not isinstance(body, Command.WriteWeights):
+                if session == 1 or self.settings is None or not _same_when_repeated(body):
                     raise CritterError(
                         f"no answer to {type(body).__name__} from the robot (link {self.link}, "
                         f"{e}): check `critter status` before repeating it"
@@ -298,6 +299,7 @@ class Robot:
             self._count_link_errors()
             self._last_signed = time.monotonic()
             return answer
+        raise AssertionError("unreachable: the second session returns or raises")
 
     def _raise(self, e: ProtocolError) -> None:
         if isinstance(e, NackError):
@@ -473,6 +475,14 @@ class Robot:
                 values=list(values[offset : offset + WEIGHTS_CHUNK_VALUES]),
             )
             self.command(Command.WriteWeights(chunk=chunk))
+
+
+def _same_when_repeated(body: Command) -> bool:
+    """A state change whose repetition leaves the robot as one application does: writing the
+    same weights again, or Idle / Stop again (so a stop still gets through a cut link)."""
+    if isinstance(body, Command.WriteWeights):
+        return True
+    return isinstance(body, Command.SetMode) and isinstance(body.mode, Mode.Idle | Mode.Stop)
 
 
 def _close(transport: Any) -> None:
