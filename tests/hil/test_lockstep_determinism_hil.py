@@ -24,11 +24,20 @@ TICKS = 600
 
 
 def control(port: int, **request) -> dict:
-    with socket.create_connection(("127.0.0.1", port), timeout=5) as sock:
-        f = sock.makefile("rw")
-        f.write(json.dumps(request) + "\n")
-        f.flush()
-        reply = json.loads(f.readline())
+    """One request on the simulator's control channel. Pause and resume are idempotent, so a
+    connection the loaded simulator resets (or has not opened yet) is tried again."""
+    for attempt in range(5):
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=5) as sock:
+                f = sock.makefile("rw")
+                f.write(json.dumps(request) + "\n")
+                f.flush()
+                reply = json.loads(f.readline())
+            break
+        except (ConnectionError, json.JSONDecodeError):
+            if attempt == 4:
+                raise
+            time.sleep(0.2)
     assert reply.get("ok"), reply
     return reply
 
