@@ -5,7 +5,9 @@
 //! in before the marker. Anything else is a typed [`AssemblyError`]: the firmware counts it and
 //! treats the tick as a bus fault rather than learning from a half-updated sample.
 
-use crate::bus::{BusFrame, SensorSample, TickMarker, SAMPLE_FRAME_COUNT};
+use crate::bus::{
+    BusFrame, SensorSample, TickMarker, SAMPLE_FRAME_COUNT, SENSORS_PER_SAMPLE_FRAME,
+};
 use crate::sensors::SENSOR_COUNT;
 
 /// One complete 10 ms sample.
@@ -135,7 +137,12 @@ impl SampleAssembler {
         }
         let first = frame.first_sensor();
         let n = frame.sensor_count();
-        self.sensors[first..first + n].copy_from_slice(&frame.values[..n]);
+        let slots = &mut self.sensors[first..first + n];
+        match <&mut [i16; SENSORS_PER_SAMPLE_FRAME]>::try_from(&mut *slots) {
+            // A full frame's three values as one fixed-size move, not a call to memcpy.
+            Ok(slots) => *slots = frame.values,
+            Err(_) => slots.copy_from_slice(&frame.values[..n]),
+        }
         self.received |= 1 << k;
         result
     }

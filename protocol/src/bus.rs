@@ -61,34 +61,37 @@ pub struct CanFrame {
 impl CanFrame {
     /// A standard-id data frame; `None` if `id > 0x7FF` or `data` is longer than 8 bytes.
     pub fn standard(id: u16, data: &[u8]) -> Option<Self> {
-        if id > 0x7FF || data.len() > 8 {
-            return None;
-        }
-        let mut bytes = [0u8; 8];
-        bytes[..data.len()].copy_from_slice(data);
-        Some(Self {
-            id: u32::from(id),
-            extended: false,
-            remote: false,
-            dlc: data.len() as u8,
-            data: bytes,
-        })
+        let (bytes, dlc) = Self::padded(data)?;
+        Self::data_frame(u32::from(id), false, bytes, dlc)
     }
 
     /// An extended-id data frame; `None` if `id > 0x1FFF_FFFF` or `data` is longer than 8 bytes.
     pub fn extended(id: u32, data: &[u8]) -> Option<Self> {
-        if id > 0x1FFF_FFFF || data.len() > 8 {
+        let (bytes, dlc) = Self::padded(data)?;
+        Self::data_frame(id, true, bytes, dlc)
+    }
+
+    /// A data frame of the first `dlc` bytes of `data` (the rest are cleared); `None` if the id
+    /// is out of range for `extended` or `dlc > 8`.
+    pub fn data_frame(id: u32, extended: bool, data: [u8; 8], dlc: u8) -> Option<Self> {
+        let limit = if extended { 0x1FFF_FFFF } else { 0x7FF };
+        if id > limit || dlc > 8 {
             return None;
         }
-        let mut bytes = [0u8; 8];
-        bytes[..data.len()].copy_from_slice(data);
+        let keep = u64::MAX.checked_shr(64 - 8 * u32::from(dlc)).unwrap_or(0);
         Some(Self {
             id,
-            extended: true,
+            extended,
             remote: false,
-            dlc: data.len() as u8,
-            data: bytes,
+            dlc,
+            data: (u64::from_le_bytes(data) & keep).to_le_bytes(),
         })
+    }
+
+    fn padded(data: &[u8]) -> Option<([u8; 8], u8)> {
+        let mut bytes = [0u8; 8];
+        bytes.get_mut(..data.len())?.copy_from_slice(data);
+        Some((bytes, data.len() as u8))
     }
 
     /// A remote (RTR) frame; `None` if the id is out of range or `dlc > 8`.
@@ -586,6 +589,23 @@ impl BusFrame {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_data_frame_keeps_only_its_length_of_data() {
+        let full = [0xA5u8; 8];
+        for dlc in 0..=8u8 {
+            let data = &full[..usize::from(dlc)];
+            let frame = CanFrame::data_frame(0x7FF, false, full, dlc).unwrap();
+            assert_eq!(Some(frame), CanFrame::standard(0x7FF, data));
+            assert_eq!(frame.payload(), data);
+            let frame = CanFrame::data_frame(0x1FFF_FFFF, true, full, dlc).unwrap();
+            assert_eq!(Some(frame), CanFrame::extended(0x1FFF_FFFF, data));
+        }
+        assert_eq!(CanFrame::data_frame(0x800, false, full, 8), None);
+        assert_eq!(CanFrame::data_frame(0x2000_0000, true, full, 8), None);
+        assert_eq!(CanFrame::data_frame(0x10, false, full, 9), None);
+        assert_eq!(CanFrame::standard(0x10, &[0; 9]), None);
+    }
 
     #[test]
     fn every_frame_kind_round_trips() {

@@ -3,7 +3,9 @@
 //! (the QEMU board's UART1 and the native build's TCP port).
 
 use critter_protocol::bus::{BusFrame, CanFrame, WheelCommand, MOTOR_COUNT};
-use critter_protocol::slcan::{encode_frame, DeviceEvent, SlcanDevice, SLCAN_MAX_FRAME_TEXT};
+use critter_protocol::slcan::{
+    encode_frame, DeviceEvent, Reply, SlcanDevice, REPLY_MAX_LEN, SLCAN_MAX_FRAME_TEXT,
+};
 use embedded_can::{Frame, Id};
 use embedded_io::{Read, ReadReady, Write};
 
@@ -102,29 +104,36 @@ impl SlcanPort {
     ) -> Result<BusPoll, IO::Error> {
         let mut result = BusPoll::default();
         let mut buf = [0u8; 64];
+        // The replies of a read's lines, written together, before any WheelCommand.
+        let mut replies = Replies::new();
         while result.bytes < budget && io.read_ready()? {
             let n = io.read(&mut buf)?;
             if n == 0 {
                 break;
             }
             result.bytes += n;
-            for &byte in &buf[..n] {
-                let Some(step) = self.device.push(byte) else {
+            let mut rest = &buf[..n];
+            while !rest.is_empty() {
+                let (taken, step) = self.device.push_bytes(rest);
+                rest = &rest[taken..];
+                let Some(step) = step else {
                     continue;
                 };
-                io.write_all(step.reply.as_bytes())?;
+                replies.push(io, &step.reply)?;
                 if step.error.is_some() {
                     robot.on_refused_bus_line();
                 }
                 if let DeviceEvent::Frame(frame) = step.event {
                     self.counters.frames_in = self.counters.frames_in.wrapping_add(1);
                     if let Some(out) = handle_frame(robot, &frame, now_ms) {
+                        replies.write(io)?;
                         self.send_wheel_commands(io, &out)?;
                         result.ticks += 1;
                         result.tick = Some(out);
                     }
                 }
             }
+            replies.write(io)?;
         }
         Ok(result)
     }
@@ -145,6 +154,42 @@ impl SlcanPort {
         self.counters.ticks_answered = self.counters.ticks_answered.wrapping_add(1);
         io.write_all(&text[..len])?;
         io.flush()
+    }
+}
+
+/// SLCAN replies gathered into one write.
+struct Replies {
+    bytes: [u8; 64],
+    len: usize,
+}
+
+impl Replies {
+    const fn new() -> Self {
+        Self {
+            bytes: [0; 64],
+            len: 0,
+        }
+    }
+
+    /// Adds a reply, writing out what is gathered first if it would not fit.
+    fn push<IO: Write>(&mut self, io: &mut IO, reply: &Reply) -> Result<(), IO::Error> {
+        if self.len + REPLY_MAX_LEN > self.bytes.len() {
+            self.write(io)?;
+        }
+        let (padded, len) = reply.padded();
+        // A fixed-size copy: the padding past `len` is overwritten by the next reply.
+        self.bytes[self.len..self.len + REPLY_MAX_LEN].copy_from_slice(padded);
+        self.len += len;
+        Ok(())
+    }
+
+    /// Writes out what is gathered.
+    fn write<IO: Write>(&mut self, io: &mut IO) -> Result<(), IO::Error> {
+        let len = core::mem::take(&mut self.len);
+        if len == 0 {
+            return Ok(());
+        }
+        io.write_all(&self.bytes[..len])
     }
 }
 

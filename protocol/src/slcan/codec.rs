@@ -39,7 +39,7 @@ pub enum SlcanCommand {
 pub(super) struct LineBuffer {
     bytes: [u8; SLCAN_MAX_LINE],
     pub(super) len: usize,
-    overflowed: bool,
+    pub(super) overflowed: bool,
 }
 
 pub(super) enum LineEvent<'a> {
@@ -61,14 +61,27 @@ impl LineBuffer {
         self.overflowed = false;
     }
 
-    /// Append a byte that is not a terminator.
-    pub(super) fn push(&mut self, byte: u8) {
-        if self.len < SLCAN_MAX_LINE {
-            self.bytes[self.len] = byte;
-            self.len += 1;
-        } else {
+    /// Append bytes that hold no terminator. A line feed before the line's first byte is
+    /// dropped (terminals that send `\r\n`); bytes past [`SLCAN_MAX_LINE`] mark the line
+    /// over-long.
+    pub(super) fn extend(&mut self, bytes: &[u8]) {
+        let mut bytes = bytes;
+        if self.len == 0 {
+            let start = bytes
+                .iter()
+                .position(|&byte| byte != b'\n')
+                .unwrap_or(bytes.len());
+            bytes = &bytes[start..];
+        }
+        let room = SLCAN_MAX_LINE - self.len;
+        if bytes.len() > room {
             self.overflowed = true;
         }
+        let n = bytes.len().min(room);
+        for (slot, &byte) in self.bytes[self.len..self.len + n].iter_mut().zip(bytes) {
+            *slot = byte;
+        }
+        self.len += n;
     }
 
     /// End the line; the caller must `clear()` after using it.
@@ -81,12 +94,28 @@ impl LineBuffer {
     }
 }
 
+/// The value of every byte as a hex digit; `NOT_HEX` for the bytes that are none.
+const HEX_VALUE: [u8; 256] = {
+    let mut table = [NOT_HEX; 256];
+    let mut d = 0;
+    while d < 10 {
+        table[b'0' as usize + d] = d as u8;
+        d += 1;
+    }
+    let mut d = 0;
+    while d < 6 {
+        table[b'a' as usize + d] = 10 + d as u8;
+        table[b'A' as usize + d] = 10 + d as u8;
+        d += 1;
+    }
+    table
+};
+const NOT_HEX: u8 = 0xFF;
+
 fn hex_value(digit: u8) -> Result<u8, SlcanError> {
-    match digit {
-        b'0'..=b'9' => Ok(digit - b'0'),
-        b'a'..=b'f' => Ok(digit - b'a' + 10),
-        b'A'..=b'F' => Ok(digit - b'A' + 10),
-        _ => Err(SlcanError::BadHex),
+    match HEX_VALUE[usize::from(digit)] {
+        NOT_HEX => Err(SlcanError::BadHex),
+        value => Ok(value),
     }
 }
 
@@ -129,14 +158,7 @@ pub(super) fn parse_frame(line: &[u8]) -> Result<CanFrame, SlcanError> {
         for (i, pair) in data_digits.chunks_exact(2).enumerate() {
             data[i] = (hex_value(pair[0])? << 4) | hex_value(pair[1])?;
         }
-        let data = &data[..usize::from(dlc)];
-        if extended {
-            CanFrame::extended(id, data)
-        } else {
-            u16::try_from(id)
-                .ok()
-                .and_then(|id| CanFrame::standard(id, data))
-        }
+        CanFrame::data_frame(id, extended, data, dlc)
     };
     frame.ok_or(SlcanError::IdOutOfRange)
 }

@@ -1,20 +1,26 @@
 //! The device side of SLCAN: the firmware's end of the robot-bus UART or socket.
 
 use super::codec::{parse_command, LineBuffer, LineEvent};
-use super::{Bitrate, SlcanCommand, SlcanError, BELL, CR, SLCAN_SERIAL_REPLY, SLCAN_VERSION_REPLY};
+use super::{
+    Bitrate, SlcanCommand, SlcanError, BELL, CR, SLCAN_MAX_LINE, SLCAN_SERIAL_REPLY,
+    SLCAN_VERSION_REPLY,
+};
 use crate::bus::CanFrame;
+
+/// The longest reply, in bytes.
+pub const REPLY_MAX_LEN: usize = 6;
 
 /// Bytes the device writes back after a command.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Reply {
-    bytes: [u8; 6],
+    bytes: [u8; REPLY_MAX_LEN],
     len: u8,
 }
 
 impl Reply {
     fn of(text: &[u8]) -> Self {
-        let mut bytes = [0u8; 6];
-        let len = text.len().min(6);
+        let mut bytes = [0u8; REPLY_MAX_LEN];
+        let len = text.len().min(REPLY_MAX_LEN);
         bytes[..len].copy_from_slice(&text[..len]);
         Self {
             bytes,
@@ -35,6 +41,12 @@ impl Reply {
     /// The bytes to write to the host.
     pub fn as_bytes(&self) -> &[u8] {
         &self.bytes[..usize::from(self.len)]
+    }
+
+    /// The bytes to write in a fixed-size array (zero past the end) and how many they are: a
+    /// copy of a known size, for writers that gather replies.
+    pub fn padded(&self) -> (&[u8; REPLY_MAX_LEN], usize) {
+        (&self.bytes, usize::from(self.len))
     }
 }
 
@@ -113,30 +125,54 @@ impl SlcanDevice {
 
     /// Take one byte from the host; `Some` when it completed a line.
     pub fn push(&mut self, byte: u8) -> Option<DeviceStep> {
-        match byte {
-            CR => {
-                let step = match self.line.finish() {
-                    LineEvent::Overflowed => Err(SlcanError::LineTooLong),
-                    LineEvent::Line(line) => parse_command(line),
-                };
-                self.line.clear();
-                Some(match step.and_then(|command| self.apply(command)) {
-                    Ok(step) => step,
-                    Err(error) => {
-                        self.refused = self.refused.wrapping_add(1);
-                        DeviceStep {
-                            event: DeviceEvent::ReplyOnly,
-                            reply: Reply::bell(),
-                            error: Some(error),
-                        }
-                    }
-                })
+        self.push_bytes(core::slice::from_ref(&byte)).1
+    }
+
+    /// Take bytes from the host up to and including the first `\r` among them: how many were
+    /// taken, and the step of the line they completed, if they did. Feeding a stream through
+    /// this in any split gives the same steps as [`SlcanDevice::push`] byte by byte; a line
+    /// that arrives whole is parsed where it lies, without a copy.
+    pub fn push_bytes(&mut self, bytes: &[u8]) -> (usize, Option<DeviceStep>) {
+        let Some(end) = bytes.iter().position(|&byte| byte == CR) else {
+            self.line.extend(bytes);
+            return (bytes.len(), None);
+        };
+        let text = &bytes[..end];
+        let step = if self.line.len == 0 && !self.line.overflowed {
+            // Tolerate terminals that send \r\n: a line feed before a line's first byte.
+            let start = text
+                .iter()
+                .position(|&byte| byte != b'\n')
+                .unwrap_or(text.len());
+            let line = &text[start..];
+            if line.len() > SLCAN_MAX_LINE {
+                Err(SlcanError::LineTooLong)
+            } else {
+                parse_command(line)
             }
-            // Tolerate terminals that send \r\n.
-            b'\n' if self.line.len == 0 => None,
-            _ => {
-                self.line.push(byte);
-                None
+        } else {
+            self.line.extend(text);
+            let step = match self.line.finish() {
+                LineEvent::Overflowed => Err(SlcanError::LineTooLong),
+                LineEvent::Line(line) => parse_command(line),
+            };
+            self.line.clear();
+            step
+        };
+        (end + 1, Some(self.complete(step)))
+    }
+
+    /// The step of a complete line; a refused line is counted and answered with the bell.
+    fn complete(&mut self, parsed: Result<SlcanCommand, SlcanError>) -> DeviceStep {
+        match parsed.and_then(|command| self.apply(command)) {
+            Ok(step) => step,
+            Err(error) => {
+                self.refused = self.refused.wrapping_add(1);
+                DeviceStep {
+                    event: DeviceEvent::ReplyOnly,
+                    reply: Reply::bell(),
+                    error: Some(error),
+                }
             }
         }
     }

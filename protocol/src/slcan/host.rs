@@ -66,9 +66,8 @@ impl SlcanHost {
                 self.line.clear();
                 Some(event)
             }
-            b'\n' if self.line.len == 0 => None,
             _ => {
-                self.line.push(byte);
+                self.line.extend(core::slice::from_ref(&byte));
                 None
             }
         }

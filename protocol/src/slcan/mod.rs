@@ -22,7 +22,7 @@ pub mod device;
 pub mod host;
 
 pub use codec::{encode_command, encode_frame, parse_command, SlcanCommand};
-pub use device::{DeviceEvent, DeviceStep, Reply, SlcanDevice};
+pub use device::{DeviceEvent, DeviceStep, Reply, SlcanDevice, REPLY_MAX_LEN};
 pub use host::{HostEvent, SlcanHost};
 
 /// Longest line either side accepts, excluding the `\r`: `T` + 8 id digits + length + 16 data
@@ -230,6 +230,74 @@ mod tests {
             encode_frame(&big, &mut out[..26]),
             Err(SlcanError::BufferTooSmall)
         );
+    }
+
+    /// Every step of `text` fed in three pieces split at `a` and `b`, and the refused count.
+    fn steps_in_pieces(text: &[u8], a: usize, b: usize) -> ([Option<DeviceStep>; 16], u32) {
+        let mut device = SlcanDevice::new();
+        let mut steps = [None; 16];
+        let mut n = 0;
+        for piece in [&text[..a], &text[a..b], &text[b..]] {
+            let mut rest = piece;
+            while !rest.is_empty() {
+                let (taken, step) = device.push_bytes(rest);
+                assert!(taken > 0 && taken <= rest.len());
+                rest = &rest[taken..];
+                if let Some(step) = step {
+                    steps[n] = Some(step);
+                    n += 1;
+                }
+            }
+        }
+        (steps, device.refused())
+    }
+
+    #[test]
+    fn lines_in_any_split_give_the_steps_of_single_bytes() {
+        // Line feeds before, inside and after lines; lines of 30 bytes (the longest taken) and
+        // 31 and more; refused lines; frames of both id lengths.
+        let text: &[u8] = b"\n\nS6\r\nO\rt12380011223344556677\r\n\
+            T12345678800112233445566\rt01G0\ra\nb\r\r\
+            t12301234567890123456789012345\rt123012345678901234567890123456\r\
+            t12345678901234567890123456789012345\r\nt0100\r";
+        let mut by_byte = SlcanDevice::new();
+        let mut expected = [None; 16];
+        let mut n = 0;
+        for &byte in text {
+            if let Some(step) = by_byte.push(byte) {
+                expected[n] = Some(step);
+                n += 1;
+            }
+        }
+        assert_eq!(n, 11);
+        assert_eq!(by_byte.refused(), 6);
+        assert_eq!(
+            expected[7].unwrap().error,
+            Some(SlcanError::WrongDataLength)
+        );
+        assert_eq!(expected[8].unwrap().error, Some(SlcanError::LineTooLong));
+        assert_eq!(
+            expected[10].map(|s| s.event),
+            Some(DeviceEvent::Frame(CanFrame::standard(0x010, &[]).unwrap()))
+        );
+        for a in 0..=text.len() {
+            for b in a..=text.len() {
+                assert_eq!(
+                    steps_in_pieces(text, a, b),
+                    (expected, 6),
+                    "split at {a}, {b}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn hex_digits_are_read_as_char_to_digit_reads_them() {
+        for byte in 0..=255u8 {
+            let expected = char::from(byte).to_digit(16);
+            let got = codec::parse_hex(&[byte]).ok();
+            assert_eq!(got, expected, "{byte:#04x}");
+        }
     }
 
     #[test]

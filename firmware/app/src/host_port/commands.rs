@@ -5,8 +5,8 @@ use critter_protocol::link::CRC32;
 use critter_protocol::messages::Argument;
 use critter_protocol::messages::{
     Ack, BehaviourPolicy as WireBehaviour, Command, ControlDrop, LearnerStatus, LogChunk, LogInfo,
-    LogList, Message, Mode as WireMode, Nack, NackReason, Parameter, ParameterId, Request, Signed, Status,
-    WeightVector, WeightsChunk, LOG_CHUNK_MAX, WEIGHTS_CHUNK_MAX,
+    LogList, Message, Mode as WireMode, Nack, NackReason, Parameter, ParameterId, Request, Signed,
+    Status, WeightVector, WeightsChunk, LOG_CHUNK_MAX, WEIGHTS_CHUNK_MAX,
 };
 use critter_protocol::sensors::SENSOR_COUNT;
 
