@@ -103,11 +103,14 @@ impl SlcanPort {
         budget: usize,
     ) -> Result<BusPoll, IO::Error> {
         let mut result = BusPoll::default();
-        let mut buf = [0u8; 64];
+        // One read per poll budget at the default budget: a line split between two reads is
+        // copied into the device's line buffer, a whole one is parsed where it lies.
+        let mut buf = [0u8; crate::firmware::POLL_BUDGET_BYTES];
         // The replies of a read's lines, written together, before any WheelCommand.
         let mut replies = Replies::new();
         while result.bytes < budget && io.read_ready()? {
-            let n = io.read(&mut buf)?;
+            let want = (budget - result.bytes).min(buf.len());
+            let n = io.read(&mut buf[..want])?;
             if n == 0 {
                 break;
             }
