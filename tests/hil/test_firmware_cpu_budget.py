@@ -2,8 +2,9 @@
 
 With `-icount shift=0` every instruction advances virtual time by 1 ns, so the counts the bench
 image reports (firmware/boards/qemu/src/bin/bench.rs, the same run as `make bench`) are the
-same on every machine: a budget on them is a deterministic test. The budgets leave headroom
-over today's counts; a change that breaks one has made the robot's hot path slower.
+same on every machine: a budget on them is a deterministic test. The budgets leave about a
+tenth of headroom over today's counts; a change that breaks one has made the robot's hot path
+slower.
 """
 
 from __future__ import annotations
@@ -30,15 +31,17 @@ pytestmark = [
 ]
 
 # Instructions per StateDrop: encoding, COBS, CRC and the UART writes of one 120-byte frame,
-# plus the fault bits from counters the bank keeps current. A pass over the weights (about
-# 2.7 M instructions for the thesis bank's 394 KB) breaks it by far.
-STATE_DROP_BUDGET = 8_000
-# A plain tick: 20 frames of SLCAN text parsed, assembled, checked; 3 WheelCommands written.
-PLAIN_TICK_BUDGET = 30_000
-# A decision tick: the above, 8 Greedy-GQ(lambda) updates, the behaviour policy, the step log.
-DECISION_TICK_BUDGET = 80_000
-# The whole firmware, all parts together, as a share of a 168 MHz Cortex-M4.
-WHOLE_SHARE_BUDGET_PERCENT = 2.0
+# plus the fault bits from counters the bank keeps current (5,160 measured). A pass over the
+# weights (about 2.7 M instructions for the thesis bank's 394 KB) breaks it by far.
+STATE_DROP_BUDGET = 6_000
+# A plain tick: 20 frames of SLCAN text parsed, assembled, checked; 3 WheelCommands written
+# (15,720 measured).
+PLAIN_TICK_BUDGET = 17_000
+# A decision tick: the above, 8 Greedy-GQ(lambda) updates, the behaviour policy, the step log
+# (50,080 measured).
+DECISION_TICK_BUDGET = 55_000
+# The whole firmware, all parts together, as a share of a 168 MHz Cortex-M4 (1.375% measured).
+WHOLE_SHARE_BUDGET_PERCENT = 1.5
 
 
 @pytest.fixture(scope="module")
