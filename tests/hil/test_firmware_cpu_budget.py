@@ -35,12 +35,12 @@ pytestmark = [
 # weights (about 2.7 M instructions for the thesis bank's 394 KB) breaks it by far.
 STATE_DROP_BUDGET = 6_000
 # A plain tick: 20 frames of SLCAN text parsed, assembled, checked; 3 WheelCommands written
-# (15,720 measured).
+# (15,480 measured).
 PLAIN_TICK_BUDGET = 17_000
 # A decision tick: the above, 8 Greedy-GQ(lambda) updates, the behaviour policy, the step log
-# (50,080 measured).
+# (49,840 measured).
 DECISION_TICK_BUDGET = 55_000
-# The whole firmware, all parts together, as a share of a 168 MHz Cortex-M4 (1.375% measured).
+# The whole firmware, all parts together, as a share of a 168 MHz Cortex-M4 (1.366% measured).
 WHOLE_SHARE_BUDGET_PERCENT = 1.5
 
 

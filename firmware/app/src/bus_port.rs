@@ -3,9 +3,7 @@
 //! (the QEMU board's UART1 and the native build's TCP port).
 
 use critter_protocol::bus::{BusFrame, CanFrame, WheelCommand, MOTOR_COUNT};
-use critter_protocol::slcan::{
-    encode_frame, DeviceEvent, Reply, SlcanDevice, REPLY_MAX_LEN, SLCAN_MAX_FRAME_TEXT,
-};
+use critter_protocol::slcan::{encode_frame, DeviceEvent, SlcanDevice, SLCAN_MAX_FRAME_TEXT};
 use embedded_can::{Frame, Id};
 use embedded_io::{Read, ReadReady, Write};
 
@@ -106,8 +104,6 @@ impl SlcanPort {
         // One read per poll budget at the default budget: a line split between two reads is
         // copied into the device's line buffer, a whole one is parsed where it lies.
         let mut buf = [0u8; crate::firmware::POLL_BUDGET_BYTES];
-        // The replies of a read's lines, written together, before any WheelCommand.
-        let mut replies = Replies::new();
         while result.bytes < budget && io.read_ready()? {
             let want = (budget - result.bytes).min(buf.len());
             let n = io.read(&mut buf[..want])?;
@@ -122,21 +118,19 @@ impl SlcanPort {
                 let Some(step) = step else {
                     continue;
                 };
-                replies.push(io, &step.reply)?;
+                io.write_all(step.reply.as_bytes())?;
                 if step.error.is_some() {
                     robot.on_refused_bus_line();
                 }
                 if let DeviceEvent::Frame(frame) = step.event {
                     self.counters.frames_in = self.counters.frames_in.wrapping_add(1);
                     if let Some(out) = handle_frame(robot, &frame, now_ms) {
-                        replies.write(io)?;
                         self.send_wheel_commands(io, &out)?;
                         result.ticks += 1;
                         result.tick = Some(out);
                     }
                 }
             }
-            replies.write(io)?;
         }
         Ok(result)
     }
@@ -157,42 +151,6 @@ impl SlcanPort {
         self.counters.ticks_answered = self.counters.ticks_answered.wrapping_add(1);
         io.write_all(&text[..len])?;
         io.flush()
-    }
-}
-
-/// SLCAN replies gathered into one write.
-struct Replies {
-    bytes: [u8; 64],
-    len: usize,
-}
-
-impl Replies {
-    const fn new() -> Self {
-        Self {
-            bytes: [0; 64],
-            len: 0,
-        }
-    }
-
-    /// Adds a reply, writing out what is gathered first if it would not fit.
-    fn push<IO: Write>(&mut self, io: &mut IO, reply: &Reply) -> Result<(), IO::Error> {
-        if self.len + REPLY_MAX_LEN > self.bytes.len() {
-            self.write(io)?;
-        }
-        let (padded, len) = reply.padded();
-        // A fixed-size copy: the padding past `len` is overwritten by the next reply.
-        self.bytes[self.len..self.len + REPLY_MAX_LEN].copy_from_slice(padded);
-        self.len += len;
-        Ok(())
-    }
-
-    /// Writes out what is gathered.
-    fn write<IO: Write>(&mut self, io: &mut IO) -> Result<(), IO::Error> {
-        let len = core::mem::take(&mut self.len);
-        if len == 0 {
-            return Ok(());
-        }
-        io.write_all(&self.bytes[..len])
     }
 }
 

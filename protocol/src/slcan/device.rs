@@ -8,7 +8,7 @@ use super::{
 use crate::bus::CanFrame;
 
 /// The longest reply, in bytes.
-pub const REPLY_MAX_LEN: usize = 6;
+const REPLY_MAX_LEN: usize = 6;
 
 /// Bytes the device writes back after a command.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -41,12 +41,6 @@ impl Reply {
     /// The bytes to write to the host.
     pub fn as_bytes(&self) -> &[u8] {
         &self.bytes[..usize::from(self.len)]
-    }
-
-    /// The bytes to write in a fixed-size array (zero past the end) and how many they are: a
-    /// copy of a known size, for writers that gather replies.
-    pub fn padded(&self) -> (&[u8; REPLY_MAX_LEN], usize) {
-        (&self.bytes, usize::from(self.len))
     }
 }
 

@@ -22,7 +22,7 @@ pub mod device;
 pub mod host;
 
 pub use codec::{encode_command, encode_frame, parse_command, SlcanCommand};
-pub use device::{DeviceEvent, DeviceStep, Reply, SlcanDevice, REPLY_MAX_LEN};
+pub use device::{DeviceEvent, DeviceStep, Reply, SlcanDevice};
 pub use host::{HostEvent, SlcanHost};
 
 /// Longest line either side accepts, excluding the `\r`: `T` + 8 id digits + length + 16 data
