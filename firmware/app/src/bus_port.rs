@@ -101,15 +101,21 @@ impl SlcanPort {
         budget: usize,
     ) -> Result<BusPoll, IO::Error> {
         let mut result = BusPoll::default();
-        let mut buf = [0u8; 64];
+        // One read per poll budget at the default budget: a line split between two reads is
+        // copied into the device's line buffer, a whole one is parsed where it lies.
+        let mut buf = [0u8; crate::firmware::POLL_BUDGET_BYTES];
         while result.bytes < budget && io.read_ready()? {
-            let n = io.read(&mut buf)?;
+            let want = (budget - result.bytes).min(buf.len());
+            let n = io.read(&mut buf[..want])?;
             if n == 0 {
                 break;
             }
             result.bytes += n;
-            for &byte in &buf[..n] {
-                let Some(step) = self.device.push(byte) else {
+            let mut rest = &buf[..n];
+            while !rest.is_empty() {
+                let (taken, step) = self.device.push_bytes(rest);
+                rest = &rest[taken..];
+                let Some(step) = step else {
                     continue;
                 };
                 io.write_all(step.reply.as_bytes())?;
