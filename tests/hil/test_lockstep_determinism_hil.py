@@ -26,7 +26,7 @@ TICKS = 600
 def control(port: int, **request) -> dict:
     """One request on the simulator's control channel. Pause and resume are idempotent, so a
     connection the loaded simulator resets (or has not opened yet) is tried again."""
-    for attempt in range(5):
+    for attempt in range(25):
         try:
             with socket.create_connection(("127.0.0.1", port), timeout=5) as sock:
                 f = sock.makefile("rw")
@@ -35,7 +35,7 @@ def control(port: int, **request) -> dict:
                 reply = json.loads(f.readline())
             break
         except (ConnectionError, json.JSONDecodeError):
-            if attempt == 4:
+            if attempt == 24:
                 raise
             time.sleep(0.2)
     assert reply.get("ok"), reply
