@@ -203,3 +203,25 @@ def test_send_standard_writes_what_send_writes():
     wire = peer.wait()
     lines = b"".join(encode_frame(m) for m in standard)
     assert wire == b"O\r" + lines + lines + b"C\r"
+
+
+def test_a_runners_tick_leaves_before_it_simulates_the_next_10_ms():
+    """In lockstep the firmware decides while the simulator advances: the tick's twenty frames
+    are on the wire, in one write, when ``_publish`` returns, before any ``recv``."""
+    from critter_sim.robot_bus import BusRunner
+    from critter_sim.simulator import Simulator
+
+    peer = Peer()
+    bus = BufferedSlcanBus(peer.channel)
+    time.sleep(0.05)
+    opened = len(peer.chunks)
+    runner = BusRunner(Simulator("lab", seed=1), bus)
+    runner._publish(runner.sim.tick)
+    give_up = time.monotonic() + 2
+    while len(peer.chunks) == opened and time.monotonic() < give_up:
+        time.sleep(0.01)
+    assert len(peer.chunks) == opened + 1
+    assert peer.chunks[-1].count(b"\r") == 20  # 3 MotorStatus, 16 SensorSample, 1 TickMarker
+    assert peer.chunks[-1].endswith(b"\r") and b"t110" in peer.chunks[-1]
+    bus.shutdown()
+    peer.wait()

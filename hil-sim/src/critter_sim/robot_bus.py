@@ -171,6 +171,9 @@ class BusRunner:
         self._transmit = (
             bus.send_standard if isinstance(bus, BufferedSlcanBus) else self._send_message
         )
+        # A tick's frames leave at the end of _publish, so the firmware decides while the
+        # simulator advances (a queued frame would otherwise wait for the first recv).
+        self._flush = bus.send_pending if isinstance(bus, BufferedSlcanBus) else _nothing
         # Per controller: the simulated tick of its last WheelCommand (real-time watchdog)
         # and whether its watchdog has stopped it since.
         self._command_tick = [sim.tick] * 3
@@ -314,6 +317,7 @@ class BusRunner:
             for frame_id, data in frames:
                 self._transmit(frame_id, data)
             self.stats.frames_sent += len(frames)
+        self._flush()
 
     def _accept(self, msg: can.Message, waiting_for: int | None) -> None:
         decoded = self.layout.decode_wheel_command(msg)
@@ -389,6 +393,10 @@ class BusRunner:
             if self.sim.tick - self._command_tick[m] >= WATCHDOG_TICKS:
                 self._watchdog_stop(m)
         self.sim.step(self.commands, self.flags)
+
+
+def _nothing() -> None:
+    pass
 
 
 def close_bus(bus: can.BusABC) -> None:

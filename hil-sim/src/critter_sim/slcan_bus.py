@@ -268,13 +268,18 @@ class BufferedSlcanBus(can.BusABC):
     def _read(self, timeout: float | None) -> bytes:
         try:
             if self._sock is not None:
-                readable, _, _ = select.select([self._sock], [], [], timeout)
-                if not readable:
-                    return b""
+                # Read first: in lockstep the answer has usually arrived while the simulator
+                # advanced, and then no select call is needed.
                 try:
                     chunk = self._sock.recv(1 << 16)
                 except BlockingIOError:
-                    return b""
+                    readable, _, _ = select.select([self._sock], [], [], timeout)
+                    if not readable:
+                        return b""
+                    try:
+                        chunk = self._sock.recv(1 << 16)
+                    except BlockingIOError:
+                        return b""
                 if not chunk:
                     raise can.CanOperationError("the SLCAN peer closed the connection")
                 return chunk
