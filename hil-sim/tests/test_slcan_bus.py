@@ -197,12 +197,13 @@ def test_send_standard_writes_what_send_writes():
     standard = [m for m in SENDS if not m.is_extended_id and not m.is_remote_frame]
     for msg in standard:
         bus.send_standard(msg.arbitration_id, bytes(msg.data))
+    bus.send_standard_frames([(m.arbitration_id, bytes(m.data)) for m in standard])
     for msg in standard:
         bus.send(msg)
     bus.shutdown()
     wire = peer.wait()
     lines = b"".join(encode_frame(m) for m in standard)
-    assert wire == b"O\r" + lines + lines + b"C\r"
+    assert wire == b"O\r" + lines + lines + lines + b"C\r"
 
 
 def test_a_runners_tick_leaves_before_it_simulates_the_next_10_ms():

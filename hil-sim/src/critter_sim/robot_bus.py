@@ -171,6 +171,9 @@ class BusRunner:
         self._transmit = (
             bus.send_standard if isinstance(bus, BufferedSlcanBus) else self._send_message
         )
+        self._transmit_all = (
+            bus.send_standard_frames if isinstance(bus, BufferedSlcanBus) else self._send_messages
+        )
         # A tick's frames leave at the end of _publish, so the firmware decides while the
         # simulator advances (a queued frame would otherwise wait for the first recv).
         self._flush = bus.send_pending if isinstance(bus, BufferedSlcanBus) else _nothing
@@ -296,6 +299,10 @@ class BusRunner:
     def _send_message(self, frame_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
 
+    def _send_messages(self, frames: list[tuple[int, bytes]]) -> None:
+        for frame_id, data in frames:
+            self._send_message(frame_id, data)
+
     def _publish(self, n: int) -> None:
         sim, layout = self.sim, self.layout
         frames = []
@@ -314,8 +321,7 @@ class BusRunner:
             for frame_id, data in frames:
                 self._send(frame_id, data)
         else:
-            for frame_id, data in frames:
-                self._transmit(frame_id, data)
+            self._transmit_all(frames)
             self.stats.frames_sent += len(frames)
         self._flush()
 

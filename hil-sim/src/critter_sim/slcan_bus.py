@@ -29,6 +29,7 @@ import contextlib
 import select
 import socket
 import time
+from collections.abc import Iterable
 from typing import Any
 
 import can
@@ -213,14 +214,19 @@ class BufferedSlcanBus(can.BusABC):
 
     def send_standard(self, frame_id: int, data: bytes) -> None:
         """Queue a data frame with an 11-bit id: ``send`` without building a Message."""
-        key = (frame_id, len(data))
-        head = self._heads.get(key)
-        if head is None:
-            head = self._heads[key] = b"t%03X%d" % key
+        self.send_standard_frames(((frame_id, data),))
+
+    def send_standard_frames(self, frames: Iterable[tuple[int, bytes]]) -> None:
+        """Queue (id, data) frames with 11-bit ids, in order, in one join: a tick's frames."""
+        heads, hexlify = self._heads, binascii.hexlify
+        parts = []
+        for frame_id, data in frames:
+            head = heads.get((frame_id, len(data)))
+            if head is None:
+                head = heads[frame_id, len(data)] = b"t%03X%d" % (frame_id, len(data))
+            parts += (head, hexlify(data).upper(), b"\r")
         out = self._out
-        out += head
-        out += binascii.hexlify(data).upper()
-        out += b"\r"
+        out += b"".join(parts)
         if len(out) >= _FLUSH_BYTES:
             self.send_pending()
 

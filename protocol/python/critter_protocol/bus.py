@@ -227,6 +227,14 @@ LAYOUTS: dict[int, tuple[struct.Struct, tuple[str, ...]]] = {
 }
 
 
+# The sample frames' packers and the sensors each carries, in frame order (sample_payloads).
+_SAMPLE_PACKS = tuple(
+    (SENSOR_SAMPLE_BASE + k, LAYOUTS[SENSOR_SAMPLE_BASE + k][0].pack, 3 * k, 3 * k + 3)
+    for k in range(SAMPLE_FRAME_COUNT)
+)
+_TICK_PACK = LAYOUTS[TICK_MARKER_ID][0].pack
+
+
 def pack(frame_id: int, *values: int) -> bytes:
     """Data bytes of `frame_id` from its signal values in DBC start-bit order (no range check
     beyond the signal widths; use `encode` for checked frames)."""
@@ -247,16 +255,8 @@ def sample_payloads(
         raise BusError(f"a sample has {SENSOR_COUNT} sensors, got {len(sensors)}")
     low = counter & 0xFF
     try:
-        out = [
-            (
-                SENSOR_SAMPLE_BASE + k,
-                LAYOUTS[SENSOR_SAMPLE_BASE + k][0].pack(low, *sensors[3 * k : 3 * k + 3]),
-            )
-            for k in range(SAMPLE_FRAME_COUNT)
-        ]
-        out.append(
-            (TICK_MARKER_ID, LAYOUTS[TICK_MARKER_ID][0].pack(counter, SAMPLE_FRAME_COUNT, flags))
-        )
+        out = [(frame_id, pack(low, *sensors[a:b])) for frame_id, pack, a, b in _SAMPLE_PACKS]
+        out.append((TICK_MARKER_ID, _TICK_PACK(counter, SAMPLE_FRAME_COUNT, flags)))
     except struct.error as e:
         raise BusError(f"cannot pack the sample: {e}") from None
     return out
