@@ -171,6 +171,12 @@ class BusRunner:
         self._transmit = (
             bus.send_standard if isinstance(bus, BufferedSlcanBus) else self._send_message
         )
+        self._transmit_all = (
+            bus.send_standard_frames if isinstance(bus, BufferedSlcanBus) else self._send_messages
+        )
+        # A tick's frames leave at the end of _publish, so the firmware decides while the
+        # simulator advances (a queued frame would otherwise wait for the first recv).
+        self._flush = bus.send_pending if isinstance(bus, BufferedSlcanBus) else _nothing
         # Per controller: the simulated tick of its last WheelCommand (real-time watchdog)
         # and whether its watchdog has stopped it since.
         self._command_tick = [sim.tick] * 3
@@ -293,6 +299,10 @@ class BusRunner:
     def _send_message(self, frame_id: int, data: bytes) -> None:
         self.bus.send(can.Message(arbitration_id=frame_id, data=data, is_extended_id=False))
 
+    def _send_messages(self, frames: list[tuple[int, bytes]]) -> None:
+        for frame_id, data in frames:
+            self._send_message(frame_id, data)
+
     def _publish(self, n: int) -> None:
         sim, layout = self.sim, self.layout
         frames = []
@@ -311,9 +321,9 @@ class BusRunner:
             for frame_id, data in frames:
                 self._send(frame_id, data)
         else:
-            for frame_id, data in frames:
-                self._transmit(frame_id, data)
+            self._transmit_all(frames)
             self.stats.frames_sent += len(frames)
+        self._flush()
 
     def _accept(self, msg: can.Message, waiting_for: int | None) -> None:
         decoded = self.layout.decode_wheel_command(msg)
@@ -389,6 +399,10 @@ class BusRunner:
             if self.sim.tick - self._command_tick[m] >= WATCHDOG_TICKS:
                 self._watchdog_stop(m)
         self.sim.step(self.commands, self.flags)
+
+
+def _nothing() -> None:
+    pass
 
 
 def close_bus(bus: can.BusABC) -> None:
