@@ -171,7 +171,11 @@ class Robot:
 
 
 def start_sim(
-    bus_port: int, ticks: int | None = None, seed: int = 1, control_port: int | None = None
+    bus_port: int,
+    ticks: int | None = None,
+    seed: int = 1,
+    control_port: int | None = None,
+    pause_at: int | None = None,
 ) -> subprocess.Popen:
     # The same bus for both boards: SLCAN over TCP (the native build's bus port, QEMU's UART1)
     # through critter_sim's BufferedSlcanBus.
@@ -182,6 +186,8 @@ def start_sim(
         cmd += ["--ticks", str(ticks)]
     if control_port is not None:
         cmd += ["--control-port", str(control_port)]
+    if pause_at is not None:
+        cmd += ["--pause-at", str(pause_at)]
     return subprocess.Popen(
         cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )

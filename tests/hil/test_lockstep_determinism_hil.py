@@ -46,18 +46,22 @@ def learn_in_lockstep(robot, harness, bus_port: int, pause_at: int | None) -> li
     """Learning from the first tick on; returns every learner's weights CRC after the run."""
     robot.set_mode(Mode.Learn())
     control_port = harness.free_port() if pause_at is not None else None
-    sim = harness.start_sim(bus_port, ticks=TICKS, control_port=control_port)
+    sim = harness.start_sim(bus_port, ticks=TICKS, control_port=control_port, pause_at=pause_at)
     try:
-        paused = pause_at is None
+        if pause_at is not None:
+            # The run is faster than any polling, so the simulator itself parks at the tick.
+            deadline = time.monotonic() + 60
+            while control(control_port, op="reading")["tick"] < pause_at:
+                assert time.monotonic() < deadline, "the simulator never reached the pause"
+                robot.pump(0.05)
+            # Parked at `pause_at` mid-run: 1.5 s of bus silence, three times the threshold.
+            robot.pump(1.5)
+            status = robot.status()
+            assert status.tick >= pause_at - 1
+            assert status.bus_silence_stops == 0 and status.mode == ModeKind.Learning
+            control(control_port, op="resume")
         while sim.poll() is None:
             robot.pump(0.2)
-            if not paused and robot.status().tick >= pause_at:
-                control(control_port, op="pause")
-                robot.pump(1.5)
-                status = robot.status()
-                assert status.bus_silence_stops == 0 and status.mode == ModeKind.Learning
-                control(control_port, op="resume")
-                paused = True
         out, err = sim.communicate()
         assert sim.returncode == 0, err
         assert json.loads(out.strip().splitlines()[-1])["ticks"] == TICKS

@@ -89,6 +89,13 @@ def run(
             max=65535,
         ),
     ] = None,
+    pause_at: Annotated[
+        int | None,
+        typer.Option(
+            help="park the run once it reaches this tick (resume through the control channel)",
+            min=0,
+        ),
+    ] = None,
     as_json: Annotated[bool, typer.Option("--json", help="print the summary as JSON")] = False,
 ) -> None:
     """Be the robot's motors and sensor node on the robot bus.
@@ -133,6 +140,8 @@ def run(
             close_bus(can_bus)
             _fail(f"cannot serve the control port {control_port}: {e.strerror}")
         typer.echo(f"control port {control.port}", err=True)
+    if pause_at is not None:
+        runner.pause_at(pause_at)
     error = None
     try:
         runner.run(ticks)

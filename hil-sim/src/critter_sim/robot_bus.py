@@ -164,6 +164,7 @@ class BusRunner:
         self._run_gate.set()
         self._parked = threading.Event()
         self._running = threading.Event()
+        self._pause_at: int | None = None
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self._pending: dict[int, tuple[int, int]] = {}
@@ -214,6 +215,11 @@ class BusRunner:
     def resume(self) -> None:
         self._run_gate.set()
 
+    def pause_at(self, tick: int) -> None:
+        """Park between two ticks once the simulator reaches ``tick`` (before publishing it),
+        so that a test can hold the world at a tick of its choosing however fast the run is."""
+        self._pause_at = tick
+
     def start(self, ticks: int | None = None) -> threading.Thread:
         self._thread = threading.Thread(target=self._run_catching, args=(ticks,), daemon=True)
         self._thread.start()
@@ -242,6 +248,9 @@ class BusRunner:
         self._running.set()
         try:
             while (ticks is None or done < ticks) and not self._stop.is_set():
+                if self._pause_at is not None and self.sim.tick >= self._pause_at:
+                    self._pause_at = None
+                    self._run_gate.clear()
                 if not self._run_gate.is_set():
                     self._parked.set()
                     self._run_gate.wait()
