@@ -9,9 +9,7 @@ from __future__ import annotations
 
 import json
 import socket
-import subprocess
 import time
-from pathlib import Path
 
 import pytest
 
@@ -19,7 +17,6 @@ from critter_protocol.messages import Mode, ModeKind
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[2]
 TICKS = 600
 
 
@@ -83,18 +80,7 @@ def test_native_with_a_paused_simulator_and_qemu_learn_the_same_weights(
     finally:
         harness.stop_process(proc)
 
-    host_port, bus_port = harness.free_port(), harness.free_port()
-    qemu = subprocess.Popen(
-        [
-            str(ROOT / "firmware" / "boards" / "qemu" / "run-qemu.sh"),
-            str(qemu_image),
-            str(host_port),
-            str(bus_port),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    qemu, host_port, bus_port = harness.start_qemu(qemu_image)
     try:
         robot = harness.handshake(host_port, qemu, timeout=5.0)
         time.sleep(0.1)

@@ -6,9 +6,7 @@ host leaves, it is served.
 
 from __future__ import annotations
 
-import subprocess
 import time
-from pathlib import Path
 
 import pytest
 
@@ -18,22 +16,9 @@ from critter_protocol.messages import Command, ModeKind
 
 pytestmark = [pytest.mark.hil]
 
-ROOT = Path(__file__).resolve().parents[2]
-
 
 def test_a_second_host_waits_unserved_until_the_first_leaves(qemu_image, harness) -> None:
-    host_port, bus_port = harness.free_port(), harness.free_port()
-    qemu = subprocess.Popen(
-        [
-            str(ROOT / "firmware" / "boards" / "qemu" / "run-qemu.sh"),
-            str(qemu_image),
-            str(host_port),
-            str(bus_port),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    qemu, host_port, _bus_port = harness.start_qemu(qemu_image)
     try:
         first = harness.handshake(host_port, qemu, timeout=5.0)
         second = harness.connect(host_port)

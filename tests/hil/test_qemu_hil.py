@@ -8,8 +8,6 @@ QEMU's CMSDK UART model holds one received byte at a time, so the robot bus runs
 from __future__ import annotations
 
 import json
-import subprocess
-from pathlib import Path
 
 import pytest
 
@@ -17,23 +15,11 @@ from critter_protocol.messages import Command, Mode, ModeKind
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow]
 
-ROOT = Path(__file__).resolve().parents[2]
 TICKS = 1_000
 
 
 def test_qemu_boots_answers_hello_and_runs_1000_lockstep_ticks(qemu_image, harness) -> None:
-    host_port, bus_port = harness.free_port(), harness.free_port()
-    qemu = subprocess.Popen(
-        [
-            str(ROOT / "firmware" / "boards" / "qemu" / "run-qemu.sh"),
-            str(qemu_image),
-            str(host_port),
-            str(bus_port),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    qemu, host_port, bus_port = harness.start_qemu(qemu_image)
     sim = None
     try:
         robot = harness.handshake(host_port, qemu, timeout=5.0)
