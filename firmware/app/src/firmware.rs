@@ -1,10 +1,12 @@
-//! The whole application over two byte streams: the robot bus (SLCAN) and the host link. A
-//! board calls [`Firmware::poll`] in its main loop with its streams and its clock.
+//! The whole application over its two ports: the robot bus and the host link. A board calls
+//! [`Firmware::poll`] in its main loop with its streams and its clock when the robot bus is
+//! SLCAN text over a byte stream (QEMU, native), or [`Firmware::poll_can`] with its host stream
+//! when the bus is a CAN controller of its own ([`CanPort`], a real board).
 
 use embedded_io::{Read, ReadReady, Write};
 
 use crate::bank::LearnerBank;
-use crate::bus_port::SlcanPort;
+use crate::bus_port::{BusPoll, CanPort, SlcanPort};
 use crate::host_port::HostPort;
 use crate::robot::Robot;
 
@@ -18,14 +20,15 @@ pub enum PortError<H, C> {
     Bus(C),
 }
 
-/// The robot with its two ports.
-pub struct Firmware<'a, B: LearnerBank> {
+/// The robot with its two ports; `P` is the robot bus's port, SLCAN text unless a board has a
+/// CAN controller.
+pub struct Firmware<'a, B: LearnerBank, P = SlcanPort> {
     pub robot: Robot<'a, B>,
-    pub bus: SlcanPort,
+    pub bus: P,
     pub host: HostPort,
 }
 
-impl<'a, B: LearnerBank> Firmware<'a, B> {
+impl<'a, B: LearnerBank> Firmware<'a, B, SlcanPort> {
     pub fn new(robot: Robot<'a, B>, host: HostPort) -> Self {
         Self {
             robot,
@@ -53,19 +56,57 @@ impl<'a, B: LearnerBank> Firmware<'a, B> {
             .bus
             .poll(bus_io, &mut self.robot, now_ms, POLL_BUDGET_BYTES)
             .map_err(PortError::Bus)?;
-        if bus.ticks > 0 {
-            self.host
-                .on_ticks(host_io, &self.robot, bus.ticks, now_ms)
-                .map_err(PortError::Host)?;
-        } else {
-            self.host
-                .on_idle(host_io, &self.robot, now_ms)
-                .map_err(PortError::Host)?;
-        }
         let host = self
-            .host
-            .poll(host_io, &mut self.robot, now_ms, POLL_BUDGET_BYTES)
+            .serve_host(host_io, &bus, now_ms)
             .map_err(PortError::Host)?;
         Ok(bus.bytes + host > 0)
+    }
+}
+
+impl<'a, B: LearnerBank, C: embedded_can::nb::Can> Firmware<'a, B, CanPort<C>> {
+    /// The robot with its bus on the CAN controller `can`.
+    pub fn with_can(robot: Robot<'a, B>, host: HostPort, can: C) -> Self {
+        Self {
+            robot,
+            bus: CanPort::new(can),
+            host,
+        }
+    }
+
+    /// The same pass as [`Firmware::poll`], with the robot bus read from the CAN controller:
+    /// every frame it holds is taken and every TickMarker answered. Returns whether a tick
+    /// was answered or a host-link byte moved.
+    pub fn poll_can<H>(&mut self, host_io: &mut H, now_ms: u64) -> Result<bool, H::Error>
+    where
+        H: Read + ReadReady + Write,
+    {
+        self.robot.on_clock(now_ms);
+        let bus = self.bus.poll(&mut self.robot, now_ms);
+        let host = self.serve_host(host_io, &bus, now_ms)?;
+        Ok(bus.ticks > 0 || host > 0)
+    }
+}
+
+impl<B: LearnerBank, P> Firmware<'_, B, P> {
+    /// The host link's share of a pass after the bus's: the StateDrops of the ticks just
+    /// answered (or the idle telemetry while the bus is silent), then host-link input.
+    /// Returns the bytes taken from the host stream.
+    fn serve_host<H>(
+        &mut self,
+        host_io: &mut H,
+        bus: &BusPoll,
+        now_ms: u64,
+    ) -> Result<usize, H::Error>
+    where
+        H: Read + ReadReady + Write,
+    {
+        if bus.ticks > 0 {
+            self.host
+                .on_ticks(host_io, &self.robot, bus.ticks, now_ms)?;
+        } else {
+            self.host.on_idle(host_io, &self.robot, now_ms)?;
+        }
+        self.host
+            .poll(host_io, &mut self.robot, now_ms, POLL_BUDGET_BYTES)
     }
 }

@@ -968,3 +968,39 @@ fn host_silence_is_seen_on_the_clock_without_ticks() {
     assert_ne!(safety.flags() & crate::safety::FAULT_HOST_SILENCE, 0);
     assert_eq!(safety.counters.host_silence_stops, 1);
 }
+
+#[test]
+fn the_firmware_over_a_can_controller_answers_as_over_slcan() {
+    let mut slcan_mem = vec![0u8; 4 * CHUNK_BYTES];
+    let mut slcan = Rig::new(&mut slcan_mem);
+    let mut can_mem = vec![0u8; 4 * CHUNK_BYTES];
+    let robot = Robot::new(NoLearners, &mut can_mem, RobotConfig::default(), 0);
+    let controller = CanDouble {
+        rx: VecDeque::new(),
+        tx: Vec::new(),
+    };
+    let mut can = Firmware::with_can(robot, HostPort::new(KEY, BOOT_NONCE), controller);
+    let mut can_host = StreamDouble::default();
+    can_host.rx.extend(wire(0, hello()));
+    while can.poll_can(&mut can_host, 0).unwrap() {}
+    can_host.tx.clear();
+    let mut slcan_drops = Vec::new();
+    let mut can_drops = Vec::new();
+    for tick in 0..10u32 {
+        let now = u64::from(tick) * 10;
+        let frames = tick_frames(tick);
+        slcan.bus.rx.extend(slcan_text(&frames));
+        slcan.poll(now);
+        slcan_drops.extend(answers(&mut slcan.host));
+        can.bus.can.rx.extend(frames);
+        while can.poll_can(&mut can_host, now).unwrap() {}
+        can_drops.extend(answers(&mut can_host));
+    }
+    assert_eq!(can_drops.len(), 5, "every second tick");
+    assert_eq!(can_drops, slcan_drops);
+    let ids: Vec<u32> = can.bus.can.tx.iter().map(|f| f.raw_id()).collect();
+    assert_eq!(ids.len(), 30, "three wheel commands per tick");
+    assert!(ids.chunks(3).all(|c| c == [0x10, 0x11, 0x12]));
+    assert_eq!(&can.bus.can.tx[27].payload()[2..6], &9u32.to_le_bytes());
+    assert_eq!(can.bus.transmit_errors, 0);
+}
