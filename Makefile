@@ -17,7 +17,8 @@ export VIRTUAL_ENV := $(abspath $(VENV))
 LEARN_SOURCES := $(shell find firmware/learn firmware/learn-py -name '*.rs' -o -name 'Cargo.toml' -o -name 'pyproject.toml' 2>/dev/null)
 PY_PROJECTS   := protocol/pyproject.toml hil-sim/pyproject.toml host/pyproject.toml
 
-.PHONY: help setup setup-rust setup-qemu test lint bench bench-full fuzz firmware-qemu firmware-native demo clean
+.PHONY: help setup setup-rust setup-qemu test lint bench bench-full fuzz firmware-qemu firmware-native \
+        firmware-stm32f429i-disc1 flash demo clean
 
 help:
 	@echo "make setup   install everything a fresh machine lacks (idempotent)"
@@ -28,6 +29,8 @@ help:
 	@echo "make bench   the benchmarks"
 	@echo "make bench-full  the long benchmarks (thesis chapter 6 at full size)"
 	@echo "make fuzz    fuzz the protocol decoders (FUZZ_SECONDS=60 per target, nightly + cargo-fuzz)"
+	@echo "make flash BOARD=stm32f429i-disc1 KEY_FILE=robot.key"
+	@echo "             build the board's image with the robot's key and flash it through probe-rs"
 
 ## ---------------------------------------------------------------- setup
 setup: setup-rust setup-qemu $(STAMPS)/python $(STAMPS)/learn
@@ -67,6 +70,45 @@ firmware-qemu: setup-rust
 firmware-native: setup-rust
 	cargo build --release -p critter-board-native
 
+## ---------------------------------------------------------------- a real board
+# The STM32F429I-DISC1 image (firmware/boards/stm32f429i-disc1). Its host-link key is compiled
+# in from KEY_FILE (`critter keys new PATH` writes one); the public development key only with
+# ALLOW_DEV_KEY=1, for a bench board. `make test` builds it with the development key.
+FLASH_BOARDS := stm32f429i-disc1
+PROBE_CHIP   := STM32F429ZITx
+KEY_FILE     ?=
+ALLOW_DEV_KEY ?=
+BOARD_ELF    := target/$(THUMB)/release/critter-stm32f429i-disc1
+ifneq ($(KEY_FILE),)
+export CRITTER_KEY_FILE := $(abspath $(KEY_FILE))
+endif
+ifneq ($(ALLOW_DEV_KEY),)
+export CRITTER_ALLOW_DEV_KEY := $(ALLOW_DEV_KEY)
+endif
+
+firmware-stm32f429i-disc1: setup-rust
+	cargo build --release -p critter-board-stm32f429i-disc1 --target $(THUMB)
+
+# Flashes through probe-rs (installed here when missing, never by setup or test) and resets
+# the board; `probe-rs attach --chip $(PROBE_CHIP) $(BOARD_ELF)` then shows its defmt log.
+flash:
+	@case "$(BOARD)" in $(FLASH_BOARDS)) ;; \
+	  *) echo "error: BOARD=$(BOARD): flash takes a real board: BOARD=stm32f429i-disc1" >&2; exit 2 ;; esac
+	@if [ -z "$(KEY_FILE)" ] && [ "$(ALLOW_DEV_KEY)" != 1 ]; then \
+	  echo "error: no key: make flash BOARD=$(BOARD) KEY_FILE=robot.key (\`critter keys new robot.key\` writes one)," >&2; \
+	  echo "       or ALLOW_DEV_KEY=1 for a bench board that may take the public development key" >&2; exit 2; fi
+	$(MAKE) -s firmware-$(BOARD)
+	@command -v probe-rs >/dev/null || { \
+	  echo "installing probe-rs (cargo install probe-rs-tools --locked; a few minutes, once)"; \
+	  cargo install probe-rs-tools --locked || { \
+	    echo "error: probe-rs did not build; on Linux it needs libudev-dev and pkg-config" >&2; exit 1; }; }
+	@probe-rs list 2>/dev/null | grep -q '^\[' || { \
+	  echo "error: no debug probe found: plug the board's ST-LINK USB port (CN1, mini-B) into this" >&2; \
+	  echo "       machine (on Linux, install probe-rs's udev rules), then run make flash again" >&2; exit 1; }
+	probe-rs download --chip $(PROBE_CHIP) $(BOARD_ELF)
+	probe-rs reset --chip $(PROBE_CHIP)
+	@echo "flashed $(BOARD); its log: probe-rs attach --chip $(PROBE_CHIP) $(BOARD_ELF)"
+
 test: setup
 	$(PY) tests/run_suites.py
 
@@ -90,6 +132,7 @@ lint: setup
 	cargo fmt --all --check
 	cargo clippy --all-targets -- -D warnings
 	cargo clippy -p critter-board-qemu --target $(THUMB) -- -D warnings
+	CRITTER_ALLOW_DEV_KEY=1 cargo clippy -p critter-board-stm32f429i-disc1 --target $(THUMB) -- -D warnings
 	cargo clippy -p critter-learn -p critter-protocol -p critter-app --target $(THUMB) -- -D warnings
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/ruff format --check .

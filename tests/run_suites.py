@@ -105,7 +105,17 @@ def main() -> int:
     BUILD.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("CARGO_TERM_COLOR", "never")
     outcomes = [
-        cargo_suite("cargo-test", ["test", "--workspace", "--exclude", "critter-board-qemu"]),
+        cargo_suite(
+            "cargo-test",
+            [
+                "test",
+                "--workspace",
+                "--exclude",
+                "critter-board-qemu",
+                "--exclude",
+                "critter-board-stm32f429i-disc1",
+            ],
+        ),
         check_suite(
             "firmware-cross-build",
             [
@@ -122,6 +132,19 @@ def main() -> int:
                     THUMB,
                 ],
                 ["cargo", "build", "--release", "-p", "critter-board-qemu", "--target", THUMB],
+                # The real board's image, with the public development key (the key a robot's
+                # image takes is its own, given to `make flash`); tests/test_board_*.py reads it.
+                [
+                    "env",
+                    "CRITTER_ALLOW_DEV_KEY=1",
+                    "cargo",
+                    "build",
+                    "--release",
+                    "-p",
+                    "critter-board-stm32f429i-disc1",
+                    "--target",
+                    THUMB,
+                ],
             ],
         ),
         check_suite(

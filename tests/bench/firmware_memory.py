@@ -57,6 +57,20 @@ def section_sizes(elf: Path) -> dict[str, int]:
     return sizes
 
 
+def section_table(elf: Path) -> dict[str, tuple[int, int, str]]:
+    """Section name -> (address, size, type), parsed from `readelf -SW`."""
+    out = subprocess.run(["readelf", "-SW", str(elf)], capture_output=True, text=True, check=True)
+    table = {}
+    for line in out.stdout.splitlines():
+        line = line.strip()
+        if not line.startswith("["):
+            continue
+        fields = line.split("]", 1)[1].split()
+        if len(fields) >= 5 and fields[0].startswith("."):
+            table[fields[0]] = (int(fields[2], 16), int(fields[4], 16), fields[1])
+    return table
+
+
 def symbols(elf: Path) -> dict[str, tuple[int, int]]:
     """Symbol name -> (value, size), from `readelf -sW`."""
     out = subprocess.run(["readelf", "-sW", str(elf)], capture_output=True, text=True, check=True)
