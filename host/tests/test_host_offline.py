@@ -119,6 +119,14 @@ def test_keys_install_native_and_refusals(tmp_path: Path) -> None:
     assert f"run-qemu.sh --key-file {qdest}" in json.loads(qemu.stdout)["run"]
     spaced = run("keys", "install", str(key), "--board", "qemu", "--to", str(tmp_path / "a b.key"))
     assert spaced.exit_code == 2 and "spaces" in spaced.stderr
+    ddest = tmp_path / "board" / "disc1.key"
+    disc1 = run(
+        "keys", "install", str(key), "--board", "stm32f429i-disc1", "--to", str(ddest), "--json"
+    )
+    assert disc1.exit_code == 0, disc1.output
+    assert ddest.read_text() == key.read_text()
+    assert stat.S_IMODE(os.stat(ddest).st_mode) == 0o600
+    assert json.loads(disc1.stdout)["run"] == f"make flash BOARD=stm32f429i-disc1 KEY_FILE={ddest}"
 
 
 # ---------------------------------------------------------------- parameters

@@ -18,14 +18,25 @@ app = typer.Typer(help="Make and install the robot's signing key.", no_args_is_h
 
 KEY_MODE = 0o600
 # Where `keys install --board B` puts the key: the native board reads it with --key-file, the
-# QEMU image at boot through semihosting (run-qemu.sh --key-file, firmware/boards/qemu/src/key.rs).
+# QEMU image at boot through semihosting (run-qemu.sh --key-file, firmware/boards/qemu/src/key.rs),
+# a real board's image has it compiled in by `make flash KEY_FILE=...`
+# (firmware/boards/stm32f429i-disc1/build.rs).
 NATIVE_KEY_PATH = Path("~/.config/critter/native.key")
 QEMU_KEY_PATH = Path("~/.config/critter/qemu.key")
+DISC1_KEY_PATH = Path("~/.config/critter/stm32f429i-disc1.key")
 
 
 class Board(enum.StrEnum):
     native = "native"
     qemu = "qemu"
+    stm32f429i_disc1 = "stm32f429i-disc1"
+
+
+DEFAULT_KEY_PATHS = {
+    Board.native: NATIVE_KEY_PATH,
+    Board.qemu: QEMU_KEY_PATH,
+    Board.stm32f429i_disc1: DISC1_KEY_PATH,
+}
 
 
 def write_key_file(path: Path, text: str, force: bool) -> None:
@@ -64,7 +75,8 @@ def keys_install(
     to: Annotated[
         Path | None,
         typer.Option(
-            help=f"Destination; default {NATIVE_KEY_PATH} (native) or {QEMU_KEY_PATH} (qemu)."
+            help=f"Destination; default {NATIVE_KEY_PATH} (native), {QEMU_KEY_PATH} (qemu) or "
+            f"{DISC1_KEY_PATH} (stm32f429i-disc1)."
         ),
     ] = None,
     force: Annotated[bool, typer.Option(help="Replace a key already installed.")] = False,
@@ -75,8 +87,7 @@ def keys_install(
         parsed = Key.from_file(key)
     except KeyFileError as e:
         raise CritterError(f"{e}; `critter keys new FILE` writes a valid key") from None
-    default = QEMU_KEY_PATH if board == Board.qemu else NATIVE_KEY_PATH
-    dest = (to or default).expanduser().absolute()
+    dest = (to or DEFAULT_KEY_PATHS[board]).expanduser().absolute()
     if board == Board.qemu and any(c.isspace() or c == "," for c in str(dest)):
         raise CritterError(
             f"{dest}: QEMU's semihosting arguments cannot carry a path with spaces or commas; "
@@ -85,10 +96,13 @@ def keys_install(
     write_key_file(dest, parsed.to_file_text(), force)
     if board == Board.qemu:
         run = f"firmware/boards/qemu/run-qemu.sh --key-file {dest}"
+    elif board == Board.stm32f429i_disc1:
+        run = f"make flash BOARD=stm32f429i-disc1 KEY_FILE={dest}"
     else:
         run = f"critter-native --host-port 7000 --bus-port 7001 --key-file {dest}"
+    then = "flash" if board == Board.stm32f429i_disc1 else "start"
     emit(
         as_json,
         {"board": board.value, "path": str(dest), "run": run},
-        lambda: typer.echo(f"installed the key at {dest} (0600); start the board with\n  {run}"),
+        lambda: typer.echo(f"installed the key at {dest} (0600); {then} the board with\n  {run}"),
     )
