@@ -84,7 +84,7 @@ impl RobotBus {
             .enable_bank(0, Fifo::Fifo0, Mask32::accept_all());
         let mut waited_ms = 0u32;
         while can.enable_non_blocking().is_err() {
-            if waited_ms % 1000 == 0 {
+            if waited_ms.is_multiple_of(1000) {
                 defmt::warn!(
                     "CAN1 waits for the bus (11 recessive bits on PB8): is the transceiver \
                      powered and the bus terminated?"
