@@ -27,6 +27,9 @@ const TX_CFG: usize = 0x70;
 const HW_CFG: usize = 0x74;
 const RX_FIFO_INF: usize = 0x7C;
 const TX_FIFO_INF: usize = 0x80;
+/// The RX and TX data FIFO ports each answer at eight consecutive word addresses (0x00-0x1C
+/// and 0x20-0x3C), so that a burst of word accesses reaches the FIFO.
+const FIFO_PORT_WORDS: usize = 8;
 const MAC_CSR_CMD: usize = 0xA4;
 const MAC_CSR_DATA: usize = 0xA8;
 
@@ -198,8 +201,18 @@ impl Lan9118 {
                 self.stats.rx_dropped += 1;
                 continue;
             }
-            for chunk in self.rx_buf[..words * 4].chunks_exact_mut(4) {
-                chunk.copy_from_slice(&read(self.base, RX_DATA_FIFO).to_le_bytes());
+            // The data port is aliased over eight words: a block of eight reads at rising
+            // addresses pops eight words, in as many loads as there are words.
+            let mut blocks = self.rx_buf[..words * 4].chunks_exact_mut(4 * FIFO_PORT_WORDS);
+            for block in &mut blocks {
+                let popped: [u32; FIFO_PORT_WORDS] =
+                    core::array::from_fn(|i| read(self.base, RX_DATA_FIFO + 4 * i));
+                for (bytes, word) in block.chunks_exact_mut(4).zip(popped) {
+                    bytes.copy_from_slice(&word.to_le_bytes());
+                }
+            }
+            for bytes in blocks.into_remainder().chunks_exact_mut(4) {
+                bytes.copy_from_slice(&read(self.base, RX_DATA_FIFO).to_le_bytes());
             }
             self.stats.rx_frames += 1;
             return Some(len - 4);
@@ -243,13 +256,17 @@ fn send_frame(base: usize, frame: &[u8]) {
     write(base, TX_DATA_FIFO, TX_CMD_A_FIRST | TX_CMD_A_LAST | len);
     // Command B: packet tag (the length, for a status reader) and packet length.
     write(base, TX_DATA_FIFO, (len << 16) | len);
-    let mut words = frame.chunks_exact(4);
+    let word = |w: &[u8]| u32::from_le_bytes([w[0], w[1], w[2], w[3]]);
+    // Eight words at a time through the data port's eight aliases, as on receive.
+    let mut blocks = frame.chunks_exact(4 * FIFO_PORT_WORDS);
+    for block in &mut blocks {
+        for (i, w) in block.chunks_exact(4).enumerate() {
+            write(base, TX_DATA_FIFO + 4 * i, word(w));
+        }
+    }
+    let mut words = blocks.remainder().chunks_exact(4);
     for w in &mut words {
-        write(
-            base,
-            TX_DATA_FIFO,
-            u32::from_le_bytes([w[0], w[1], w[2], w[3]]),
-        );
+        write(base, TX_DATA_FIFO, word(w));
     }
     let rest = words.remainder();
     if !rest.is_empty() {
