@@ -25,6 +25,10 @@ BENCHES: list[tuple[str, list[str]]] = [
         [sys.executable, "tests/bench/qemu_transport.py"],
     ),
     (
+        "QEMU board over Ethernet: instructions per lockstep tick by part of the firmware",
+        [sys.executable, "tests/bench/qemu_profile.py", "--functions"],
+    ),
+    (
         "learner core (thesis stream, nexting scale, memory)",
         [sys.executable, "tests/bench/learner_bench.py"],
     ),
