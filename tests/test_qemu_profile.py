@@ -13,7 +13,9 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def load_profiler():
     sys.path.insert(0, str(ROOT / "tests" / "bench"))
-    spec = importlib.util.spec_from_file_location("qemu_profile", ROOT / "tests/bench/qemu_profile.py")
+    spec = importlib.util.spec_from_file_location(
+        "qemu_profile", ROOT / "tests/bench/qemu_profile.py"
+    )
     assert spec is not None and spec.loader is not None
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
