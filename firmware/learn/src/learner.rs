@@ -277,7 +277,10 @@ pub struct Learner<N: Numerics, S: LearnerStorage<N>> {
     n_state_features: usize,
     n_actions: usize,
     storage: S,
-    trace_len: usize,
+    /// The trace is `trace_slots()[trace_start..trace_start + trace_len]` (trace::TraceView);
+    /// u32 each, so that the two take the place of one usize.
+    trace_start: u32,
+    trace_len: u32,
     /// γ_t: the discount of the transition into s_t; 0 at the first step of an episode, which is
     /// what resets the trace.
     gamma_t: N::Wide,
@@ -297,6 +300,7 @@ impl<N: Numerics, const F: usize, const T: usize> Learner<N, ArrayStorage<N, F, 
         n_state_features: 0,
         n_actions: 0,
         storage: ArrayStorage::ZERO,
+        trace_start: 0,
         trace_len: 0,
         gamma_t: N::WIDE_ZERO,
         // Zero until configured (configure() resets the trace state); an unconfigured learner
@@ -327,6 +331,7 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             n_state_features: 0,
             n_actions: 0,
             storage,
+            trace_start: 0,
             trace_len: 0,
             gamma_t: N::WIDE_ZERO,
             is_product: N::WIDE_ONE,
@@ -551,9 +556,13 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
         } else {
             None
         };
+        // (At most u32::MAX slots, so that the trace's place fits its two u32.)
+        let slots_len = slots.len().min(u32::MAX as usize);
+        let (mut trace_start, mut trace_len) = (self.trace_start as usize, self.trace_len as usize);
         let mut trace = TraceView {
-            slots,
-            len: &mut self.trace_len,
+            slots: &mut slots[..slots_len],
+            start: &mut trace_start,
+            len: &mut trace_len,
         };
         let evicted = trace.decay_and_add(
             N::scale_from_wide(decay_t),
@@ -617,7 +626,8 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             }
         }
 
-        let len = *trace.len as u32;
+        (self.trace_start, self.trace_len) = (trace_start as u32, trace_len as u32);
+        let len = self.trace_len;
         self.counters.steps += 1;
         self.counters.trace_evictions = self.counters.trace_evictions.saturating_add(evicted);
         if len > self.counters.max_trace_len {
@@ -710,7 +720,8 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
     }
     /// The active trace entries.
     pub fn trace(&self) -> &[TraceEntry<N>] {
-        &self.storage.trace_slots()[..self.trace_len]
+        let start = self.trace_start as usize;
+        &self.storage.trace_slots()[start..start + self.trace_len as usize]
     }
     /// The stochastic-rounding generator's state: with θ and w, all an update reads besides
     /// the trace, so a checkpoint that keeps it continues bit for bit (from an episode start).

@@ -35,9 +35,16 @@ pub enum TraceKind {
     Replacing,
 }
 
-/// The active part of a trace: `slots[..len]`.
+/// The active part of a trace: `slots[start..start + len]`.
+///
+/// The entries stay contiguous and sorted, but where they sit in the slots moves: each merge
+/// writes the new trace `k` slots (φ_t's length) before the old one, so that no entry has to
+/// move out of the way first; only when fewer than `k` slots are left before the trace does it
+/// go back to the end of the slots. A trace of n entries in c slots thus moves once in
+/// (c − n) / k steps instead of at every step.
 pub(crate) struct TraceView<'a, N: Numerics> {
     pub slots: &'a mut [TraceEntry<N>],
+    pub start: &'a mut usize,
     pub len: &'a mut usize,
 }
 
@@ -113,10 +120,16 @@ impl<N: Numerics> TraceView<'_, N> {
         value: impl Fn(usize, &mut Arith) -> N::Trace,
     ) {
         let k = index.len();
-        let capacity = self.slots.len();
-        let base = capacity - n;
-        self.slots.copy_within(0..n, base);
-        let (mut r, mut j, mut out) = (base, 0, 0);
+        let mut base = *self.start;
+        if base < k {
+            // Not enough room before the trace: it moves to the end of the slots.
+            let end = self.slots.len() - n;
+            self.slots.copy_within(base..base + n, end);
+            base = end;
+        }
+        let capacity = base + n;
+        let first = base - k;
+        let (mut r, mut j, mut out) = (base, 0, first);
         // φ_t's next state-action index; u32::MAX once all are in (no index reaches it: a
         // learner has at most u32::MAX state-action features).
         let key_at = |j: usize| if j < k { block + index[j] } else { u32::MAX };
@@ -162,7 +175,8 @@ impl<N: Numerics> TraceView<'_, N> {
             out += 1;
             j += 1;
         }
-        *self.len = out;
+        *self.start = first;
+        *self.len = out - first;
     }
 
     /// [`TraceView::decay_and_add`] for any trace length: a forward pass that decays, drops
@@ -185,6 +199,12 @@ impl<N: Numerics> TraceView<'_, N> {
         let index = x.index;
         let value = |j: usize, arith: &mut Arith| entering(x, weight, j, arith);
         let k = index.len();
+        // This path works on a trace at the start of the slots.
+        let start = *self.start;
+        if start > 0 {
+            self.slots.copy_within(start..start + *self.len, 0);
+            *self.start = 0;
+        }
         // Pass 1: decay, drop and compact; count φ's indices that the trace does not hold.
         let n = if zero { 0 } else { *self.len };
         let (mut kept, mut j, mut fresh) = (0, 0, 0);
@@ -264,7 +284,7 @@ impl<N: Numerics> TraceView<'_, N> {
     /// The active entries.
     #[inline(always)]
     pub fn entries(&self) -> &[TraceEntry<N>] {
-        &self.slots[..*self.len]
+        &self.slots[*self.start..*self.start + *self.len]
     }
 
     /// The slow path of [`TraceView::decay_and_add`] for a full trace: one feature at a time, the
@@ -352,12 +372,14 @@ mod tests {
     use std::vec::Vec;
 
     /// The one-pass merge gives the entries, length and counters of the two-pass path it
-    /// replaces, for traces that share some, all or none of φ_t's indices, entries that decay
-    /// below the threshold, both trace kinds, binary and valued features, and TD(λ)-IS weights.
+    /// replaces, for traces that share some, all or none of
+    /// φ_t's indices, entries that decay below the threshold, both trace kinds, binary and
+    /// valued features, TD(λ)-IS weights, and traces anywhere in the slots (with and without
+    /// room for φ_t before them).
     #[test]
     fn forward_merge_equals_the_two_pass_path() {
         let mut rng = Dither::from_seed(3);
-        let mut below = 0;
+        let (mut below, mut moved) = (0, 0);
         for round in 0..2000 {
             let capacity = 48;
             let n = (rng.next_u32() % 30) as usize;
@@ -365,7 +387,8 @@ mod tests {
             keys.sort_unstable();
             keys.dedup();
             let mut slots = [TraceEntry::<Fixed>::EMPTY; 48];
-            for (slot, &index) in slots.iter_mut().zip(&keys) {
+            let start = (rng.next_u32() as usize) % (capacity - keys.len() + 1);
+            for (slot, &index) in slots[start..].iter_mut().zip(&keys) {
                 // Some entries land below the threshold after decay.
                 let value = (rng.next_u32() >> 7) as i32 - (1 << 24);
                 *slot = TraceEntry { index, value };
@@ -394,8 +417,10 @@ mod tests {
             let threshold = Fixed::trace_from_f64(1.0 / 64.0, &mut sat);
 
             let (mut a, mut len_a, mut arith_a) = (slots, len, Arith::new(1));
+            let mut start_a = start;
             let mut view = TraceView {
                 slots: &mut a[..capacity],
+                start: &mut start_a,
                 len: &mut len_a,
             };
             let evicted = view.decay_and_add(
@@ -409,8 +434,10 @@ mod tests {
                 &mut arith_a,
             );
             let (mut b, mut len_b, mut arith_b) = (slots, len, Arith::new(1));
+            let mut start_b = start;
             let mut view = TraceView {
                 slots: &mut b[..capacity],
+                start: &mut start_b,
                 len: &mut len_b,
             };
             let evicted_b = view.decay_and_add_full(
@@ -425,11 +452,14 @@ mod tests {
             );
             assert!((if zero { 0 } else { len }) + index.len() <= capacity);
             assert_eq!((evicted, len_a), (evicted_b, len_b), "round {round}");
-            assert_eq!(a[..len_a], b[..len_b], "round {round}");
+            let entries_b = &b[start_b..start_b + len_b];
+            assert_eq!(a[start_a..start_a + len_a], *entries_b, "round {round}");
+            moved += usize::from(start < index.len());
             assert_eq!(arith_a.saturations, arith_b.saturations, "round {round}");
             below += usize::from(len_b < len + index.len());
         }
         // The cases above include dropped and shared entries.
         assert!(below > 1000, "{below}");
+        assert!(moved > 100 && moved < 1900, "{moved}");
     }
 }
