@@ -3,23 +3,30 @@
 1. `cargo bench -p critter-learn --bench learner`: the synthetic thesis stream through the
    8-learner bank natively (µs per step, learner-steps/s, f64 and fixed point), the
    nexting-scale workload (2000 learners, 6065 features, 457 active, λ 0.7: ms per step), and
-   the thesis bank's memory. Medians of repeated runs.
-2. Instructions per learner-step on the thesis stream, counted by valgrind's callgrind when it
-   is installed (exact and independent of machine load, unlike wall-clock times).
-3. The Python batch API (`critter_learn.Bank.run`) on the same stream, fixed point: the cost
+   the thesis bank's memory. Medians of process CPU time.
+2. The same benchmark built against the learner core of commit 83aa070 (the baseline of the
+   trace rework, extracted with `git archive` under target/bench-baseline), run alternately
+   with this build: the nexting scale and the thesis stream, with the ratios, and whether both
+   builds computed the same weights (digests of every learner).
+3. Instructions per learner-step on the thesis stream, for both builds, counted by valgrind's
+   callgrind when it is installed (exact and independent of machine load, unlike CPU times).
+4. The Python batch API (`critter_learn.Bank.run`) on the same stream, fixed point: the cost
    of an offline replay from the host.
 
-    .venv/bin/python tests/bench/learner_bench.py [--no-callgrind]
+    .venv/bin/python tests/bench/learner_bench.py [--no-callgrind] [--no-baseline]
 """
 
 from __future__ import annotations
 
+import io
+import json
 import os
 import re
 import shutil
 import statistics
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
 from pathlib import Path
@@ -28,28 +35,141 @@ ROOT = Path(__file__).resolve().parents[2]
 THESIS_STEPS_IN_BENCH = 20_000
 REPEATS_IN_BENCH = 7
 LEARNERS = 8
+BASELINE = "83aa070"
+BASELINE_DIR = ROOT / "target" / "bench-baseline"
+# What the workspace needs to build critter-learn at the baseline.
+BASELINE_PATHS = ["Cargo.toml", "Cargo.lock", "rust-toolchain.toml", "firmware", "protocol"]
+# Taken from this tree: the benchmark itself and the manifest that names its dependencies.
+HARNESS = ["firmware/learn/benches/learner.rs", "firmware/learn/Cargo.toml"]
+BENCH = ["cargo", "bench", "-q", "-p", "critter-learn", "--bench", "learner"]
+
+
+def bench_executable(cwd: Path, env: dict[str, str] | None = None) -> Path | None:
+    """Builds the benchmark in `cwd` and returns its executable."""
+    built = subprocess.run(
+        [*BENCH, "--no-run", "--message-format=json"],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        env=env,
+    )
+    if built.returncode != 0:
+        sys.stdout.write(built.stderr[-3000:])
+        return None
+    for line in built.stdout.splitlines():
+        if '"executable"' not in line:
+            continue
+        exe = json.loads(line).get("executable")
+        if exe and "learner" in Path(exe).name:
+            return Path(exe)
+    return None
 
 
 def cargo_bench() -> Path | None:
     """Runs the native benchmark, prints its table, returns the benchmark executable."""
-    cmd = ["cargo", "bench", "-q", "-p", "critter-learn", "--bench", "learner"]
-    print("$ " + " ".join(cmd), flush=True)
-    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True)
+    print("$ " + " ".join(BENCH), flush=True)
+    proc = subprocess.run(BENCH, cwd=ROOT, capture_output=True, text=True)
     sys.stdout.write(proc.stdout)
     if proc.returncode != 0:
         sys.stdout.write(proc.stderr)
         return None
-    built = subprocess.run(
-        [*cmd, "--no-run", "--message-format=json"], cwd=ROOT, capture_output=True, text=True
+    return bench_executable(ROOT)
+
+
+def baseline_executable() -> Path | None:
+    """The benchmark built against the learner core of BASELINE: `git archive` of the
+    workspace at that commit, with this tree's benchmark file and manifest over it."""
+    src = BASELINE_DIR / BASELINE
+    archive = subprocess.run(
+        ["git", "archive", "--format=tar", BASELINE, *BASELINE_PATHS],
+        cwd=ROOT,
+        capture_output=True,
     )
-    for line in built.stdout.splitlines():
-        match = re.search(r'"executable":"([^"]+)"', line)
-        if match and "learner" in match.group(1):
-            return Path(match.group(1))
-    return None
+    if archive.returncode != 0:
+        print(f"baseline: git archive {BASELINE} failed: {archive.stderr.decode().strip()}")
+        return None
+    if src.exists():
+        shutil.rmtree(src)
+    src.mkdir(parents=True)
+    with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
+        tar.extractall(src, filter="data")
+    for path in HARNESS:
+        shutil.copy2(ROOT / path, src / path)
+    env = dict(os.environ, CARGO_TARGET_DIR=str(BASELINE_DIR / "target"))
+    print(f"baseline: critter-learn at {BASELINE} (git archive), this tree's benchmark", flush=True)
+    return bench_executable(src, env)
 
 
-def callgrind_instructions(executable: Path) -> None:
+ROW = re.compile(
+    r"^\s+(TD\(λ\)|GQ\(λ\))\s+(f64|fixed)\s+([0-9.]+)\s+([0-9]+)\s+\S+×\s+([0-9a-f]{16})",
+    re.MULTILINE,
+)
+THESIS_ROW = re.compile(r"^\s+(f64|fixed)\s+([0-9.]+)\s", re.MULTILINE)
+
+
+def run_part(executable: Path, *args: str) -> str:
+    proc = subprocess.run(
+        [str(executable), *args], cwd=ROOT, capture_output=True, text=True, check=True
+    )
+    return proc.stdout
+
+
+def side_by_side(new: Path, old: Path) -> None:
+    """Both builds, alternately, one process per configuration (the machine's load at the
+    moment falls on both alike)."""
+    print(f"side by side with {BASELINE} (process CPU time, medians; ratio = {BASELINE} / this):")
+    print("  nexting scale       ms per step    " + f"{BASELINE:>9}       this    ratio   weights")
+    for kind in ("td", "gq"):
+        for scalar in ("f64", "fixed"):
+            rows = {}
+            for label, exe in (("old", old), ("new", new)):
+                match = ROW.search(run_part(exe, "nexting", kind, scalar))
+                rows[label] = match
+            if rows["old"] is None or rows["new"] is None:
+                print(f"  {kind} {scalar}: no figure")
+                continue
+            o, n = rows["old"], rows["new"]
+            same = "same" if o.group(5) == n.group(5) else "DIFFER"
+            ratio = float(o.group(3)) / float(n.group(3))
+            print(
+                f"  {n.group(1):<8} {scalar:<6} {float(o.group(3)):>24.2} "
+                f"{float(n.group(3)):>10.2} {ratio:>7.2}×   {same}"
+            )
+    print("  thesis stream       µs per step    " + f"{BASELINE:>9}       this    ratio")
+    for scalar in ("f64", "fixed"):
+        figures = []
+        for exe in (old, new):
+            match = THESIS_ROW.search(run_part(exe, "thesis", scalar))
+            figures.append(float(match.group(2)) if match else float("nan"))
+        print(
+            f"  8 learners {scalar:<6} {figures[0]:>27.3} {figures[1]:>10.3} "
+            f"{figures[0] / figures[1]:>7.2}×"
+        )
+
+
+def instructions(executable: Path, scalar: str) -> float | None:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "callgrind.out"
+        subprocess.run(
+            [
+                "valgrind",
+                "--tool=callgrind",
+                f"--callgrind-out-file={out}",
+                str(executable),
+                "thesis",
+                scalar,
+            ],
+            cwd=ROOT,
+            capture_output=True,
+            check=True,
+        )
+        summary = re.search(r"^summary:\s+(\d+)", out.read_text(), re.MULTILINE)
+    if summary is None:
+        return None
+    return int(summary.group(1)) / (THESIS_STEPS_IN_BENCH * REPEATS_IN_BENCH * LEARNERS)
+
+
+def callgrind_instructions(executable: Path, baseline: Path | None) -> None:
     if shutil.which("valgrind") is None:
         print("instructions per learner-step: valgrind not installed, skipped")
         return
@@ -57,28 +177,18 @@ def callgrind_instructions(executable: Path) -> None:
         "instructions per learner-step (callgrind, thesis stream, x86-64 build; "
         "includes tile coding and rewards):"
     )
+    if baseline is not None:
+        print(f"  scalar   {BASELINE:>8}     this")
     for scalar in ("f64", "fixed"):
-        with tempfile.TemporaryDirectory() as tmp:
-            out = Path(tmp) / "callgrind.out"
-            subprocess.run(
-                [
-                    "valgrind",
-                    "--tool=callgrind",
-                    f"--callgrind-out-file={out}",
-                    str(executable),
-                    "thesis",
-                    scalar,
-                ],
-                cwd=ROOT,
-                capture_output=True,
-                check=True,
-            )
-            summary = re.search(r"^summary:\s+(\d+)", out.read_text(), re.MULTILINE)
-        if summary is None:
+        new = instructions(executable, scalar)
+        if new is None:
             print(f"  {scalar}: no callgrind summary")
             continue
-        steps = THESIS_STEPS_IN_BENCH * REPEATS_IN_BENCH * LEARNERS
-        print(f"  {scalar:<6} {int(summary.group(1)) / steps:>8.0f}")
+        if baseline is None:
+            print(f"  {scalar:<6} {new:>8.0f}")
+            continue
+        old = instructions(baseline, scalar)
+        print(f"  {scalar:<6} {old or float('nan'):>10.0f} {new:>8.0f}")
 
 
 def python_replay() -> None:
@@ -112,8 +222,15 @@ def main() -> int:
     if executable is None:
         print("cargo bench failed")
         return 1
+    baseline = None
+    if "--no-baseline" not in sys.argv:
+        baseline = baseline_executable()
+        if baseline is None:
+            print(f"baseline: the build of {BASELINE} failed; side-by-side figures skipped")
+        else:
+            side_by_side(executable, baseline)
     if "--no-callgrind" not in sys.argv and os.environ.get("CRITTER_BENCH_CALLGRIND", "1") != "0":
-        callgrind_instructions(executable)
+        callgrind_instructions(executable, baseline)
     python_replay()
     return 0
 

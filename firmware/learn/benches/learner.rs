@@ -6,12 +6,15 @@
 //!    with 457 active, λ = 0.7, 200 steps, TD(λ) and GQ(λ) prediction: ms per step.
 //! 3. Memory of the thesis bank in fixed point.
 //!
-//! Every figure is the median of repeated runs measured in this one process, so the ratios are
-//! side by side. A plain harness (no criterion) keeps the workspace's test build light; the
-//! medians are what criterion would report for runs this long.
+//! Every figure is the median of repeated runs of process CPU time, so that another process
+//! on the machine costs this one its share of the cores, not its figures. A plain harness (no
+//! criterion) keeps the workspace's test build light; the medians are what criterion would
+//! report for runs this long.
+//!
+//! tests/bench/learner_bench.py also builds this file against an earlier version of the crate
+//! (the baseline it compares with, side by side): it uses only the API that version has.
 
 use std::hint::black_box;
-use std::time::Instant;
 
 use critter_learn::bank::{THESIS_FEATURES, THESIS_LEARNERS, THESIS_TRACE_CAPACITY};
 use critter_learn::learner::LearnerParts;
@@ -21,6 +24,19 @@ use critter_learn::{
     LearnerConfig, LearnerKind, LearnerStorage, Numerics, TargetPolicy, TraceEntry, TraceKind,
     Transition, F64, MAX_ACTIONS,
 };
+
+/// CPU time of this process in seconds (`CLOCK_PROCESS_CPUTIME_ID`).
+fn cpu_seconds() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec and the clock id is a constant the C library
+    // defines; clock_gettime writes only into `ts`.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
@@ -46,12 +62,12 @@ fn thesis_bank_run<N: Numerics>(trajectory: &[SyntheticStep], initial: &[i32]) -
         .map(|s| Behaviour::from_f64(s.behaviour_prob).unwrap())
         .collect();
     bank.start(initial, 0).unwrap();
-    let start = Instant::now();
+    let start = cpu_seconds();
     for (s, &b) in trajectory.iter().zip(&behaviours) {
         bank.step(black_box(&s.sensors), s.action, b, false)
             .unwrap();
     }
-    let elapsed = start.elapsed().as_secs_f64();
+    let elapsed = cpu_seconds() - start;
     black_box(bank.digest());
     elapsed / trajectory.len() as f64
 }
@@ -115,8 +131,10 @@ fn nexting_features(steps: usize) -> Vec<Vec<u32>> {
     out
 }
 
-/// Milliseconds per step (median over the steps after the traces filled) for 2000 learners.
-fn nexting_run<N: Numerics>(kind: LearnerKind, features: &[Vec<u32>]) -> (f64, f64) {
+/// Milliseconds per step (median over the steps after the traces filled) for 2000 learners,
+/// the mean trace length, and a digest of every learner's weights (FNV-1a over their
+/// digests), which tells whether two builds computed the same words.
+fn nexting_run<N: Numerics>(kind: LearnerKind, features: &[Vec<u32>]) -> (f64, f64, u64) {
     let mut target = [0.0; MAX_ACTIONS];
     target[0] = 1.0;
     let mut learners: Vec<Learner<N, VecStorage<N>>> = (0..NEXTING_LEARNERS)
@@ -146,7 +164,7 @@ fn nexting_run<N: Numerics>(kind: LearnerKind, features: &[Vec<u32>]) -> (f64, f
     let mut per_step = Vec::new();
     let mut trace_len = 0;
     for t in 0..NEXTING_STEPS {
-        let start = Instant::now();
+        let start = cpu_seconds();
         for (k, learner) in learners.iter_mut().enumerate() {
             // Each learner predicts its own signal (here a bit of the feature index).
             let r = N::wide_from_f64(
@@ -164,14 +182,19 @@ fn nexting_run<N: Numerics>(kind: LearnerKind, features: &[Vec<u32>]) -> (f64, f
                 })
                 .unwrap();
         }
-        let elapsed = start.elapsed().as_secs_f64();
+        let elapsed = cpu_seconds() - start;
         if t >= NEXTING_STEPS / 4 {
             per_step.push(elapsed * 1e3);
         }
         trace_len = learners.iter().map(|l| l.trace().len()).sum::<usize>() / NEXTING_LEARNERS;
     }
-    black_box(learners[0].digest());
-    (median(per_step), trace_len as f64)
+    let mut digest = 0xcbf2_9ce4_8422_2325u64;
+    for learner in &learners {
+        for byte in learner.digest().to_le_bytes() {
+            digest = (digest ^ byte as u64).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+    (median(per_step), trace_len as f64, digest)
 }
 
 fn main() {
@@ -222,37 +245,62 @@ fn thesis() {
     println!(
         "thesis stream: 8 Greedy-GQ(λ) learners, 6156 features, {steps} steps, median of {repeats}"
     );
-    println!("  scalar   µs per step (8 learners)   learner-steps/s   vs 1.2 µs reference");
+    println!("  scalar   µs per step (8 learners)   learner-steps/s   vs 2.26 µs reference");
     for (name, s) in [("f64", f64_step), ("fixed", fixed_step)] {
+        if s.is_nan() {
+            continue;
+        }
         println!(
             "  {name:<6} {:>14.3} {:>24.2} M {:>14.2}×",
             s * 1e6,
             learners / s / 1e6,
-            1.2e-6 / s
+            THESIS_REFERENCE_US * 1e-6 / s
         );
     }
 }
 
+/// The reference library's figures (RLLib, measured outside this repository on 2026-12-15,
+/// process CPU time, medians): µs per 8-learner thesis step and ms per nexting step.
+const THESIS_REFERENCE_US: f64 = 2.26;
+const NEXTING_REFERENCE_MS: [(&str, f64); 2] = [("TD(λ)", 38.8), ("GQ(λ)", 58.8)];
+
+/// `-- nexting [td|gq] [f64|fixed]` runs one learner or number system (the side-by-side
+/// comparison runs each in a process of its own).
 fn nexting() {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let has = |a: &str| args.iter().any(|x| x == a);
+    let kinds: Vec<(LearnerKind, &str)> = [
+        (LearnerKind::OffPolicyTd, "TD(λ)", "td"),
+        (LearnerKind::Gq, "GQ(λ)", "gq"),
+    ]
+    .into_iter()
+    .filter(|&(_, _, arg)| !(has("td") || has("gq")) || has(arg))
+    .map(|(kind, name, _)| (kind, name))
+    .collect();
+    let scalars: Vec<&str> = ["f64", "fixed"]
+        .into_iter()
+        .filter(|&s| !(has("f64") || has("fixed")) || has(s))
+        .collect();
     let features = nexting_features(NEXTING_STEPS);
     println!(
         "nexting scale: {NEXTING_LEARNERS} learners, {NEXTING_FEATURES} features, {NEXTING_ACTIVE} \
          active, λ 0.7, {NEXTING_STEPS} steps (median of the last 150)"
     );
-    println!("  learner  scalar   ms per step   mean trace length   vs 68 ms reference");
-    for (kind, name) in [
-        (LearnerKind::OffPolicyTd, "TD(λ)"),
-        (LearnerKind::Gq, "GQ(λ)"),
-    ] {
-        for scalar in ["f64", "fixed"] {
-            let (ms, trace) = if scalar == "f64" {
+    println!("  learner  scalar   ms per step   mean trace length   vs reference   weights digest");
+    for &(kind, name) in &kinds {
+        let reference = NEXTING_REFERENCE_MS
+            .iter()
+            .find(|r| r.0 == name)
+            .map_or(f64::NAN, |r| r.1);
+        for &scalar in &scalars {
+            let (ms, trace, digest) = if scalar == "f64" {
                 nexting_run::<F64>(kind, &features)
             } else {
                 nexting_run::<Fixed>(kind, &features)
             };
             println!(
-                "  {name:<8} {scalar:<6} {ms:>11.2} {trace:>19.0} {:>18.2}×",
-                68.0 / ms
+                "  {name:<8} {scalar:<6} {ms:>11.2} {trace:>19.0} {:>13.2}×   {digest:016x}",
+                reference / ms
             );
         }
     }
