@@ -132,18 +132,18 @@ def side_by_side(new: Path, old: Path) -> None:
             same = "same" if o.group(5) == n.group(5) else "DIFFER"
             ratio = float(o.group(3)) / float(n.group(3))
             print(
-                f"  {n.group(1):<8} {scalar:<6} {float(o.group(3)):>24.2} "
-                f"{float(n.group(3)):>10.2} {ratio:>7.2}×   {same}"
+                f"  {n.group(1):<8} {scalar:<6} {float(o.group(3)):>24.2f} "
+                f"{float(n.group(3)):>10.2f} {ratio:>7.2f}×   {same}"
             )
-    print("  thesis stream       µs per step    " + f"{BASELINE:>9}       this    ratio")
+    print("  thesis stream       µs per step " + f"{BASELINE:>9}       this    ratio")
     for scalar in ("f64", "fixed"):
         figures = []
         for exe in (old, new):
             match = THESIS_ROW.search(run_part(exe, "thesis", scalar))
             figures.append(float(match.group(2)) if match else float("nan"))
         print(
-            f"  8 learners {scalar:<6} {figures[0]:>27.3} {figures[1]:>10.3} "
-            f"{figures[0] / figures[1]:>7.2}×"
+            f"  8 learners {scalar:<6} {figures[0]:>24.3f} {figures[1]:>10.3f} "
+            f"{figures[0] / figures[1]:>7.2f}×"
         )
 
 
