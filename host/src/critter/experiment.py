@@ -120,33 +120,55 @@ def read_experiment(robot) -> Experiment:
     )
 
 
+def tile_coder(experiment: Experiment, n_actions: int = N_ACTIONS):
+    """critter_learn's TileCoder of the thesis layout over the experiment's ranges; `n_actions`
+    = 1 gives the same tilings with one action block (state features only, for predictions)."""
+    import critter_learn as cl
+
+    return cl.TileCoder(
+        inputs=[(s, *experiment.range_of(s)) for s in TILE_SENSORS],
+        bins=TILE_BINS,
+        tilings=TILE_TILINGS,
+        n_actions=n_actions,
+    )
+
+
+# The firmware's Algorithm -> learner kind and behaviour handling (thesis_bank.rs).
+LEARNER_KINDS = {"greedy_gq": ("greedy_gq", "one"), "gq": ("gq", "given"), "td": ("td_is", "given")}
+
+
+def bank_learner(
+    spec: LearnerSpec, reward: tuple[int, int, int], seed: int, active: int
+) -> dict:
+    """One learner of a critter_learn Bank as the robot configures it: `reward` is (sensor
+    index in the vector the bank is stepped with, min, max), `active` the tile coder's active
+    features per state."""
+    return dict(
+        reward=reward,
+        kind=LEARNER_KINDS[spec.algorithm][0],
+        behaviour=LEARNER_KINDS[spec.algorithm][1],
+        gamma=spec.gamma,
+        lam=spec.lam,
+        # The robot divides both step sizes by the active features (README, Bank).
+        alpha_theta=spec.alpha_theta / active,
+        alpha_w=spec.alpha_w / active,
+        trace=spec.trace,
+        seed=seed,
+    )
+
+
 def build_bank(experiment: Experiment, scalar: str = "fixed"):
     """critter_learn's Bank as the robot built it for `experiment`."""
     import critter_learn as cl
 
-    tc = cl.TileCoder(
-        inputs=[(s, *experiment.range_of(s)) for s in TILE_SENSORS],
-        bins=TILE_BINS,
-        tilings=TILE_TILINGS,
-        n_actions=N_ACTIONS,
-    )
-    active = tc.active_per_state
-    # The firmware's Algorithm -> learner kind and behaviour handling (thesis_bank.rs).
-    kinds = {"greedy_gq": ("greedy_gq", "one"), "gq": ("gq", "given"), "td": ("td_is", "given")}
-    learners = []
-    for k, s in enumerate(experiment.learners):
-        learners.append(
-            dict(
-                reward=(s.reward_sensor, *experiment.range_of(s.reward_sensor)),
-                kind=kinds[s.algorithm][0],
-                behaviour=kinds[s.algorithm][1],
-                gamma=s.gamma,
-                lam=s.lam,
-                # The robot divides both step sizes by the active features (README, Bank).
-                alpha_theta=s.alpha_theta / active,
-                alpha_w=s.alpha_w / active,
-                trace=s.trace,
-                seed=ROUNDING_SEED + k,
-            )
+    tc = tile_coder(experiment)
+    learners = [
+        bank_learner(
+            s,
+            (s.reward_sensor, *experiment.range_of(s.reward_sensor)),
+            ROUNDING_SEED + k,
+            tc.active_per_state,
         )
+        for k, s in enumerate(experiment.learners)
+    ]
     return cl.Bank(tc, learners=learners, scalar=scalar, trace_capacity=TRACE_CAPACITY)

@@ -8,7 +8,8 @@ decision loop did, so the fixed-point replay gives the robot's weights bit for b
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -20,6 +21,44 @@ from critter.steplog import (
     Records,
 )
 from critter.weights import Weights
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One record of the log as the decision loop meets it: `start` begins an episode at record
+    `i` with `last_action`; otherwise it completes the transition from the previous record with
+    action `a_t` taken with behaviour probability `b_t`."""
+
+    i: int
+    start: bool
+    a_t: int
+    b_t: float
+
+
+def decisions(records: Records) -> Iterator[Decision]:
+    """The log's episode starts and learned transitions in order, as the firmware's decision
+    loop made them; evaluating and faulted records are left out (they end an episode's
+    transitions). CritterError if a transition's start is missing (a gap in the log)."""
+    prev = -1  # index of the previous record of the running episode
+    flags = records.flags
+    last_action = records.last_action
+    for i in range(len(records)):
+        kind = int(flags[i]) & 0x0F
+        if kind & (Flag.EVALUATING | Flag.FAULTED):
+            prev = -1
+            continue
+        if kind & Flag.EPISODE_START:
+            yield Decision(i, True, int(last_action[i]), 1.0)
+        elif kind & Flag.LEARNED:
+            if prev < 0 or int(last_action[i]) != int(records.action[prev]):
+                raise CritterError(
+                    f"log record {records.decision[i]} completes a transition whose start is "
+                    "not in the log: the log has a gap; pull it again"
+                )
+            yield Decision(
+                i, False, int(records.action[prev]), int(records.mu_q15[prev]) / MU_ONE_Q15
+            )
+        prev = i
 
 
 def replay(
@@ -35,35 +74,20 @@ def replay(
     bank = build_bank(experiment, scalar=scalar)
     pending = sorted(set(checkpoints))
     updates = 0
-    prev = -1  # index of the previous record of the running episode
     sensors = records.sensors.astype(np.int32)
-    flags = records.flags
-    last_action = records.last_action
     n = len(records)
-    for i in range(n):
-        kind = int(flags[i]) & 0x0F
-        if kind & (Flag.EVALUATING | Flag.FAULTED):
-            prev = -1
-            continue
-        if kind & Flag.EPISODE_START:
-            bank.start(sensors[i], int(last_action[i]))
-        elif kind & Flag.LEARNED:
-            if prev < 0 or int(last_action[i]) != int(records.action[prev]):
-                raise CritterError(
-                    f"log record {records.decision[i]} completes a transition whose start is "
-                    "not in the log: the log has a gap; pull it again"
-                )
-            bank.step(
-                sensors[i], int(records.action[prev]), b_t=int(records.mu_q15[prev]) / MU_ONE_Q15
-            )
+    for d in decisions(records):
+        if d.start:
+            bank.start(sensors[d.i], d.a_t)
+        else:
+            bank.step(sensors[d.i], d.a_t, b_t=d.b_t)
             updates += 1
             while pending and updates == pending[0]:
                 pending.pop(0)
                 if on_checkpoint is not None:
                     on_checkpoint(updates, weights_of(bank, experiment, scalar, updates))
-        prev = i
-        if progress is not None and i % 1000 == 0:
-            progress(i, n)
+        if progress is not None and d.i % 1000 == 0:
+            progress(d.i, n)
     return bank, updates
 
 
