@@ -1,0 +1,336 @@
+"""Horde files: a bank of demons over the thesis tile coder, for `critter replay --bank`.
+
+A horde (Sutton et al. 2011) is many demons learning in parallel from one stream of experience.
+A horde file, versioned, lists them in tables; each table may name several sensors (and, for a
+prediction, several time scales) and is expanded in order::
+
+    format = "critter-horde"
+    version = 1
+
+    [[control]]                 # Greedy-GQ(λ) demons (thesis §5.2.7)
+    sensors = ["MagX", "Light0"]  # names or indices 0..45, or "all"; or sensor = "MagX"
+    goal = "maximize"           # maximize | minimize (reward 1 − normalized value)
+    gamma = 0.98                # optional; these are the thesis values (§5.2.8)
+    lambda = 0.4
+    alpha_theta = 0.1           # divided by the 6 active features, as on the robot
+    alpha_w = 0.001
+    trace = "accumulating"      # accumulating | replacing
+
+    [[prediction]]              # nexting (Modayil et al. 2014): on-policy predictions
+    sensors = ["Light0"]
+    gammas = [0.8, 0.95, 0.99]  # time scales in [0, 1); or gamma = 0.9
+    lambda = 0.9                # optional, these are the defaults
+    alpha_theta = 0.1
+    algorithm = "td"            # td | gq (then alpha_w = ..., default 0.001)
+    trace = "accumulating"
+
+A control demon's reward is its sensor normalized by the calibrated range (§5.2.8), or one minus
+it for `goal = "minimize"`. A prediction demon predicts the discounted sum of its sensor's
+normalized value, G_t = Σ_k γ^k c_{t+1+k}, under the behaviour policy that made the log.
+
+Why predictions use their own tile coder: the behaviour (§5.2.2) repeats the last action with
+probability 1/2 + 1/6 and takes each other one with 1/6, so its probabilities depend on the
+last action, while a learner's Fixed target policy is the same in every state. GQ(λ) with a
+Fixed target over the thesis's state-action features would learn the value of that fixed
+policy, off-policy, never the behaviour's. What is exact with the existing learner kinds is a
+coder with the thesis's tilings over the same three inputs and ranges but one action block
+(state features, critter.experiment.tile_coder(n_actions=1)), every step taken as action 0
+with the Fixed target π = (1): then ρ_t = π(a_t) = 1 on every step, φ̄_{t+1} = φ(s_{t+1}), and
+`td` (the firmware's TD(λ)-IS, kind td_is) is linear TD(λ) with accumulating or replacing
+traces (Sutton 1988) exactly (its importance-sampling product stays 1), and `gq` is GTD(λ) on
+policy. The prediction is θᵀφ(s_t). The one action block holds only action 0, so the last
+action does not reach these features; the tilings and the bias do.
+
+Parameters are held as f32, as the robot holds them, so a demon with the robot's settings
+learns the robot's weights. Control demons round with the robot's stochastic-rounding seed for
+their place (critter.experiment.ROUNDING_SEED + k, k counting control demons from 0):
+the thesis bank's demons listed first, with the thesis settings, learn its weights bit for bit.
+Prediction demons take the seeds after the control demons'.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from critter.errors import CritterError
+from critter.params import TRACES
+from critter_protocol.sensors import SENSOR_COUNT, SENSOR_NAMES
+
+HORDE_FORMAT = "critter-horde"
+HORDE_VERSION = 1
+MAX_DEMONS = 4096
+GOALS = ("maximize", "minimize")
+PREDICTION_ALGORITHMS = ("td", "gq")
+NEXTING_GAMMAS = (0.8, 0.95, 0.99)
+# Thesis §5.2.8 (the robot's defaults) and the prediction defaults.
+CONTROL_DEFAULTS = {
+    "gamma": 0.98, "lambda": 0.4, "alpha_theta": 0.1, "alpha_w": 0.001, "trace": "accumulating",
+}  # fmt: skip
+PREDICTION_DEFAULTS = {
+    "lambda": 0.9, "alpha_theta": 0.1, "alpha_w": 0.001, "algorithm": "td",
+    "trace": "accumulating",
+}  # fmt: skip
+CONTROL_KEYS = {"sensor", "sensors", "goal", *CONTROL_DEFAULTS}
+PREDICTION_KEYS = {"sensor", "sensors", "gamma", "gammas", *PREDICTION_DEFAULTS}
+
+
+# ------------------------------------------------------------------ errors
+class HordeError(CritterError):
+    """A horde file that cannot be used; the message names the file, the table and the fix."""
+
+
+class HordeFormatError(HordeError):
+    """Not a horde file of the version this critter reads, or not TOML."""
+
+
+class UnknownKeyError(HordeError):
+    """A key the horde file does not have."""
+
+
+class MissingKeyError(HordeError):
+    """A required key (or table) is missing."""
+
+
+class UnknownSensorError(HordeError):
+    """A sensor that is not one of the 46."""
+
+
+class OutOfRangeError(HordeError):
+    """A number outside its range (γ, λ, a step size)."""
+
+
+class BadValueError(HordeError):
+    """A value of the wrong type or not one of the choices."""
+
+
+class DuplicateDemonError(HordeError):
+    """Two demons that are the same."""
+
+
+# ------------------------------------------------------------------ demons
+def f32(x: float) -> float:
+    """x as the robot's f32 parameter holds it."""
+    return float(np.float32(x))
+
+
+@dataclass(frozen=True)
+class ControlDemon:
+    sensor: int
+    goal: str  # maximize | minimize
+    gamma: float
+    lam: float
+    alpha_theta: float
+    alpha_w: float
+    trace: str
+
+    @property
+    def name(self) -> str:
+        return f"{self.goal} {SENSOR_NAMES[self.sensor]}"
+
+
+@dataclass(frozen=True)
+class PredictionDemon:
+    sensor: int
+    gamma: float
+    lam: float
+    alpha_theta: float
+    alpha_w: float
+    algorithm: str  # td | gq
+    trace: str
+
+    @property
+    def name(self) -> str:
+        return f"{SENSOR_NAMES[self.sensor]} γ={self.gamma:.3g}"
+
+
+@dataclass(frozen=True)
+class Horde:
+    control: tuple[ControlDemon, ...]
+    prediction: tuple[PredictionDemon, ...]
+
+    def __len__(self) -> int:
+        return len(self.control) + len(self.prediction)
+
+
+# ------------------------------------------------------------------ reading
+def read_horde(path: Path) -> Horde:
+    """The horde file at `path`, every value checked; HordeError names the fix."""
+    if not path.is_file():
+        raise HordeError(f"horde file {path} does not exist: see `critter replay --help`")
+    try:
+        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as e:
+        raise HordeFormatError(f"cannot read horde file {path}: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise HordeFormatError(f"{path} is not valid TOML ({e}): fix the line it names") from None
+    return parse_horde(doc, str(path))
+
+
+def is_horde(path: Path) -> bool:
+    """True if `path` declares format = "critter-horde" (any version), so that `--bank` can
+    tell a horde from a bank file; False for anything else, which the bank reader then judges."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8")).get("format") == HORDE_FORMAT
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
+        return False
+
+
+def parse_horde(doc: dict, where: str = "the horde file") -> Horde:
+    """A parsed TOML document as a Horde."""
+    if doc.get("format") != HORDE_FORMAT:
+        raise HordeFormatError(
+            f'{where} is not a horde file: it must start with format = "{HORDE_FORMAT}" and '
+            f"version = {HORDE_VERSION}"
+        )
+    version = doc.get("version")
+    if version != HORDE_VERSION:
+        raise HordeFormatError(
+            f"{where} is a version-{version} horde file; this critter reads version "
+            f"{HORDE_VERSION}: write version = {HORDE_VERSION} (and its keys, `critter replay "
+            "--help`), or use the critter that wrote it"
+        )
+    unknown = sorted(set(doc) - {"format", "version", "control", "prediction"})
+    if unknown:
+        raise UnknownKeyError(
+            f"{where} has unknown keys {unknown}: it takes format, version and [[control]] and "
+            "[[prediction]] tables"
+        )
+    control: list[ControlDemon] = []
+    prediction: list[PredictionDemon] = []
+    seen: dict[object, str] = {}
+    for kind in ("control", "prediction"):
+        tables = doc.get(kind, [])
+        if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+            raise BadValueError(f"{where}: {kind} must be [[{kind}]] tables")
+        for i, t in enumerate(tables):
+            place = f"{where}: [[{kind}]] table {i}"
+            demons = _control(t, place) if kind == "control" else _prediction(t, place)
+            for d in demons:
+                label = f"{place} ({d.name})"
+                if d in seen:
+                    raise DuplicateDemonError(
+                        f"{label} is the same demon as {seen[d]}: remove one, or give it other "
+                        "settings"
+                    )
+                seen[d] = label
+            (control if kind == "control" else prediction).extend(demons)  # type: ignore[arg-type]
+    if not control and not prediction:
+        raise MissingKeyError(f"{where} has no demons: give a [[control]] or [[prediction]] table")
+    if len(control) + len(prediction) > MAX_DEMONS:
+        raise HordeError(
+            f"{where} has {len(control) + len(prediction)} demons: at most {MAX_DEMONS}"
+        )
+    return Horde(tuple(control), tuple(prediction))
+
+
+def _keys(t: dict, allowed: set[str], place: str) -> None:
+    for key in sorted(set(t) - allowed):
+        near = difflib.get_close_matches(key, sorted(allowed), n=1)
+        hint = f"did you mean {near[0]!r}?" if near else f"use {', '.join(sorted(allowed))}"
+        raise UnknownKeyError(f"{place} has an unknown key {key!r}: {hint}")
+
+
+def _sensor(value: object, place: str) -> int:
+    if isinstance(value, int) and not isinstance(value, bool) and 0 <= value < SENSOR_COUNT:
+        return value
+    if isinstance(value, str) and value in SENSOR_NAMES:
+        return SENSOR_NAMES.index(value)
+    near = difflib.get_close_matches(str(value), SENSOR_NAMES, n=1)
+    hint = f"did you mean {near[0]!r}? " if near else ""
+    raise UnknownSensorError(
+        f"{place}: unknown sensor {value!r}: {hint}use a name ({', '.join(SENSOR_NAMES[:3])}, "
+        f"..., MagX, IrDistance2, ...) or an index 0..{SENSOR_COUNT - 1}"
+    )
+
+
+def _sensors(t: dict, place: str) -> list[int]:
+    if "sensor" in t and "sensors" in t:
+        raise BadValueError(f"{place} has both sensor and sensors: give one")
+    if "sensor" in t:
+        return [_sensor(t["sensor"], place)]
+    if "sensors" not in t:
+        raise MissingKeyError(f'{place} needs sensor = "NAME" or sensors = ["NAME", ...]')
+    given = t["sensors"]
+    if given == "all":
+        return list(range(SENSOR_COUNT))
+    if not isinstance(given, list) or not given:
+        raise BadValueError(f'{place}: sensors must be a list of sensor names, or "all"')
+    return [_sensor(s, place) for s in given]
+
+
+def _number(t: dict, key: str, defaults: dict, lo: float, hi: float, place: str, *,
+            open_hi: bool = False) -> float:  # fmt: skip
+    value = t.get(key, defaults.get(key))
+    return _check_number(value, key, lo, hi, place, open_hi=open_hi)
+
+
+def _check_number(value: object, key: str, lo: float, hi: float, place: str, *,
+                  open_hi: bool = False) -> float:  # fmt: skip
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise BadValueError(f"{place}: {key} must be a number, not {value!r}")
+    if not (lo <= value < hi if open_hi else lo <= value <= hi):
+        bound = f"[{lo:g}, {hi:g})" if open_hi else f"[{lo:g}, {hi:g}]"
+        raise OutOfRangeError(f"{place}: {key} = {value} is outside {bound}")
+    return f32(value)
+
+
+def _choice(t: dict, key: str, defaults: dict, choices, place: str) -> str:
+    value = t.get(key, defaults.get(key))
+    if value not in choices:
+        raise BadValueError(f"{place}: {key} = {value!r}: use one of {', '.join(choices)}")
+    return str(value)
+
+
+def _control(t: dict, place: str) -> list[ControlDemon]:
+    _keys(t, CONTROL_KEYS, place)
+    sensors = _sensors(t, place)
+    if "goal" not in t:
+        raise MissingKeyError(f'{place} needs goal = "maximize" or goal = "minimize"')
+    d = CONTROL_DEFAULTS
+    goal = _choice(t, "goal", d, GOALS, place)
+    gamma = _number(t, "gamma", d, 0.0, 1.0, place)
+    lam = _number(t, "lambda", d, 0.0, 1.0, place)
+    alpha_theta = _number(t, "alpha_theta", d, 0.0, 10.0, place)
+    alpha_w = _number(t, "alpha_w", d, 0.0, 10.0, place)
+    trace = _choice(t, "trace", d, tuple(TRACES), place)
+    return [ControlDemon(s, goal, gamma, lam, alpha_theta, alpha_w, trace) for s in sensors]
+
+
+def _prediction(t: dict, place: str) -> list[PredictionDemon]:
+    _keys(t, PREDICTION_KEYS, place)
+    sensors = _sensors(t, place)
+    if "gamma" in t and "gammas" in t:
+        raise BadValueError(f"{place} has both gamma and gammas: give one")
+    if "gamma" in t:
+        raw_gammas = [t["gamma"]]
+    elif "gammas" in t:
+        raw_gammas = t["gammas"]
+        if not isinstance(raw_gammas, list) or not raw_gammas:
+            raise BadValueError(
+                f"{place}: gammas must be a list of numbers, e.g. [0.8, 0.95, 0.99]"
+            )
+    else:
+        raise MissingKeyError(
+            f"{place} needs gamma = 0.9 or gammas = [0.8, 0.95, 0.99] (the time scales)"
+        )
+    # γ < 1: a return with γ = 1 has no bound on a log that goes on.
+    gammas = [_check_number(g, "gamma", 0.0, 1.0, place, open_hi=True) for g in raw_gammas]
+    d = PREDICTION_DEFAULTS
+    lam = _number(t, "lambda", d, 0.0, 1.0, place)
+    alpha_theta = _number(t, "alpha_theta", d, 0.0, 10.0, place)
+    algorithm = _choice(t, "algorithm", d, PREDICTION_ALGORITHMS, place)
+    if algorithm == "td" and "alpha_w" in t:
+        raise BadValueError(f'{place}: alpha_w is for algorithm = "gq"; td has no w')
+    alpha_w = _number(t, "alpha_w", d, 0.0, 10.0, place) if algorithm == "gq" else 0.0
+    trace = _choice(t, "trace", d, tuple(TRACES), place)
+    return [
+        PredictionDemon(s, g, lam, alpha_theta, alpha_w, algorithm, trace)
+        for s in sensors
+        for g in gammas
+    ]
