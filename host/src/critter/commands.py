@@ -33,6 +33,7 @@ from critter.cli_common import (
 )
 from critter.errors import CritterError
 from critter.experiment import read_experiment
+from critter.horde import is_horde, read_horde
 from critter.replay import replay as replay_log
 from critter.replay import weights_of
 from critter.robot import Robot
@@ -457,16 +458,38 @@ def register(app: typer.Typer) -> None:
                 "--bank",
                 help="A bank file (format critter-bank, version 1: [[learner]] tables with "
                 "reward_sensor, gamma, lambda, alpha_theta, alpha_w, algorithm, trace) of new "
-                "demons to learn from the log instead of the robot's (critter.bank).",
+                "demons to learn from the log instead of the robot's (critter.bank); or a "
+                "horde file (format critter-horde, version 1: [[control]] tables with sensors, "
+                "goal = maximize|minimize, and [[prediction]] tables with sensors, gammas; "
+                "critter.horde), whose predictions are scored against the log's own returns.",
             ),
         ] = None,
+        report: Annotated[
+            Path,
+            typer.Option(
+                help="With a horde: the directory for results.json, curves.png (prediction "
+                "error per sensor and γ) and control.png."
+            ),
+        ] = Path("horde-report"),
         as_json: JsonOption = False,
     ) -> None:
         """Rebuild the robot's bank from the log's configuration and ranges and replay the log
         through critter_learn; exit 1 if --compare finds a difference. With --bank, learn other
-        demons (reward sensors, γ, λ, ...) from the same log."""
+        demons (reward sensors, γ, λ, ...) from the same log. With a horde file as --bank, learn
+        its control and prediction demons and report each prediction's RMSE against the
+        discounted return computed from the log, beside a running-mean baseline (README,
+        "A horde of demons")."""
         if scalar not in ("fixed", "f64"):
             raise CritterError(f"--scalar {scalar!r}: use fixed or f64")
+        if bank_file is not None and is_horde(bank_file):
+            if compare is not None or checkpoints is not None:
+                raise CritterError(
+                    "--compare and --checkpoints are for a bank's weights; a horde replay "
+                    "writes a report (--report): leave them out"
+                )
+            rec = replay_horde_command(log_file, bank_file, scalar, report, quiet=as_json)
+            emit(as_json, rec, lambda: print_horde(rec))
+            return
         if bank_file is not None and compare is not None:
             raise CritterError(
                 "--compare checks a replay of the robot's own bank against its weights: leave "
@@ -791,3 +814,87 @@ def print_replay(rec: dict) -> None:
             if cmp["identical"]
             else f"DIFFERS from the robot's weights: {cmp['learners']}"
         )
+
+
+# ---------------------------------------------------------------------- horde replay
+def replay_horde_command(
+    log_file: Path, horde_file: Path, scalar: str, report: Path, *, quiet: bool
+) -> dict:
+    """`critter replay --bank horde.toml`: replay, score, write the report; the --json record."""
+    import json
+
+    from critter import horde_replay
+
+    horde = read_horde(horde_file)
+    records, experiment, _epoch = logfiles.read_records(log_file)
+    horde, skipped = horde_replay.usable(horde, records)
+    with progress_bar(quiet) as bar:
+        task = bar.add_task(f"replaying {len(horde)} demons", total=len(records))
+        run = horde_replay.replay_horde(
+            records,
+            experiment,
+            horde,
+            scalar=scalar,
+            progress=lambda i, n: bar.update(task, completed=i),
+        )
+    results = horde_replay.score(run, records, experiment)
+    results.update(log=str(log_file), bank=str(horde_file), skipped=skipped)
+    report.mkdir(parents=True, exist_ok=True)
+    curves = horde_replay.plot_curves(results, report / "curves.png")
+    control = horde_replay.plot_control(results, report / "control.png")
+    results["figures"] = [str(p) for p in (curves, control) if p is not None]
+    path = report / "results.json"
+    path.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
+    brief = {k: v for k, v in results.items() if k not in ("prediction", "control")}
+    brief["results"] = str(path)
+    brief["prediction"] = [
+        {k: v for k, v in p.items() if not k.startswith("curve")} for p in results["prediction"]
+    ]
+    brief["control"] = [
+        {k: v for k, v in c.items() if not k.startswith("curve")} for c in results["control"]
+    ]
+    return brief
+
+
+def _num(x: float | None, fmt: str = ".3f") -> str:
+    return "—" if x is None else format(x, fmt)
+
+
+def print_horde(rec: dict) -> None:
+    out = Console()
+    n_p, n_c = len(rec["prediction"]), len(rec["control"])
+    typer.echo(
+        f"replayed {rec['decisions']} decisions ({rec['scalar']}) through {n_c} control and "
+        f"{n_p} prediction demons; scored from record {rec['score_from']} of {rec['records']}"
+    )
+    if rec["skipped"]:
+        typer.echo(f"skipped (their sensor is not in the log): {', '.join(rec['skipped'])}")
+    if rec["summary"]:
+        t = Table(title="prediction demons by time scale (RMSE × (1 − γ), medians)")
+        for col in ("γ", "demons", "beat baseline", "RMSE/step", "baseline/step", "ratio"):
+            t.add_column(col, justify="right")
+        for g, s in rec["summary"].items():
+            t.add_row(g, str(s["demons"]), str(s["beat_baseline"]),
+                      _num(s["median_rmse_per_step"]), _num(s["median_baseline_rmse_per_step"]),
+                      _num(s["median_error_ratio"]))  # fmt: skip
+        out.print(t)
+    if rec["prediction"]:
+        t = Table(title="prediction demons, by progress (1 − RMSE / baseline RMSE)")
+        for col in ("demon", "scored", "RMSE", "baseline", "best constant", "progress"):
+            t.add_column(col, justify="right")
+        for p in rec["prediction"]:
+            t.add_row(p["demon"], str(p["scored"]), _num(p["rmse"]), _num(p["baseline_rmse"]),
+                      _num(p["constant_rmse"]), _num(p["progress"], "+.3f"))  # fmt: skip
+        out.print(t)
+    if rec["control"]:
+        t = Table(
+            title="control demons, by progress (own estimate (1 − γ) max Q − behaviour's "
+            "mean reward)"
+        )
+        for col in ("demon", "behaviour reward", "own estimate", "progress"):
+            t.add_column(col, justify="right")
+        for c in rec["control"]:
+            t.add_row(c["demon"], _num(c["behaviour_reward"]), _num(c["expected_reward"]),
+                      _num(c["progress"], "+.3f"))  # fmt: skip
+        out.print(t)
+    typer.echo(f"wrote {rec['results']}" + "".join(f", {f}" for f in rec["figures"]))

@@ -137,9 +137,7 @@ def tile_coder(experiment: Experiment, n_actions: int = N_ACTIONS):
 LEARNER_KINDS = {"greedy_gq": ("greedy_gq", "one"), "gq": ("gq", "given"), "td": ("td_is", "given")}
 
 
-def bank_learner(
-    spec: LearnerSpec, reward: tuple[int, int, int], seed: int, active: int
-) -> dict:
+def bank_learner(spec: LearnerSpec, reward: tuple[int, int, int], seed: int, active: int) -> dict:
     """One learner of a critter_learn Bank as the robot configures it: `reward` is (sensor
     index in the vector the bank is stepped with, min, max), `active` the tile coder's active
     features per state."""
