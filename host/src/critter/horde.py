@@ -241,7 +241,8 @@ def _sensor(value: object, place: str) -> int:
         return value
     if isinstance(value, str) and value in SENSOR_NAMES:
         return SENSOR_NAMES.index(value)
-    near = difflib.get_close_matches(str(value), SENSOR_NAMES, n=1)
+    same_letters = [n for n in SENSOR_NAMES if n.lower() == str(value).lower()]
+    near = same_letters or difflib.get_close_matches(str(value), SENSOR_NAMES, n=1)
     hint = f"did you mean {near[0]!r}? " if near else ""
     raise UnknownSensorError(
         f"{place}: unknown sensor {value!r}: {hint}use a name ({', '.join(SENSOR_NAMES[:3])}, "

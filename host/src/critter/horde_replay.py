@@ -5,7 +5,7 @@ Two critter_learn banks step together through the log's decisions (critter.repla
 the robot's decision loop): the control demons on the thesis tile coder, the prediction demons
 on its one-action-block twin (critter.horde says why). A minimizing demon's reward is the
 firmware's normalization of the mirrored reading lo + hi − raw, which is 1 − the normalized
-reading (exactly in f64; in fixed point up to the normalization's 2⁻¹⁶ rounding), so the learner
+reading (exactly in f64; in fixed point up to the normalization's rounding), so the learner
 core needs no new reward kind.
 
 The truth of a prediction demon: the cumulant c_t is the firmware's normalized value of its

@@ -1,0 +1,298 @@
+"""Horde files and `critter replay --bank horde.toml`: every validation error, the thesis bank's
+demons bit for bit inside a larger horde, the offline return by hand, and predictions that beat
+the running-mean baseline on a simulated log."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from critter import horde as hordes
+from critter.cli import app
+from critter.experiment import firmware_rewards
+from critter.horde import (
+    BadValueError,
+    DuplicateDemonError,
+    HordeError,
+    HordeFormatError,
+    MissingKeyError,
+    OutOfRangeError,
+    UnknownKeyError,
+    UnknownSensorError,
+    f32,
+    parse_horde,
+    read_horde,
+)
+from critter.horde_replay import (
+    TAIL,
+    offline_return,
+    replay_horde,
+    running_mean_baseline,
+    score,
+    sensor_vector,
+)
+from critter.replay import replay
+from critter_protocol.sensors import SENSOR_NAMES
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "hordes" / "horde.toml"
+SCHEMAS = Path(__file__).resolve().parents[1] / "src" / "critter" / "schemas"
+THESIS_SENSORS = ("WheelSpeed0", "MagX", "IrDistance0", "IrDistance2", "IrDistance7",
+                  "IrDistance9", "IrBeacon0", "Thermal0")  # fmt: skip
+HEAD = 'format = "critter-horde"\nversion = 1\n'
+
+
+# ------------------------------------------------------------------ the file
+def test_the_example_horde_is_the_issues_200_demons() -> None:
+    h = read_horde(EXAMPLE)
+    assert (len(h.control), len(h.prediction)) == (92, 108)
+    assert {(d.sensor, d.goal) for d in h.control} == {
+        (s, g) for s in range(46) for g in ("maximize", "minimize")
+    }
+    assert [SENSOR_NAMES[d.sensor] for d in h.control[:8]] == list(THESIS_SENSORS)
+    thesis = h.control[0]
+    assert (thesis.gamma, thesis.lam, thesis.alpha_theta, thesis.alpha_w) == (
+        f32(0.98),
+        f32(0.4),
+        f32(0.1),
+        f32(0.001),
+    )
+    assert len({d.sensor for d in h.prediction}) == 36
+    assert sorted({d.gamma for d in h.prediction}) == [f32(0.8), f32(0.95), f32(0.99)]
+
+
+def test_tables_expand_in_order_with_defaults() -> None:
+    h = parse_horde(
+        {
+            "format": "critter-horde",
+            "version": 1,
+            "control": [{"sensor": 13, "goal": "minimize", "lambda": 0.2}],
+            "prediction": [
+                {
+                    "sensors": ["Light0", "MagX"],
+                    "gammas": [0.5, 0.9],
+                    "algorithm": "gq",
+                    "alpha_w": 0.01,
+                }
+            ],
+        }
+    )
+    assert h.control[0].name == "minimize MagX" and h.control[0].lam == f32(0.2)
+    assert h.control[0].gamma == f32(0.98)
+    assert [d.name for d in h.prediction] == [
+        "Light0 γ=0.5", "Light0 γ=0.9", "MagX γ=0.5", "MagX γ=0.9",
+    ]  # fmt: skip
+    assert h.prediction[0].alpha_w == f32(0.01) and h.prediction[0].lam == f32(0.9)
+
+
+@pytest.mark.parametrize(
+    ("body", "error", "says"),
+    [
+        ('format = "critter-bank"\nversion = 1\n', HordeFormatError, 'format = "critter-horde"'),
+        ('format = "critter-horde"\nversion = 2\n', HordeFormatError, "version-2 horde file"),
+        ('format = "critter-horde"\n', HordeFormatError, "write version = 1"),
+        (HEAD + "[[control]\n", HordeFormatError, "not valid TOML"),
+        (HEAD + "learner = 1\n", UnknownKeyError, "unknown keys ['learner']"),
+        (HEAD, MissingKeyError, "has no demons"),
+        (HEAD + '[[control]]\nsensor = "MagX"\ngoal = "maximize"\ngamm = 0.9\n',
+         UnknownKeyError, "did you mean 'gamma'"),
+        (HEAD + '[[control]]\ngoal = "maximize"\n', MissingKeyError, "needs sensor"),
+        (HEAD + '[[control]]\nsensor = "Magx"\ngoal = "maximize"\n', UnknownSensorError,
+         "did you mean 'MagX'"),
+        (HEAD + '[[control]]\nsensor = 46\ngoal = "maximize"\n', UnknownSensorError, "0..45"),
+        (HEAD + '[[control]]\nsensor = "MagX"\n', MissingKeyError, "needs goal"),
+        (HEAD + '[[control]]\nsensor = "MagX"\ngoal = "max"\n', BadValueError,
+         "maximize, minimize"),
+        (HEAD + '[[control]]\nsensor = "MagX"\ngoal = "maximize"\ngamma = 1.5\n',
+         OutOfRangeError, "gamma = 1.5 is outside [0, 1]"),
+        (HEAD + '[[control]]\nsensor = "MagX"\ngoal = "maximize"\nlambda = -0.1\n',
+         OutOfRangeError, "lambda = -0.1 is outside"),
+        (HEAD + '[[control]]\nsensor = "MagX"\ngoal = "maximize"\nalpha_w = "big"\n',
+         BadValueError, "alpha_w must be a number"),
+        (HEAD + '[[control]]\nsensor = "MagX"\nsensors = ["MagY"]\ngoal = "maximize"\n',
+         BadValueError, "both sensor and sensors"),
+        (HEAD + '[[control]]\nsensors = ["MagX", "Light0", "MagX"]\ngoal = "maximize"\n',
+         DuplicateDemonError, "same demon as"),
+        (HEAD + '[[control]]\nsensors = "all"\ngoal = "minimize"\n'
+         '[[control]]\nsensor = "Thermal3"\ngoal = "minimize"\n',
+         DuplicateDemonError, "table 1 (minimize Thermal3) is the same demon as"),
+        (HEAD + '[[prediction]]\nsensor = "MagX"\n', MissingKeyError, "gammas = [0.8"),
+        (HEAD + '[[prediction]]\nsensor = "MagX"\ngamma = 1.0\n', OutOfRangeError,
+         "gamma = 1.0 is outside [0, 1)"),
+        (HEAD + '[[prediction]]\nsensor = "MagX"\ngammas = [0.8, 0.8]\n', DuplicateDemonError,
+         "MagX γ=0.8"),
+        (HEAD + '[[prediction]]\nsensor = "MagX"\ngammas = []\n', BadValueError, "a list"),
+        (HEAD + '[[prediction]]\nsensor = "MagX"\ngamma = 0.9\nalpha_w = 0.1\n', BadValueError,
+         "alpha_w is for algorithm"),
+        (HEAD + '[[prediction]]\nsensor = "MagX"\ngamma = 0.9\nalgorithm = "lstd"\n',
+         BadValueError, "td, gq"),
+        (HEAD + "control = 3\n", BadValueError, "[[control]] tables"),
+    ],
+)  # fmt: skip
+def test_every_bad_value_is_a_typed_error_that_names_the_fix(tmp_path, body, error, says):
+    path = tmp_path / "horde.toml"
+    path.write_text(body)
+    with pytest.raises(error, match=None) as caught:
+        read_horde(path)
+    assert says in str(caught.value) and str(path) in str(caught.value)
+    assert isinstance(caught.value, HordeError)
+
+
+def test_a_missing_file_and_a_bad_horde_on_the_command_line(tmp_path, sim_log) -> None:
+    with pytest.raises(HordeError, match="does not exist"):
+        read_horde(tmp_path / "none.toml")
+    bad = tmp_path / "bad.toml"
+    bad.write_text(HEAD + '[[prediction]]\nsensor = "MagX"\ngamma = 2\n')
+    result = CliRunner().invoke(app, ["replay", "--bank", str(bad), str(sim_log[0])])
+    assert result.exit_code == 2 and "Traceback" not in result.output
+    assert "gamma = 2 is outside [0, 1)" in result.output
+
+
+# ------------------------------------------------------------------ the replay
+@pytest.fixture(scope="module")
+def sim_log(tmp_path_factory):
+    """A simulated log of the thesis's 8 learners, with their settings held as f32 (as a robot's
+    log holds them), and its records and experiment."""
+    from critter import logs
+    from critter.studies.logstudy import simulated_log
+
+    path = tmp_path_factory.mktemp("log") / "sim.parquet"
+    simulated_log(path, decisions=500, calibration_seconds=0.5, reward_sensors=THESIS_SENSORS)
+    records, experiment, epoch = logs.read_records(path)
+    as_f32 = tuple(
+        dataclasses.replace(s, gamma=f32(s.gamma), lam=f32(s.lam),
+                            alpha_theta=f32(s.alpha_theta), alpha_w=f32(s.alpha_w))
+        for s in experiment.learners
+    )  # fmt: skip
+    experiment = dataclasses.replace(experiment, learners=as_f32)
+    logs.write(path, records, experiment, epoch=epoch, fmt="parquet")
+    return path, records, experiment
+
+
+@pytest.mark.parametrize("scalar", ["fixed", "f64"])
+def test_the_thesis_demons_in_the_horde_learn_the_thesis_banks_weights(sim_log, scalar) -> None:
+    _, records, experiment = sim_log
+    bank, updates = replay(records, experiment, scalar=scalar)
+    run = replay_horde(records, experiment, read_horde(EXAMPLE), scalar=scalar)
+    assert run.updates == updates == len(records) - 1
+    horde_bank = run.control_bank
+    assert horde_bank.n_learners == 92
+    for k in range(8):
+        if scalar == "fixed":
+            np.testing.assert_array_equal(horde_bank.theta_raw(k), bank.theta_raw(k))
+            np.testing.assert_array_equal(horde_bank.w_raw(k), bank.w_raw(k))
+        else:
+            np.testing.assert_array_equal(horde_bank.theta(k), bank.theta(k))
+            np.testing.assert_array_equal(horde_bank.w(k), bank.w(k))
+        assert horde_bank.learner_digest(k) == bank.learner_digest(k)
+    assert np.any(bank.theta_raw(0) != 0) if scalar == "fixed" else np.any(bank.theta(0) != 0)
+
+
+def test_a_minimizing_demons_reward_is_one_minus_the_reading(sim_log) -> None:
+    _, records, experiment = sim_log
+    wide = sensor_vector(records, experiment)
+    for s in range(46):
+        lo, hi = experiment.range_of(s)
+        up = firmware_rewards(wide[:, s], lo, hi)
+        down = firmware_rewards(wide[:, 46 + s], lo, hi)
+        # Each is floored to Q16 (critter.experiment.firmware_rewards), so the two sum to 1
+        # less at most two Q16 units.
+        assert np.all(np.abs(up + down - 1.0) <= 2 * 2.0**-16), SENSOR_NAMES[s]
+
+
+def test_the_offline_return_by_hand() -> None:
+    c = np.array([9.0, 0.0, 1.0, 0.0, 1.0, 1.0, 9.0, 5.0, 1.0, 1.0])
+    # Records 0..5 one segment, 6 not learning (an evaluation), 7..9 another segment.
+    learning = np.array([1, 1, 1, 1, 1, 1, 0, 1, 1, 1], bool)
+    end = np.array([5, 5, 5, 5, 5, 5, -1, 9, 9, 9])
+    g, scored = offline_return(c, 0.5, learning, end)
+    # G_5 = 0 (the segment ends), G_4 = c_5 = 1, G_3 = c_4 + G_4/2 = 1.5, G_2 = 0 + 0.75,
+    # G_1 = 1 + 0.375, G_0 = 0 + 0.6875; G_9 = 0, G_8 = 1, G_7 = 1 + 0.5.
+    want = [0.6875, 1.375, 0.75, 1.5, 1.0, 0.0, np.nan, 1.5, 1.0, 0.0]
+    np.testing.assert_array_equal(g, want)
+    # 0.5^h ≤ 1% needs h ≥ 7 decisions left in the segment: none here.
+    assert not scored.any() and TAIL == 0.01
+    g, scored = offline_return(np.ones(12), 0.5, np.ones(12, bool), np.full(12, 11))
+    assert scored.tolist() == [True] * 5 + [False] * 7
+    np.testing.assert_allclose(g[0], 2 * (1 - 0.5**11))
+    # The baseline: the running mean of c over learning records, times 1/(1 − γ).
+    base = running_mean_baseline(c, 0.5, learning)
+    np.testing.assert_allclose(base[:3], [18.0, 9.0, 20 / 3])
+    np.testing.assert_allclose(base[6], base[5])  # an evaluation record adds nothing
+    np.testing.assert_allclose(base[7], 2 * (12 + 5) / 7)  # 9+0+1+0+1+1, then 5
+
+
+def test_predictions_of_a_tile_coded_sensor_beat_the_running_mean(sim_log) -> None:
+    _, records, experiment = sim_log
+    h = parse_horde(
+        {"format": "critter-horde", "version": 1,
+         "prediction": [{"sensors": ["IrDistance2", "MagX"], "gammas": [0.8]}]}
+    )  # fmt: skip
+    for scalar in ("fixed", "f64"):
+        res = score(replay_horde(records, experiment, h, scalar=scalar), records, experiment)
+        ir = next(p for p in res["prediction"] if p["sensor"] == "IrDistance2")
+        # IrDistance2 is an input of the tile coder: its near future is in the features.
+        assert ir["scored"] > 200
+        assert ir["error_ratio"] < 0.75, (scalar, ir)
+        assert ir["rmse"] < ir["constant_rmse"]
+
+
+def test_replay_horde_on_the_command_line(sim_log, tmp_path) -> None:
+    import jsonschema
+
+    path, _, _ = sim_log
+    small = tmp_path / "horde.toml"
+    small.write_text(
+        HEAD + '[[control]]\nsensors = ["MagX", "Light0"]\ngoal = "minimize"\n'
+        '[[prediction]]\nsensors = ["IrDistance2", "Light0"]\ngammas = [0.8, 0.95]\n'
+    )
+    report = tmp_path / "report"
+    result = CliRunner().invoke(
+        app, ["replay", "--bank", str(small), str(path), "--report", str(report), "--json"],
+        env={"CRITTER_RUNS": "off"},
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    rec = json.loads(result.stdout)
+    jsonschema.validate(rec, json.loads((SCHEMAS / "replay.json").read_text()))
+    assert [c["demon"] for c in rec["control"]] != [] and len(rec["prediction"]) == 4
+    progress = [p["progress"] for p in rec["prediction"]]
+    assert progress == sorted(progress, reverse=True)
+    full = json.loads((report / "results.json").read_text())
+    assert len(full["prediction"][0]["curve"]) == len(full["curve_edges"]) - 1
+    assert (report / "curves.png").stat().st_size > 0 and (report / "control.png").is_file()
+    # Human output: the tables by kind.
+    result = CliRunner().invoke(
+        app, ["replay", "--bank", str(small), str(path), "--report", str(report)],
+        env={"CRITTER_RUNS": "off"},
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert "prediction demons, by progress" in result.output
+    assert "control demons, by progress" in result.output
+    result = CliRunner().invoke(
+        app, ["replay", "--bank", str(small), str(path), "--compare", "x.npz"],
+        env={"CRITTER_RUNS": "off"},
+    )  # fmt: skip
+    assert result.exit_code == 2 and "leave them out" in result.output
+
+
+def test_demons_of_sensors_the_log_lacks_are_skipped_and_named(sim_log) -> None:
+    from critter.horde_replay import usable
+
+    _, records, _ = sim_log
+    partial = dataclasses.replace(records, logged=[0, 13, 18, 26])
+    h, skipped = usable(read_horde(EXAMPLE), partial)
+    assert {SENSOR_NAMES[d.sensor] for d in (*h.control, *h.prediction)} == {
+        "WheelSpeed0", "MagX", "IrDistance2", "Light0",
+    }  # fmt: skip
+    assert "maximize Thermal0" in skipped and len(skipped) == 200 - len(h)
+    with pytest.raises(HordeError.__mro__[1], match="tile coder's inputs"):
+        usable(read_horde(EXAMPLE), dataclasses.replace(records, logged=[26]))
+
+
+def test_horde_module_documents_every_key() -> None:
+    for key in hordes.CONTROL_KEYS | hordes.PREDICTION_KEYS:
+        assert f"{key} =" in hordes.__doc__, key
