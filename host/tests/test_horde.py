@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from critter import horde as hordes
 from critter.cli import app
+from critter.errors import CritterError
 from critter.experiment import firmware_rewards
 from critter.horde import (
     BadValueError,
@@ -289,7 +290,7 @@ def test_demons_of_sensors_the_log_lacks_are_skipped_and_named(sim_log) -> None:
         "WheelSpeed0", "MagX", "IrDistance2", "Light0",
     }  # fmt: skip
     assert "maximize Thermal0" in skipped and len(skipped) == 200 - len(h)
-    with pytest.raises(HordeError.__mro__[1], match="tile coder's inputs"):
+    with pytest.raises(CritterError, match="tile coder's inputs"):
         usable(read_horde(EXAMPLE), dataclasses.replace(records, logged=[26]))
 
 
