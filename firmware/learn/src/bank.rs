@@ -112,6 +112,25 @@ impl<N: Numerics, S: LearnerStorage<N>> BankSlot<N, S> {
         })
     }
 
+    /// (Re)configures the slot in place for a coder of `n_state_features` state features and
+    /// `n_actions` actions: weights zeroed, enabled. A slot in a large static (external RAM)
+    /// never moves through the stack this way.
+    pub fn configure(
+        &mut self,
+        config: &BankLearnerConfig,
+        n_state_features: usize,
+        n_actions: usize,
+    ) -> Result<(), ConfigError> {
+        let reward_scale = config.reward.scale::<N>()?;
+        self.learner
+            .configure(&config.learner, n_state_features, n_actions)?;
+        self.reward_scale = reward_scale;
+        self.reward = config.reward;
+        self.enabled = true;
+        self.last_delta = N::WIDE_ZERO;
+        Ok(())
+    }
+
     /// δ_t of the last update [`Bank::step`] made (0 before the first).
     pub fn last_delta(&self) -> N::Wide {
         self.last_delta
@@ -181,11 +200,7 @@ impl<N: Numerics, const L: usize, const F: usize, const T: usize> ArrayBank<N, L
         let n_state = coder.n_state_features();
         let n_actions = coder.n_actions();
         for (slot, cfg) in self.slots.iter_mut().zip(learners) {
-            slot.learner.configure(&cfg.learner, n_state, n_actions)?;
-            slot.reward_scale = cfg.reward.scale::<N>()?;
-            slot.reward = cfg.reward;
-            slot.enabled = true;
-            slot.last_delta = N::WIDE_ZERO;
+            slot.configure(cfg, n_state, n_actions)?;
         }
         self.tile_coder = coder;
         self.x_t.clear();

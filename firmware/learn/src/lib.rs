@@ -7,6 +7,7 @@
 //!   sampling (Precup et al. 2001), off-policy TD(λ)/Q(λ); sparse bounded traces.
 //! * [`sweep`]: many GQ(λ) settings over one shared stream at once (parameter studies).
 //! * [`bank`]: N learners sharing one feature computation per decision, in static memory.
+//! * [`horde`]: control and prediction demons on the thesis coder and its one-action twin.
 //! * [`synthetic`]: a seeded stream shaped like the thesis robot experiment.
 //!
 //! No heap, no `alloc`; every step costs O(active features + trace length).
@@ -21,6 +22,7 @@ extern crate std;
 
 pub mod bank;
 pub mod features;
+pub mod horde;
 pub mod learner;
 pub mod numerics;
 pub mod sweep;
@@ -86,6 +88,15 @@ pub enum ConfigError {
         /// Its sensor index.
         sensor: u16,
     },
+    /// A horde layout names another number of demons than the board has slots for.
+    Demons {
+        /// "control" or "prediction".
+        kind: &'static str,
+        /// Demons the layout names.
+        given: usize,
+        /// Slots compiled into the board.
+        slots: usize,
+    },
 }
 
 impl core::fmt::Display for ConfigError {
@@ -119,6 +130,11 @@ impl core::fmt::Display for ConfigError {
             ConfigError::RewardRange { sensor } => write!(
                 f,
                 "reward sensor {sensor} has max <= min; recalibrate so that max > min"
+            ),
+            ConfigError::Demons { kind, given, slots } => write!(
+                f,
+                "the horde names {given} {kind} demons but the board has {slots} {kind} slots; \
+                 name one demon per slot"
             ),
         }
     }
