@@ -11,6 +11,7 @@ pub mod behaviour;
 pub mod bus_port;
 pub mod calibration;
 pub mod firmware;
+pub mod horde;
 pub mod host_port;
 pub mod robot;
 pub mod safety;

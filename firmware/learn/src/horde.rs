@@ -235,8 +235,7 @@ where
             *sum = i64::from(r.min) + i64::from(r.max);
         }
         let control_coder = TileCoder::new(&tile_coder_config(layout.tile_sensors, ranges, 3))?;
-        let prediction_coder =
-            TileCoder::new(&tile_coder_config(layout.tile_sensors, ranges, 1))?;
+        let prediction_coder = TileCoder::new(&tile_coder_config(layout.tile_sensors, ranges, 1))?;
         let control = layout
             .control
             .iter()
@@ -262,12 +261,10 @@ where
 
     /// Writes the control bank's vector: the raw sensors, then lo + hi − raw for each.
     fn mirror(&mut self, sensors: &[i32]) -> Result<(), StepError> {
-        let raw = sensors
-            .get(..SENSOR_COUNT)
-            .ok_or(StepError::SensorIndex {
-                sensor: SENSOR_COUNT as u16 - 1,
-                len: sensors.len(),
-            })?;
+        let raw = sensors.get(..SENSOR_COUNT).ok_or(StepError::SensorIndex {
+            sensor: SENSOR_COUNT as u16 - 1,
+            len: sensors.len(),
+        })?;
         let (direct, mirrored) = self.mirrored.split_at_mut(SENSOR_COUNT);
         direct.copy_from_slice(raw);
         for ((m, &r), &sum) in mirrored.iter_mut().zip(raw).zip(&self.mirror_sum) {
@@ -306,12 +303,15 @@ where
         terminal: bool,
     ) -> Result<(), StepError> {
         self.mirror(sensors_tp1)?;
-        self.control
-            .step(&self.mirrored, a_t, behaviour, terminal)
+        self.control.step(&self.mirrored, a_t, behaviour, terminal)
     }
 
     /// The prediction demons' update: action 0 with b = 1 (ρ_t = 1).
-    pub fn step_prediction(&mut self, sensors_tp1: &[i32], terminal: bool) -> Result<(), StepError> {
+    pub fn step_prediction(
+        &mut self,
+        sensors_tp1: &[i32],
+        terminal: bool,
+    ) -> Result<(), StepError> {
         self.prediction
             .step(sensors_tp1, 0, Behaviour::ONE, terminal)
     }
@@ -421,7 +421,10 @@ mod tests {
         sensors[5] = 0;
         horde.start(&sensors, 0).unwrap();
         assert_eq!(horde.mirrored_sensors()[SENSOR_COUNT + 5], 200);
-        assert_eq!(horde.control().slots()[0].reward.sensor, SENSOR_COUNT as u16 + 5);
+        assert_eq!(
+            horde.control().slots()[0].reward.sensor,
+            SENSOR_COUNT as u16 + 5
+        );
         // A vector shorter than 46 sensors changes nothing and names the problem.
         let before = horde.control().digest();
         assert!(matches!(
