@@ -197,12 +197,9 @@ mod tests {
     fn the_layout_is_the_host_files() {
         assert_eq!(DEMONS, 200);
         // The thesis bank's 8 first, with its seeds 1..8.
-        for k in 0..LEARNERS {
-            assert_eq!(
-                CONTROL[k].sensor,
-                u16::from(BankConfig::THESIS.learners[k].reward_sensor)
-            );
-            assert_eq!(CONTROL[k].learner.seed, BankConfig::THESIS.seed + k as u64);
+        for (k, (demon, learner)) in CONTROL.iter().zip(&BankConfig::THESIS.learners).enumerate() {
+            assert_eq!(demon.sensor, u16::from(learner.reward_sensor));
+            assert_eq!(demon.learner.seed, BankConfig::THESIS.seed + k as u64);
         }
         let mut maximized = [0; SENSOR_COUNT];
         let mut minimized = [0; SENSOR_COUNT];

@@ -64,8 +64,11 @@ fn horde_200(ranges: &[SensorRange; SENSOR_COUNT]) -> VecHorde {
     .unwrap()
 }
 
-/// The seeded stream as (a_t, b(s_t, a_t), sensors of s_{t+1}), after s_0's sensors.
-fn stream(seed: u64) -> ([i32; SENSOR_COUNT], Vec<(usize, f64, [i32; SENSOR_COUNT])>) {
+/// a_t, b(s_t, a_t) and the sensors of s_{t+1}.
+type Step = (usize, f64, [i32; SENSOR_COUNT]);
+
+/// The seeded stream: s_0's sensors, then the steps.
+fn stream(seed: u64) -> ([i32; SENSOR_COUNT], Vec<Step>) {
     let mut stream = SyntheticThesisStream::new(seed);
     let s0 = synthetic_sensors(&stream.initial_sensors());
     let steps = (0..STEPS)
@@ -105,9 +108,9 @@ fn the_thesis_demons_learn_the_thesis_banks_weights_bit_for_bit() {
             let behaviour = Behaviour::<Fixed>::from_f64(mu).unwrap();
             horde.step(&s_tp1, a_t, behaviour, false).unwrap();
         }
-        let slots = horde.control().slots();
-        for k in 0..LEARNERS {
-            let (demon, learner) = (&slots[k].learner, &bank.slots()[k].learner);
+        let pairs = horde.control().slots().iter().zip(bank.slots());
+        for (k, (demon, learner)) in pairs.take(LEARNERS).enumerate() {
+            let (demon, learner) = (&demon.learner, &learner.learner);
             assert_eq!(demon.theta(), learner.theta(), "θ of thesis demon {k}");
             assert_eq!(demon.w(), learner.w(), "w of thesis demon {k}");
             assert_eq!(demon.counters(), learner.counters());
