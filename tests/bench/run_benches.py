@@ -21,6 +21,10 @@ BENCHES: list[tuple[str, list[str]]] = [
     ("firmware memory (ELF sections)", [sys.executable, "tests/bench/firmware_memory.py"]),
     ("firmware CPU (QEMU -icount)", [sys.executable, "tests/bench/firmware_cpu.py"]),
     (
+        "a 200-demon horde on the QEMU board, weights in PSRAM (QEMU -icount, SDRAM estimate)",
+        [sys.executable, "tests/bench/horde_bench.py"],
+    ),
+    (
         "QEMU board transports: Ethernet vs UART vs native (lockstep ticks/s, instructions)",
         [sys.executable, "tests/bench/qemu_transport.py"],
     ),

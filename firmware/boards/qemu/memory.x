@@ -2,13 +2,14 @@
      0x00000000  4 MiB  ZBT SSRAM1   -> FLASH (code and constants)
      0x20000000  4 MiB  ZBT SSRAM2/3 -> RAM, capped at the 512 KiB on-chip budget on purpose,
                                         so that the linker refuses a build that does not fit
-     0x21000000 16 MiB  PSRAM        -> LOG, the step log's own region, as external PSRAM or
-                                        flash would hold it on a real board */
+     0x21000000 16 MiB  PSRAM        -> PSRAM, external RAM as a real board has it: the step
+                                        log's own region (.log) first, then the horde's weights
+                                        (.horde, used by the horde bench image only) */
 MEMORY
 {
   FLASH : ORIGIN = 0x00000000, LENGTH = 4M
   RAM   : ORIGIN = 0x20000000, LENGTH = 512K
-  LOG   : ORIGIN = 0x21000000, LENGTH = 16M
+  PSRAM : ORIGIN = 0x21000000, LENGTH = 16M
 }
 
 /* Stack kept free between the end of .uninit and the top of RAM. The learner bank works on
@@ -25,11 +26,20 @@ SECTIONS
     __slog = .;
     *(.log .log.*);
     __elog = .;
-  } > LOG
+  } > PSRAM
+
+  /* The horde's demons (src/bin/horde_bench.rs): NOLOAD too; the image writes every slot
+     before it makes a reference to it. After the log, so that the log never moves. */
+  .horde (NOLOAD) : ALIGN(8)
+  {
+    __shorde = .;
+    *(.horde .horde.*);
+    __ehorde = .;
+  } > PSRAM
 } INSERT AFTER .uninit;
 
-/* With .log placed after .uninit the location counter ends in LOG; the stack's lower bound is
-   the end of the RAM statics, not that. */
+/* With .log and .horde placed after .uninit the location counter ends in PSRAM; the stack's
+   lower bound is the end of the RAM statics, not that. */
 _stack_end = __euninit;
 
 ASSERT(__euninit + _stack_reserve <= ORIGIN(RAM) + LENGTH(RAM),
