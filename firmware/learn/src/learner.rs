@@ -589,9 +589,7 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             );
             w_dot_e = N::gq_trace_pass(theta, w, trace.entries(), &pass, arith);
         } else if alpha_delta != N::WIDE_ZERO {
-            for e in trace.entries() {
-                N::theta_add_scaled(&mut theta[e.index as usize], s_theta, e.value, arith);
-            }
+            N::td_trace_pass(theta, trace.entries(), s_theta, arith);
         }
         if gradient_correction {
             // θ −= α_θ γ_{t+1} (1 − λ) (wᵀe_t) φ̄_{t+1} (Figure 3.1, second term of θ).

@@ -512,6 +512,37 @@ impl Numerics for Fixed {
         arith.saturations = sat;
         w_dot_e
     }
+    #[inline(always)]
+    fn td_trace_pass(
+        theta: &mut [i32],
+        trace: &[crate::trace::TraceEntry<Fixed>],
+        s: BlockScale,
+        arith: &mut Arith,
+    ) {
+        let drop = (s.frac + TRACE_FRAC) as i32 - THETA_FRAC as i32;
+        if !(31..16 + 64).contains(&drop) {
+            for e in trace {
+                Fixed::theta_add_scaled(&mut theta[e.index as usize], s, e.value, arith);
+            }
+            return;
+        }
+        // What `stochastic_shift` does for a drop of 31 or more (floor to 16 extra bits, add
+        // the 16 rounding bits, shift), with the shift hoisted and the rounding sequence and
+        // the counter in locals for the length of the loop: |mantissa·e| ≤ 2⁶¹ and the shift
+        // is at least 31 bits, so every step fits i32 without a narrowing check, as in
+        // `FixedGqPass::hoisted_update`.
+        let pre = (drop - 16) as u32;
+        let mut weyl = arith.dither.weyl;
+        let mut count = arith.saturations.theta;
+        for e in trace {
+            let u = weyl_step(&mut weyl) as i64;
+            let d = (((s.mantissa as i64 * e.value as i64) >> pre) + u) >> 16;
+            let t = &mut theta[e.index as usize];
+            *t = sat_add_i32(*t, d as i32, &mut count);
+        }
+        arith.dither.weyl = weyl;
+        arith.saturations.theta = count;
+    }
     fn theta_bits(x: i32) -> u64 {
         x as u32 as u64
     }

@@ -312,6 +312,22 @@ pub trait Numerics: Copy + Debug + Default + 'static {
         w_dot_e
     }
 
+    /// θ += s·e_j for every entry of e_t, in order, each as [`Numerics::theta_add_scaled`]
+    /// does it (the θ pass of the learners without a gradient correction, TD(λ)-IS and
+    /// off-policy TD(λ)). A number system may override it with a tighter loop; the result must
+    /// equal this one bit for bit.
+    #[inline(always)]
+    fn td_trace_pass(
+        theta: &mut [Self::Theta],
+        trace: &[crate::trace::TraceEntry<Self>],
+        s: Self::Scale,
+        arith: &mut Arith,
+    ) {
+        for e in trace {
+            Self::theta_add_scaled(&mut theta[e.index as usize], s, e.value, arith);
+        }
+    }
+
     /// The bits of a θ entry, for digests.
     fn theta_bits(x: Self::Theta) -> u64;
     /// The bits of a w entry, for digests.
@@ -764,6 +780,75 @@ mod tests {
                         assert_eq!(a1.saturations, a2.saturations, "{case:?}");
                         assert_eq!(a1.dither, a2.dither, "{case:?}");
                     }
+                }
+            }
+        }
+    }
+
+    /// `Fixed::td_trace_pass`, with its hoisted shift, gives the same words, counters and
+    /// generator state as `theta_add_scaled` entry by entry: random traces and factors on both
+    /// sides of the hoisting bound, and at the bound's edge mantissas of ±2³⁰ times traces of
+    /// i32::MIN and i32::MAX with θ next to its limits, for drops of 29 to 40 bits.
+    #[test]
+    fn fixed_td_trace_pass_equals_the_primitives() {
+        fn by_entry(
+            theta: &mut [i32],
+            trace: &[crate::trace::TraceEntry<Fixed>],
+            s: BlockScale,
+            arith: &mut Arith,
+        ) {
+            for e in trace {
+                Fixed::theta_add_scaled(&mut theta[e.index as usize], s, e.value, arith);
+            }
+        }
+        let mut rng = Dither::from_seed(13);
+        for round in 0..256 {
+            // 2¹² entries a round, 2²⁰ in all: every rounding value turns up many times.
+            let n = 8192;
+            let theta0: std::vec::Vec<i32> = (0..n).map(|_| rng.next_u32() as i32 >> 6).collect();
+            let trace: std::vec::Vec<crate::trace::TraceEntry<Fixed>> = (0..n as u32)
+                .step_by(2)
+                .map(|index| crate::trace::TraceEntry {
+                    index,
+                    value: (rng.next_u32() >> 6) as i32 - (1 << 25),
+                })
+                .collect();
+            let magnitude = [1e-9, 1e-6, 1e-3, 0.1, 3.0, 40.0][round % 6];
+            let sign = if round % 4 == 1 { -1.0 } else { 1.0 };
+            let mut sat = Saturations::default();
+            let s = Fixed::scale_from_wide(Fixed::wide_from_f64(sign * magnitude, &mut sat));
+            let (mut t1, mut a1) = (theta0.clone(), Arith::new(round as u64));
+            a1.dither.start_update();
+            Fixed::td_trace_pass(&mut t1, &trace, s, &mut a1);
+            let (mut t2, mut a2) = (theta0, Arith::new(round as u64));
+            a2.dither.start_update();
+            by_entry(&mut t2, &trace, s, &mut a2);
+            assert_eq!(t1, t2, "round {round}");
+            assert_eq!(a1.saturations, a2.saturations, "round {round}");
+            assert_eq!(a1.dither, a2.dither, "round {round}");
+        }
+        let values = [i32::MIN, i32::MIN + 1, -1, 1, i32::MAX];
+        let trace: std::vec::Vec<crate::trace::TraceEntry<Fixed>> = values
+            .iter()
+            .enumerate()
+            .map(|(index, &value)| crate::trace::TraceEntry {
+                index: index as u32,
+                value,
+            })
+            .collect();
+        let mantissas = [-(1 << 30), -(1 << 30) + 1, -1, 1, (1 << 30) - 1, 1 << 30];
+        for frac in 29..=40u32 {
+            for &mantissa in &mantissas {
+                for start in [i32::MIN, -1, 0, i32::MAX] {
+                    let s = BlockScale { mantissa, frac };
+                    let (mut t1, mut a1) = (std::vec![start; values.len()], Arith::new(3));
+                    Fixed::td_trace_pass(&mut t1, &trace, s, &mut a1);
+                    let (mut t2, mut a2) = (std::vec![start; values.len()], Arith::new(3));
+                    by_entry(&mut t2, &trace, s, &mut a2);
+                    let case = (frac, mantissa, start);
+                    assert_eq!(t1, t2, "{case:?}");
+                    assert_eq!(a1.saturations, a2.saturations, "{case:?}");
+                    assert_eq!(a1.dither, a2.dither, "{case:?}");
                 }
             }
         }
