@@ -9,6 +9,10 @@
 use crate::features::FeatureView;
 use crate::numerics::{Arith, Numerics};
 
+/// Old entries per index of φ_t above which a merge decays them in runs
+/// ([`TraceView::merge_forward`]).
+const RUN_LOOP_MIN_ENTRIES_PER_INDEX: usize = 4;
+
 /// One trace entry.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TraceEntry<N: Numerics> {
@@ -69,31 +73,27 @@ impl<N: Numerics> TraceView<'_, N> {
         arith: &mut Arith,
     ) -> u32 {
         let n = if zero { 0 } else { *self.len };
-        if n + x.index.len() <= self.slots.len() {
-            match (weight, x.value) {
+        let k = x.index.len();
+        if n + k <= self.slots.len() {
+            // Long traces take their old entries before each of φ_t's indices in one tight
+            // loop (`Numerics::trace_decay_run`); for short ones, runs of one or two entries,
+            // the call costs more than it saves. Both give the same entries.
+            let runs = n > RUN_LOOP_MIN_ENTRIES_PER_INDEX * (k + 1);
+            let one = |_: usize, _: &mut Arith| N::TRACE_ONE;
+            let entry = |j: usize, arith: &mut Arith| entering(x, weight, j, arith);
+            let (d, t, b) = (decay, threshold, block);
+            match (weight, x.value, runs) {
                 // Binary features entering unweighted, the common case: φ_i = 1.
-                (None, None) => self.merge_forward(
-                    n,
-                    decay,
-                    threshold,
-                    block,
-                    x.index,
-                    kind,
-                    arith,
-                    #[inline(always)]
-                    |_, _| N::TRACE_ONE,
-                ),
-                _ => self.merge_forward(
-                    n,
-                    decay,
-                    threshold,
-                    block,
-                    x.index,
-                    kind,
-                    arith,
-                    #[inline(always)]
-                    |j, arith| entering(x, weight, j, arith),
-                ),
+                (None, None, false) => {
+                    self.merge_forward::<false>(n, d, t, b, x.index, kind, arith, one)
+                }
+                (None, None, true) => {
+                    self.merge_forward::<true>(n, d, t, b, x.index, kind, arith, one)
+                }
+                (_, _, false) => {
+                    self.merge_forward::<false>(n, d, t, b, x.index, kind, arith, entry)
+                }
+                (_, _, true) => self.merge_forward::<true>(n, d, t, b, x.index, kind, arith, entry),
             }
             0
         } else {
@@ -108,7 +108,7 @@ impl<N: Numerics> TraceView<'_, N> {
     /// [`TraceView::decay_and_add_full`] (a test checks it).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn merge_forward(
+    fn merge_forward<const RUNS: bool>(
         &mut self,
         n: usize,
         decay: N::Scale,
@@ -136,6 +136,13 @@ impl<N: Numerics> TraceView<'_, N> {
         let mut key = key_at(0);
         // Old entries (decayed, dropped below the threshold) and φ_t's, in index order.
         while r < capacity {
+            if RUNS {
+                (r, out) =
+                    N::trace_decay_run(self.slots, r, capacity, out, key, decay, threshold, arith);
+                if r >= capacity {
+                    break;
+                }
+            }
             let mut e = self.slots[r];
             if key < e.index {
                 self.slots[out] = TraceEntry {

@@ -513,6 +513,45 @@ impl Numerics for Fixed {
         w_dot_e
     }
     #[inline(always)]
+    fn trace_decay_run(
+        slots: &mut [crate::trace::TraceEntry<Fixed>],
+        r: usize,
+        end: usize,
+        out: usize,
+        key: u32,
+        decay: BlockScale,
+        threshold: i32,
+        arith: &mut Arith,
+    ) -> (usize, usize) {
+        // A decay γλρ in [1/8, 2) has its mantissa at 30 bits and 29 to 32 fractional bits:
+        // with the shift a constant, the loop keeps its state in registers.
+        let count = &mut arith.saturations.trace;
+        let m = decay.mantissa;
+        match decay.frac {
+            29 => decay_run::<29>(slots, r, end, out, key, m, threshold, count),
+            30 => decay_run::<30>(slots, r, end, out, key, m, threshold, count),
+            31 => decay_run::<31>(slots, r, end, out, key, m, threshold, count),
+            32 => decay_run::<32>(slots, r, end, out, key, m, threshold, count),
+            _ => {
+                let (mut r, mut out) = (r, out);
+                while r < end {
+                    let mut e = slots[r];
+                    if e.index >= key {
+                        break;
+                    }
+                    r += 1;
+                    Fixed::trace_scale(&mut e.value, decay, arith);
+                    if e.value == 0 || Fixed::trace_below(e.value, threshold) {
+                        continue;
+                    }
+                    slots[out] = e;
+                    out += 1;
+                }
+                (r, out)
+            }
+        }
+    }
+    #[inline(always)]
     fn td_trace_pass(
         theta: &mut [i32],
         trace: &[crate::trace::TraceEntry<Fixed>],
@@ -557,6 +596,45 @@ impl Numerics for Fixed {
     fn trace_max(a: i32, b: i32) -> i32 {
         a.max(b)
     }
+}
+
+/// [`Numerics::trace_decay_run`] for a decay of `FRAC` fractional bits: each entry as
+/// `Fixed::trace_scale` (round to nearest, saturating, counted) and `trace_below` do it.
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn decay_run<const FRAC: u32>(
+    slots: &mut [crate::trace::TraceEntry<Fixed>],
+    mut r: usize,
+    end: usize,
+    mut out: usize,
+    key: u32,
+    mantissa: i32,
+    threshold: i32,
+    count: &mut u32,
+) -> (usize, usize) {
+    let end = end.min(slots.len());
+    let slots = &mut slots[..end];
+    let floor = threshold.unsigned_abs();
+    let mut saturated = *count;
+    while let Some(&e) = slots.get(r) {
+        if e.index >= key {
+            break;
+        }
+        r += 1;
+        let p = mantissa as i64 * e.value as i64;
+        let value = saturate_i64_to_i32((p + (1i64 << (FRAC - 1))) >> FRAC, &mut saturated);
+        if value == 0 || value.unsigned_abs() < floor {
+            continue;
+        }
+        // out < r ≤ end: the write trails the read.
+        slots[out] = crate::trace::TraceEntry {
+            index: e.index,
+            value,
+        };
+        out += 1;
+    }
+    *count = saturated;
+    (r, out)
 }
 
 /// `dst[iᵢ] += s·1` for binary features with a drop of 17..79 bits: what `stochastic_shift`

@@ -312,6 +312,40 @@ pub trait Numerics: Copy + Debug + Default + 'static {
         w_dot_e
     }
 
+    /// The part of a trace merge before φ_t's next index: from `slots[r]` on, while `r < end`
+    /// and the entry's index is below `key`, each entry is decayed by `decay` as
+    /// [`Numerics::trace_scale`] does it, dropped if it becomes zero or falls below
+    /// `threshold`, and otherwise moved to `slots[out]` (`out ≤ r`). Returns the new `r` and
+    /// `out`. A number system may override it with a tighter loop; the result must equal this
+    /// one bit for bit.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn trace_decay_run(
+        slots: &mut [crate::trace::TraceEntry<Self>],
+        mut r: usize,
+        end: usize,
+        mut out: usize,
+        key: u32,
+        decay: Self::Scale,
+        threshold: Self::Trace,
+        arith: &mut Arith,
+    ) -> (usize, usize) {
+        while r < end {
+            let mut e = slots[r];
+            if e.index >= key {
+                break;
+            }
+            r += 1;
+            Self::trace_scale(&mut e.value, decay, arith);
+            if e.value == Self::TRACE_ZERO || Self::trace_below(e.value, threshold) {
+                continue;
+            }
+            slots[out] = e;
+            out += 1;
+        }
+        (r, out)
+    }
+
     /// θ += s·e_j for every entry of e_t, in order, each as [`Numerics::theta_add_scaled`]
     /// does it (the θ pass of the learners without a gradient correction, TD(λ)-IS and
     /// off-policy TD(λ)). A number system may override it with a tighter loop; the result must
