@@ -383,24 +383,49 @@ def _by_progress(rec: dict) -> tuple[bool, float]:
 
 
 # ------------------------------------------------------------------ figures
-def plot_curves(results: dict, path: Path) -> Path | None:
-    """A grid of learning curves, one panel per sensor: each prediction's RMSE per step
-    (× (1 − γ), solid) against its running-mean baseline's (dashed), one colour per γ."""
+def _sensor_grid(records: list[dict], results: dict, max_cols: int, panel: tuple[float, float]):
+    """One panel per sensor of `records`, in the protocol's sensor order, at most `max_cols`
+    a row: (pyplot, figure, axes, sensors, the curves' x: the middles of the log's parts)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    preds = results["prediction"]
-    if not preds:
-        return None
-    sensors = sorted({p["sensor"] for p in preds}, key=SENSOR_NAMES.index)
-    gammas = sorted({p["gamma"] for p in preds})
-    cols = min(6, len(sensors))
+    sensors = sorted({r["sensor"] for r in records}, key=SENSOR_NAMES.index)
+    cols = min(max_cols, len(sensors))
     rows = math.ceil(len(sensors) / cols)
     edges = np.array(results["curve_edges"])
     x = (edges[:-1] + edges[1:]) / 2
-    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.0 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(panel[0] * cols, panel[1] * rows), squeeze=False)
+    return plt, fig, axes, sensors, x
+
+
+def _finish_sensor_grid(plt, fig, axes, sensors: list[str], ylabel: str, path: Path) -> Path:
+    """The grids' common ending: each panel titled with its sensor, unused panels off, the
+    first panel's legend, the axis labels, saved and closed."""
+    for ax, sensor in zip(axes.flat, sensors, strict=False):
+        ax.set_title(sensor, fontsize=8)
+        ax.tick_params(labelsize=6)
+    for ax in list(axes.flat)[len(sensors) :]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=6)
+    fig.supxlabel("decision", fontsize=8)
+    fig.supylabel(ylabel, fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=80)
+    plt.close(fig)
+    return path
+
+
+def plot_curves(results: dict, path: Path) -> Path | None:
+    """A grid of learning curves, one panel per sensor: each prediction's RMSE per step
+    (× (1 − γ), solid) against its running-mean baseline's (dashed), one colour per γ."""
+    preds = results["prediction"]
+    if not preds:
+        return None
+    plt, fig, axes, sensors, x = _sensor_grid(preds, results, 6, (2.6, 2.0))
+    gammas = sorted({p["gamma"] for p in preds})
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for ax, sensor in zip(axes.flat, sensors, strict=False):
         for gi, g in enumerate(gammas):
@@ -413,37 +438,17 @@ def plot_curves(results: dict, path: Path) -> Path | None:
                 colour = colours[gi % len(colours)]
                 ax.plot(x, ys, color=colour, lw=1.2, label=f"γ={g:.3g}")
                 ax.plot(x, bs, color=colour, lw=0.8, ls="--")
-        ax.set_title(sensor, fontsize=8)
-        ax.tick_params(labelsize=6)
-    for ax in list(axes.flat)[len(sensors) :]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=6)
-    fig.supxlabel("decision", fontsize=8)
-    fig.supylabel("RMSE × (1 − γ) against the offline return (dashed: running mean)", fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    ylabel = "RMSE × (1 − γ) against the offline return (dashed: running mean)"
+    return _finish_sensor_grid(plt, fig, axes, sensors, ylabel, path)
 
 
 def plot_control(results: dict, path: Path) -> Path | None:
     """A grid of the control demons' own estimates, one panel per sensor: (1 − γ) max_a Q at
     the records the replay sampled, per goal, with the behaviour's mean reward (dotted)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     ctrl = results["control"]
     if not ctrl:
         return None
-    sensors = sorted({c["sensor"] for c in ctrl}, key=SENSOR_NAMES.index)
-    cols = min(8, len(sensors))
-    rows = math.ceil(len(sensors) / cols)
-    edges = np.array(results["curve_edges"])
-    x = (edges[:-1] + edges[1:]) / 2
-    fig, axes = plt.subplots(rows, cols, figsize=(2.2 * cols, 1.8 * rows), squeeze=False)
+    plt, fig, axes, sensors, x = _sensor_grid(ctrl, results, 8, (2.2, 1.8))
     for ax, sensor in zip(axes.flat, sensors, strict=False):
         for c in ctrl:
             if c["sensor"] != sensor:
@@ -453,15 +458,5 @@ def plot_control(results: dict, path: Path) -> Path | None:
                     label=c["goal"])  # fmt: skip
             if c["behaviour_reward"] is not None:
                 ax.axhline(c["behaviour_reward"], color=colour, lw=0.8, ls=":")
-        ax.set_title(sensor, fontsize=8)
-        ax.tick_params(labelsize=6)
-    for ax in list(axes.flat)[len(sensors) :]:
-        ax.axis("off")
-    axes.flat[0].legend(fontsize=6)
-    fig.supxlabel("decision", fontsize=8)
-    fig.supylabel("(1 − γ) max Q: the demon's estimate (dotted: behaviour)", fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
-    return path
+    ylabel = "(1 − γ) max Q: the demon's estimate (dotted: behaviour)"
+    return _finish_sensor_grid(plt, fig, axes, sensors, ylabel, path)
