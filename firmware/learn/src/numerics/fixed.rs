@@ -1,7 +1,9 @@
 //! The robot's fixed point: formats, block scales and the kernels of [`Fixed`].
 
 use super::dither::weyl_step;
-use super::{sum_blocks, Arith, Dither, Numerics, Saturations};
+use super::{
+    sum_blocks, td_trace_pass_each, trace_decay_run_each, Arith, Dither, Numerics, Saturations,
+};
 
 /// Fractional bits of θ (Q7.24).
 pub const THETA_FRAC: u32 = 24;
@@ -532,23 +534,7 @@ impl Numerics for Fixed {
             30 => decay_run::<30>(slots, r, end, out, key, m, threshold, count),
             31 => decay_run::<31>(slots, r, end, out, key, m, threshold, count),
             32 => decay_run::<32>(slots, r, end, out, key, m, threshold, count),
-            _ => {
-                let (mut r, mut out) = (r, out);
-                while r < end {
-                    let mut e = slots[r];
-                    if e.index >= key {
-                        break;
-                    }
-                    r += 1;
-                    Fixed::trace_scale(&mut e.value, decay, arith);
-                    if e.value == 0 || Fixed::trace_below(e.value, threshold) {
-                        continue;
-                    }
-                    slots[out] = e;
-                    out += 1;
-                }
-                (r, out)
-            }
+            _ => trace_decay_run_each(slots, r, end, out, key, decay, threshold, arith),
         }
     }
     #[inline(always)]
@@ -560,10 +546,7 @@ impl Numerics for Fixed {
     ) {
         let drop = (s.frac + TRACE_FRAC) as i32 - THETA_FRAC as i32;
         if !(31..16 + 64).contains(&drop) {
-            for e in trace {
-                Fixed::theta_add_scaled(&mut theta[e.index as usize], s, e.value, arith);
-            }
-            return;
+            return td_trace_pass_each(theta, trace, s, arith);
         }
         // What `stochastic_shift` does for a drop of 31 or more (floor to 16 extra bits, add
         // the 16 rounding bits, shift), with the shift hoisted and the rounding sequence and

@@ -322,28 +322,15 @@ pub trait Numerics: Copy + Debug + Default + 'static {
     #[inline(always)]
     fn trace_decay_run(
         slots: &mut [crate::trace::TraceEntry<Self>],
-        mut r: usize,
+        r: usize,
         end: usize,
-        mut out: usize,
+        out: usize,
         key: u32,
         decay: Self::Scale,
         threshold: Self::Trace,
         arith: &mut Arith,
     ) -> (usize, usize) {
-        while r < end {
-            let mut e = slots[r];
-            if e.index >= key {
-                break;
-            }
-            r += 1;
-            Self::trace_scale(&mut e.value, decay, arith);
-            if e.value == Self::TRACE_ZERO || Self::trace_below(e.value, threshold) {
-                continue;
-            }
-            slots[out] = e;
-            out += 1;
-        }
-        (r, out)
+        trace_decay_run_each(slots, r, end, out, key, decay, threshold, arith)
     }
 
     /// θ += s·e_j for every entry of e_t, in order, each as [`Numerics::theta_add_scaled`]
@@ -357,9 +344,7 @@ pub trait Numerics: Copy + Debug + Default + 'static {
         s: Self::Scale,
         arith: &mut Arith,
     ) {
-        for e in trace {
-            Self::theta_add_scaled(&mut theta[e.index as usize], s, e.value, arith);
-        }
+        td_trace_pass_each(theta, trace, s, arith);
     }
 
     /// The bits of a θ entry, for digests.
@@ -603,6 +588,50 @@ fn sum_blocks<T: Copy, S: Copy + core::ops::AddAssign + From<T>, const A: usize>
     }
 }
 
+/// [`Numerics::td_trace_pass`] entry by entry through [`Numerics::theta_add_scaled`]: the
+/// definition the tighter loops must equal.
+#[inline(always)]
+pub(crate) fn td_trace_pass_each<N: Numerics>(
+    theta: &mut [N::Theta],
+    trace: &[crate::trace::TraceEntry<N>],
+    s: N::Scale,
+    arith: &mut Arith,
+) {
+    for e in trace {
+        N::theta_add_scaled(&mut theta[e.index as usize], s, e.value, arith);
+    }
+}
+
+/// [`Numerics::trace_decay_run`] entry by entry through [`Numerics::trace_scale`] and
+/// [`Numerics::trace_below`]: the definition the tighter loops must equal.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+pub(crate) fn trace_decay_run_each<N: Numerics>(
+    slots: &mut [crate::trace::TraceEntry<N>],
+    mut r: usize,
+    end: usize,
+    mut out: usize,
+    key: u32,
+    decay: N::Scale,
+    threshold: N::Trace,
+    arith: &mut Arith,
+) -> (usize, usize) {
+    while r < end {
+        let mut e = slots[r];
+        if e.index >= key {
+            break;
+        }
+        r += 1;
+        N::trace_scale(&mut e.value, decay, arith);
+        if e.value == N::TRACE_ZERO || N::trace_below(e.value, threshold) {
+            continue;
+        }
+        slots[out] = e;
+        out += 1;
+    }
+    (r, out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -825,16 +854,7 @@ mod tests {
     /// i32::MIN and i32::MAX with θ next to its limits, for drops of 29 to 40 bits.
     #[test]
     fn fixed_td_trace_pass_equals_the_primitives() {
-        fn by_entry(
-            theta: &mut [i32],
-            trace: &[crate::trace::TraceEntry<Fixed>],
-            s: BlockScale,
-            arith: &mut Arith,
-        ) {
-            for e in trace {
-                Fixed::theta_add_scaled(&mut theta[e.index as usize], s, e.value, arith);
-            }
-        }
+        let by_entry = super::td_trace_pass_each::<Fixed>;
         let mut rng = Dither::from_seed(13);
         for round in 0..256 {
             // 2¹² entries a round, 2²⁰ in all: every rounding value turns up many times.
