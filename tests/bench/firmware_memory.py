@@ -44,17 +44,8 @@ def build(binary: str = "critter-qemu") -> Path:
 
 
 def section_sizes(elf: Path) -> dict[str, int]:
-    """Section name -> size, parsed from `readelf -SW`."""
-    out = subprocess.run(["readelf", "-SW", str(elf)], capture_output=True, text=True, check=True)
-    sizes = {}
-    for line in out.stdout.splitlines():
-        line = line.strip()
-        if not line.startswith("["):
-            continue
-        fields = line.split("]", 1)[1].split()
-        if len(fields) >= 5 and fields[0].startswith("."):
-            sizes[fields[0]] = int(fields[4], 16)
-    return sizes
+    """Section name -> size, from `section_table`."""
+    return {name: size for name, (_, size, _) in section_table(elf).items()}
 
 
 def section_table(elf: Path) -> dict[str, tuple[int, int, str]]:
