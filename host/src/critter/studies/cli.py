@@ -255,7 +255,8 @@ def chapter6_command(
 
 def register(app: typer.Typer) -> None:
     """Adds `experiment` and `study` to the host tool."""
-    from critter.studies import logstudy
+    from critter.studies import logstudy, lspi
 
     app.add_typer(experiment_app, name="experiment")
     logstudy.register(app)
+    lspi.register(app)
