@@ -23,7 +23,7 @@ PY_PROJECTS   := protocol/pyproject.toml hil-sim/pyproject.toml host/pyproject.t
 help:
 	@echo "make setup   install everything a fresh machine lacks (idempotent)"
 	@echo "make demo    the thesis robot experiment on the firmware, with a report in demo-out/"
-	@echo "             (SEED=1 SCENARIO=lab BOARD=native|qemu QUICK=1 PAIRS=2 OUT=demo-out)"
+	@echo "             (SEED=1 SCENARIO=lab BOARD=native|qemu QUICK=1 PAIRS=2 OUT=demo-out REFERENCE=1)"
 	@echo "make test    setup, then every test suite, with one summary"
 	@echo "make lint    clippy, rustfmt, ruff"
 	@echo "make bench   the benchmarks"
@@ -120,6 +120,7 @@ SCENARIO ?= lab
 BOARD    ?= native
 QUICK    ?=
 PAIRS    ?=
+REFERENCE ?=
 OUT      ?= demo-out
 DEMO_ARGS := --seed $(SEED) --scenario $(SCENARIO) --board $(BOARD) --out $(OUT) \
              $(if $(QUICK),--quick) $(if $(PAIRS),--pairs $(PAIRS))
@@ -127,6 +128,7 @@ demo: setup
 	@case "$(BOARD)" in native) $(MAKE) -s firmware-native ;; qemu) $(MAKE) -s firmware-qemu ;; \
 	  *) echo "error: BOARD=$(BOARD): use native or qemu" >&2; exit 2 ;; esac
 	$(VENV)/bin/critter demo $(DEMO_ARGS)
+	$(if $(REFERENCE),$(VENV)/bin/critter reference $(OUT))
 
 lint: setup
 	cargo fmt --all --check

@@ -163,3 +163,29 @@ def test_the_report_names_learners_whose_feature_ceiling_is_below_the_bar(tmp_pa
     lr["feature_ceiling"]["score"] = 0.798
     report.write(results, tmp_path)
     assert "Below the bar here: **MagX (0.798)**" in (tmp_path / "report.md").read_text()
+
+
+def test_the_fixed_point_reference_joins_the_results_and_the_report(tmp_path):
+    """`critter reference OUT` adds each learner's fixed-point score to results.json (under
+    the schema) and a section to the report (critter.studies.lspi.attach_to_demo)."""
+    from critter.studies import lspi
+
+    results = _results()
+    report.analyse(results)
+    row = {
+        "learner": 0, "reward_sensor": "MagX", "gamma": 0.98, "lambda": 0.4,
+        "iterations": 7, "converged": False, "changed": [10, 3, 1, 2, 1, 2, 1],
+        "lspi": {"avg_reward": 0.85, "evaluations": [0.85], "score": 0.9},
+        "robot": {"avg_reward": 0.79, "evaluations": [0.79], "score": 0.78},
+    }  # fmt: skip
+    result = {"transitions": 1234, "ridge": lspi.RIDGE, "rows": [row],
+              "protocol": {"steps": 250, "orientations": 3, "seeds": [0, 1, 2]}}  # fmt: skip
+    paths = lspi.attach_to_demo(tmp_path, results, result)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    jsonschema.validate(saved, json.loads(SCHEMA.read_text()))
+    ref = saved["learners"][0]["reference"]
+    assert (ref["score"], ref["robot_score"], ref["converged"]) == (0.9, 0.78, False)
+    md = paths["md"].read_text()
+    assert "## The exact fixed point on this run's features and data" in md
+    assert "| 0 | MagX | 0.80 | 0.78 | 0.90 | 7 (policies cycle) |" in md
+    assert "reaches the bar of 0.8 for **1 of 1** (MagX)" in md

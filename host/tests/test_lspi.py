@@ -194,3 +194,54 @@ def test_reference_refuses_bad_input(short_run, tmp_path):
     assert zero.exit_code == 2 and "at least 1" in zero.output
     scen = runner.invoke(app, ["reference", str(log), "--scenario", "no-such-place"])
     assert scen.exit_code == 2 and "does not load" in scen.output
+    lam = runner.invoke(app, ["reference", str(log), "--lambda", "1.5"])
+    assert lam.exit_code == 2 and "outside [0, 1]" in lam.output
+    empty = tmp_path / "not-a-demo"
+    empty.mkdir()
+    nodemo = runner.invoke(app, ["reference", str(empty)])
+    assert nodemo.exit_code == 2 and "not a `make demo` OUT" in nodemo.output
+
+
+def test_lstdq_lambda_solves_the_sampled_gq_equation():
+    """θ of lstdq(λ) satisfies Σ_t e_t δ_t(θ) = ridge·θ, with e_t and δ_t built step by step
+    as GQ(λ) builds them (e_t = φ_t + γλρ_t e_{t−1}, reset where a run of transitions breaks),
+    on features that overlap (two active per state) so that traces mix."""
+    rng = np.random.default_rng(11)
+    n_s, n_a, steps, gamma, lam = 10, 3, 4000, 0.9, 0.7
+    s = rng.integers(0, n_s, steps + 1)
+    x_all = np.stack([s, (s + 3) % n_s], axis=1)
+    x_all.sort(axis=1)
+    a = rng.integers(0, n_a, steps)
+    follows = np.ones(steps, bool)
+    follows[0] = False
+    follows[rng.choice(steps, 40, replace=False)] = False
+    tr = lspi.Transitions(
+        x=x_all[:-1],
+        a=a,
+        x_next=x_all[1:],
+        sensors_next=np.zeros((steps, 1), np.int16),
+        n_state=n_s,
+        n_actions=n_a,
+        follows=follows,
+    )
+    reward = rng.uniform(0, 1, steps)
+    pi_next = rng.integers(0, n_a, steps)
+    pi_now = np.where(rng.uniform(size=steps) < 0.5, a, rng.integers(0, n_a, steps))
+    theta = lspi.lstdq(tr, reward, gamma, pi_next, lam, pi_now)
+
+    def phi(xs, act):
+        v = np.zeros(n_s * n_a)
+        v[xs + act * n_s] = 1.0
+        return v
+
+    e = np.zeros(n_s * n_a)
+    total = np.zeros(n_s * n_a)
+    for t in range(steps):
+        rho = 1.0 if a[t] == pi_now[t] else 0.0
+        e = phi(tr.x[t], a[t]) + (gamma * lam * rho * e if follows[t] else 0.0)
+        delta = (
+            reward[t] + gamma * theta @ phi(tr.x_next[t], pi_next[t]) - theta @ phi(tr.x[t], a[t])
+        )
+        total += e * delta
+    np.testing.assert_allclose(total, lspi.RIDGE * theta, atol=1e-7)
+    assert np.abs(theta).max() > 1.0  # a real solution, not the zero vector

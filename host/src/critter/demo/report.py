@@ -285,6 +285,53 @@ def figure_aliasing(results: dict, path: Path) -> bool:
     return True
 
 
+def _reference_section(results: dict) -> list[str]:
+    """The exact fixed point's policies beside the robot's (`critter reference OUT`)."""
+    lrs = [lr for lr in results["learners"] if lr.get("reference")]
+    if not lrs:
+        return []
+    ref = results.get("reference") or {}
+    pr = ref.get("protocol") or {}
+
+    def num(x: float | None, digits: int = 2) -> str:
+        return "n/a" if x is None else f"{x:.{digits}f}"
+
+    lines = [
+        "",
+        "## The exact fixed point on this run's features and data (`critter reference`)",
+        "",
+        "Per learner, least-squares policy iteration to the Greedy-GQ(λ) fixed point (its own "
+        "γ and λ, ρ cut to 0 off the greedy action as on the robot) on the "
+        f"{ref.get('transitions', 0):,} logged transitions, coded by the robot's tile coder; "
+        "its greedy policy and the robot's weights are evaluated alike in the simulator "
+        f"({pr.get('steps', '?')} decisions from {pr.get('orientations', '?')} headings, "
+        f"simulator seeds {pr.get('seeds', '?')}, learning off) and scored against this run's "
+        "random and oracle levels. A learner below the bar whose fixed point reaches it was "
+        "held back by its course (step sizes, a finite run); one whose fixed point also falls "
+        "short was held back by what its features and experience can tell it.",
+        "",
+        "| learner | reward | robot (demo trials) | robot (same protocol) | fixed point | "
+        "iterations |",
+        "|---|---|---|---|---|---|",
+    ]
+    for lr in lrs:
+        r = lr["reference"]
+        it = f"{r['iterations']}" + ("" if r["converged"] else " (policies cycle)")
+        lines.append(
+            f"| {lr['learner']} | {lr['reward_sensor']} | {num(lr.get('score'))} | "
+            f"{num(r.get('robot_score'))} | {num(r.get('score'))} | {it} |"
+        )
+    reach = [lr["reward_sensor"] for lr in lrs if (lr["reference"].get("score") or 0) >= SCORE_BAR]
+    lines += [
+        "",
+        f"The fixed point reaches the bar of {SCORE_BAR} for **{len(reach)} of {len(lrs)}**"
+        + (f" ({', '.join(reach)})." if reach else "."),
+    ]
+    if ref.get("plot"):
+        lines += ["", f"![fixed point]({Path(ref['plot']).name})"]
+    return lines
+
+
 def _ceiling(score: float) -> str:
     """Two decimals, three where two would round a ceiling below the bar up to it."""
     text = f"{score:.2f}"
@@ -405,6 +452,7 @@ def markdown(results: dict, figures: dict[str, bool]) -> str:
             lines += ["", "Every learner's ceiling is at or above the bar here."]
         if figures.get("aliasing"):
             lines += ["", "![feature ceiling](aliasing.png)"]
+    lines += _reference_section(results)
     if figures.get("fig53"):
         lines += ["", "## Learning curves (Figure 5.3 analogue)", "", "![Figure 5.3](fig53.png)"]
     if figures.get("fig54"):

@@ -49,6 +49,12 @@ class Transitions:
     sensors_next: np.ndarray  # [T, 46] raw readings of x_{t+1} (the rewards' source)
     n_state: int  # state features per action block
     n_actions: int
+    # [T] transition t starts where t − 1 ended (the trace carries over); False at an
+    # episode's first transition and after a gap. None: every transition follows its last.
+    follows: np.ndarray | None = None
+
+    def __len__(self) -> int:
+        return len(self.a)
 
 
 def transitions(records, experiment) -> Transitions:
@@ -72,6 +78,8 @@ def transitions(records, experiment) -> Transitions:
     end = np.asarray(end_of)
     last = records.last_action.astype(np.uint8)
     phi = np.asarray(coder.encode_batch(records.sensors.astype(np.int64), last), dtype=np.int64)
+    follows = np.zeros(len(end), dtype=bool)
+    follows[1:] = start[1:] == end[:-1]
     return Transitions(
         x=phi[start],
         a=records.action[start].astype(np.int64),
@@ -79,6 +87,7 @@ def transitions(records, experiment) -> Transitions:
         sensors_next=records.sensors[end],
         n_state=int(coder.n_state_features),
         n_actions=int(coder.n_actions),
+        follows=follows,
     )
 
 
@@ -87,14 +96,29 @@ def action_values(theta: np.ndarray, x: np.ndarray, n_state: int, n_actions: int
     return np.stack([theta[x + a * n_state].sum(axis=1) for a in range(n_actions)], axis=1)
 
 
-def lstdq(tr: Transitions, reward: np.ndarray, gamma: float, policy_next: np.ndarray) -> np.ndarray:
-    """θ of LSTD-Q for the policy that takes `policy_next[t]` at x_{t+1}.
+TRACE_FLOOR = 1e-9  # trace coefficients below this are dropped ((γλ)^j: j ≈ 22 at 0.392)
+
+
+def lstdq(
+    tr: Transitions,
+    reward: np.ndarray,
+    gamma: float,
+    policy_next: np.ndarray,
+    lam: float = 0.0,
+    policy_now: np.ndarray | None = None,
+) -> np.ndarray:
+    """θ of the GQ(λ) fixed point for the greedy policy π that takes `policy_next[t]` at
+    x_{t+1} and `policy_now[t]` at x_t: Σ_t e_t δ_t = 0 with δ_t = r_{t+1} + γ θᵀφ(x_{t+1},
+    π(x_{t+1})) − θᵀφ(x_t, a_t) and e_t = φ(x_t, a_t) + γ λ ρ_t e_{t−1}, ρ_t = 1 if a_t is π's
+    action at x_t and 0 otherwise (Greedy-GQ's ρ with b taken as 1, §5.2.7). At λ = 0 this is
+    LSTD-Q.
 
     Only the visited state-action features (those of some (x_t, a_t)) have rows with samples;
     the others keep θ = 0 under the ridge, so the system is solved densely over the visited
     ones alone (about 3,000 on a 100,000-decision run of the thesis coder)."""
     n = tr.n_state * tr.n_actions
     k = tr.x.shape[1]
+    t_n = len(tr.a)
     sa = tr.x + (tr.a * tr.n_state)[:, None]  # [T, k]
     sa_next = tr.x_next + (policy_next * tr.n_state)[:, None]
     visited = np.unique(sa)
@@ -104,14 +128,39 @@ def lstdq(tr: Transitions, reward: np.ndarray, gamma: float, policy_next: np.nda
     row = compact[sa]  # [T, k], all >= 0
     col_next = compact[sa_next]  # -1 where unvisited: its θ is 0, so the term drops
     a_flat = np.zeros(m * m)
-    # + φ_t φ_tᵀ
-    np.add.at(a_flat, (row[:, :, None] * m + row[:, None, :]).reshape(-1), 1.0)
-    # − γ φ_t φ'ᵀ over the visited next features
-    pair = row[:, :, None] * m + col_next[:, None, :]
-    keep = np.broadcast_to(col_next[:, None, :] >= 0, pair.shape)
-    np.add.at(a_flat, pair[keep], -gamma)
+    b = np.zeros(m)
+    # e_t = Σ_j c_j[t] φ(x_{t−j}, a_{t−j}); c_0 = 1, c_j[t] = c_{j−1}[t−1]·γλρ... written
+    # forward: c_j[t] = Π_{i=t−j+1..t} γλρ_i over transitions that follow one another.
+    decay = np.zeros(t_n)
+    if lam > 0.0:
+        if policy_now is None:
+            raise ValueError("lstdq with lam > 0 needs policy_now (π at each x_t)")
+        follows = tr.follows if tr.follows is not None else np.r_[False, np.ones(t_n - 1, bool)]
+        decay = gamma * lam * (tr.a == policy_now) * follows
+    coeff = np.ones(t_n)
+    j = 0
+    while True:
+        live = np.nonzero(coeff > TRACE_FLOOR)[0]  # t with a live term of lag j
+        if len(live) == 0:
+            break
+        c = coeff[live]
+        src = row[live - j]  # [L, k]: the features φ_{t−j}
+        # + c φ_{t−j} φ_tᵀ
+        cells = (src[:, :, None] * m + row[live][:, None, :]).reshape(-1)
+        a_flat += np.bincount(cells, weights=np.repeat(c, k * k), minlength=m * m)
+        # − γ c φ_{t−j} φ'ᵀ over the visited next features
+        nxt = col_next[live]
+        cells = src[:, :, None] * m + nxt[:, None, :]
+        keep = np.broadcast_to(nxt[:, None, :] >= 0, cells.shape)
+        weights = np.broadcast_to((-gamma * c)[:, None, None], cells.shape)
+        a_flat += np.bincount(cells[keep], weights=weights[keep], minlength=m * m)
+        b += np.bincount(src.reshape(-1), weights=np.repeat(c * reward[live], k), minlength=m)
+        # lag j + 1 at t: c_j[t − 1] · decay[t]
+        j += 1
+        nxt_coeff = np.zeros(t_n)
+        nxt_coeff[1:] = coeff[:-1] * decay[1:]
+        coeff = nxt_coeff
     a_mat = a_flat.reshape(m, m) + RIDGE * np.eye(m)
-    b = np.bincount(row.reshape(-1), weights=np.repeat(reward, k), minlength=m)
     theta = np.zeros(n)
     theta[visited] = np.linalg.solve(a_mat, b)
     return theta
@@ -122,28 +171,34 @@ class LspiResult:
     theta: np.ndarray
     iterations: int
     converged: bool
-    changed: list[int]  # greedy actions that changed at each iteration's next states
+    changed: list[int]  # greedy actions that changed at each iteration's sampled states
 
 
-def lspi(tr: Transitions, reward: np.ndarray, gamma: float) -> LspiResult:
+def lspi(tr: Transitions, reward: np.ndarray, gamma: float, lam: float = 0.0) -> LspiResult:
     """Policy iteration from the all-zero weights' greedy policy (action 0 everywhere, the
-    robot's tie rule aside) until the greedy actions at the sampled next states repeat; a
-    policy that cycles ends at `MAX_ITERATIONS` with `converged` false."""
-    policy = np.zeros(len(reward), dtype=np.int64)
+    robot's tie rule aside) until the greedy actions at the sampled states repeat; a policy
+    that cycles ends early or at `MAX_ITERATIONS` with `converged` false."""
+    now = np.zeros(len(reward), dtype=np.int64)
+    nxt = np.zeros(len(reward), dtype=np.int64)
     changed: list[int] = []
     theta = np.zeros(tr.n_state * tr.n_actions)
     seen: set[bytes] = set()
     for it in range(1, MAX_ITERATIONS + 1):
-        theta = lstdq(tr, reward, gamma, policy)
-        new = np.argmax(action_values(theta, tr.x_next, tr.n_state, tr.n_actions), axis=1)
-        changed.append(int(np.count_nonzero(new != policy)))
+        theta = lstdq(tr, reward, gamma, nxt, lam, now)
+        new_nxt = np.argmax(action_values(theta, tr.x_next, tr.n_state, tr.n_actions), axis=1)
+        new_now = (
+            np.argmax(action_values(theta, tr.x, tr.n_state, tr.n_actions), axis=1)
+            if lam > 0.0
+            else now
+        )
+        changed.append(int(np.count_nonzero(new_nxt != nxt) + np.count_nonzero(new_now != now)))
         if changed[-1] == 0:
             return LspiResult(theta, it, True, changed)
-        key = new.astype(np.uint8).tobytes()
+        key = new_nxt.astype(np.uint8).tobytes() + new_now.astype(np.uint8).tobytes()
         if key in seen:  # a cycle of policies: keep the last one evaluated
             return LspiResult(theta, it, False, changed)
         seen.add(key)
-        policy = new
+        nxt, now = new_nxt, new_now
     return LspiResult(theta, MAX_ITERATIONS, False, changed)
 
 
@@ -170,10 +225,11 @@ def reference(
     scenario: str,
     *,
     robot: str | None = None,
-    levels: str | None = None,
+    levels: str | dict[int, tuple[float, float]] | None = None,
     steps: int = 250,
     orientations: int = 3,
     seeds: tuple[int, ...] = (0, 1, 2),
+    lam: float | None = None,
     progress=None,
 ) -> dict:
     """LSPI on the log, each learner's reference policy evaluated in the simulator by the
@@ -195,7 +251,7 @@ def reference(
         r = np.asarray(
             experiment.rewards(tr.sensors_next[:, spec.reward_sensor], spec.reward_sensor), float
         )
-        fits[k] = lspi(tr, r, spec.gamma)
+        fits[k] = lspi(tr, r, spec.gamma, spec.lam if lam is None else lam)
         if progress is not None:
             progress("fit", k + 1, len(ks))
     policies = {"lspi": {k: f.theta for k, f in fits.items()}}
@@ -217,12 +273,14 @@ def reference(
             if progress is not None:
                 progress(name, i + 1, len(seeds))
         rewards[name] = np.concatenate(runs, axis=1)  # [learner, evaluation]
-    level = _levels(levels, experiment) if levels else None
+    level = _levels(levels, experiment) if isinstance(levels, str) else levels
     rows = []
     for k in ks:
         row = {
             "learner": k,
             "reward_sensor": SENSOR_NAMES[experiment.learners[k].reward_sensor],
+            "gamma": experiment.learners[k].gamma,
+            "lambda": experiment.learners[k].lam if lam is None else lam,
             "iterations": fits[k].iterations,
             "converged": fits[k].converged,
             "changed": fits[k].changed,
@@ -249,6 +307,17 @@ def _levels(path: str, experiment) -> dict[int, tuple[float, float]]:
     """(random, oracle) mean rewards per learner from a demo's results.json."""
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError) as e:
+        raise CritterError(
+            f"--levels {path}: not a demo results.json ({e!r}); give OUT/results.json of "
+            "`make demo`"
+        ) from None
+    return levels_of(data, experiment, str(path))
+
+
+def levels_of(data: dict, experiment, name: str) -> dict[int, tuple[float, float]]:
+    """(random, oracle) mean rewards per learner of a demo's results."""
+    try:
         out = {
             int(entry["learner"]): (
                 float(entry["random"]["avg_reward"]["mean"]),
@@ -256,17 +325,64 @@ def _levels(path: str, experiment) -> dict[int, tuple[float, float]]:
             )
             for entry in data["learners"]
         }
-    except (OSError, ValueError, KeyError, TypeError) as e:
+    except (ValueError, KeyError, TypeError) as e:
         raise CritterError(
-            f"--levels {path}: not a demo results.json ({e!r}); give OUT/results.json of "
-            "`make demo`"
+            f"{name}: not a demo results.json with both yardsticks ({e!r}); give "
+            "OUT/results.json of a whole `make demo` run"
         ) from None
     if sorted(out) != list(range(len(experiment.learners))):
         raise CritterError(
-            f"--levels {path} has learners {sorted(out)}, the log has "
+            f"{name} has learners {sorted(out)}, the log has "
             f"{len(experiment.learners)}: give the results.json of the run that wrote the log"
         )
     return out
+
+
+def _demo_run(out: Path) -> dict:
+    """The results of a whole `make demo` run in `out`, with its log and weights."""
+    try:
+        data = json.loads((out / "results.json").read_text(encoding="utf-8"))
+        data["config"]["scenario"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise CritterError(
+            f"{out} is a directory but not a `make demo` OUT ({e!r}): give a demo's output "
+            "directory or a step log"
+        ) from None
+    if data.get("partial") or data.get("failed"):
+        raise CritterError(f"{out} holds a partial or failed demo run: run `make demo` whole first")
+    for name in ("log.parquet", "robot.npz"):
+        if not (out / name).is_file():
+            raise CritterError(f"{out} has no {name}: the demo's pull did not finish; run it again")
+    return data
+
+
+def attach_to_demo(out: Path, demo: dict, result: dict) -> dict:
+    """Adds the reference to each learner of the demo's results.json and writes its report
+    again (critter.demo.report)."""
+    from critter.demo import report
+
+    by_learner = {r["learner"]: r for r in result["rows"]}
+    for lr in demo["learners"]:
+        r = by_learner.get(lr["learner"])
+        if r is None:
+            continue
+        lr["reference"] = {
+            "lambda": r["lambda"],
+            "iterations": r["iterations"],
+            "converged": r["converged"],
+            "avg_reward": r["lspi"]["avg_reward"],
+            "score": r["lspi"].get("score"),
+            "robot_avg_reward": r["robot"]["avg_reward"] if "robot" in r else None,
+            "robot_score": r["robot"].get("score") if "robot" in r else None,
+        }
+    demo["reference"] = {
+        "protocol": result["protocol"],
+        "transitions": result["transitions"],
+        "ridge": result["ridge"],
+        "plot": result.get("plot"),
+    }
+    (out / "results.json").write_text(json.dumps(demo, indent=1) + "\n", encoding="utf-8")
+    return report.write(demo, out)
 
 
 def plot(result: dict, path) -> str:
@@ -290,7 +406,7 @@ def plot(result: dict, path) -> str:
     fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(rows)), 3.6))
     for j, (s, c) in enumerate(present):
         vals = [r[s]["avg_reward"] if isinstance(r[s], dict) else r[s] for r in rows]
-        label = {"lspi": "LSPI reference", "robot": "robot's weights"}.get(s, s)
+        label = {"lspi": "fixed point (LSPI)", "robot": "robot's weights"}.get(s, s)
         ax.bar(x + (j - (len(present) - 1) / 2) * width, vals, width, color=c, label=label)
     ax.set_xticks(x, names, rotation=30, ha="right")
     ax.set_ylabel("average normalized reward")
@@ -298,7 +414,7 @@ def plot(result: dict, path) -> str:
     ax.set_title(f"{result['scenario']}: {result['transitions']:,} logged transitions")
     ax.legend(fontsize=8, ncol=len(present), loc="upper center", bbox_to_anchor=(0.5, -0.35))
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return str(path)
 
@@ -309,11 +425,20 @@ def register(app) -> None:
     @app.command("reference")
     def reference_command(
         log: Annotated[
-            Path, typer.Argument(help="A step log of the simulator (critter logs pull).")
+            Path,
+            typer.Argument(
+                help="A step log of the simulator (critter logs pull), or a `make demo` OUT "
+                "directory: its log, robot weights, yardsticks and scenario, and the reference "
+                "goes into its results.json and report."
+            ),
         ],
         scenario: Annotated[
-            str, typer.Option(help="The simulator scenario the log ran in.")
-        ] = "lab",
+            str | None,
+            typer.Option(
+                help="The simulator scenario the log ran in. Default: the demo's, or lab.",
+                show_default=False,
+            ),
+        ] = None,
         robot: Annotated[
             Path | None,
             typer.Option(help="The robot's weights at the log's end (the demo's robot.npz)."),
@@ -325,16 +450,24 @@ def register(app) -> None:
         steps: Annotated[int, typer.Option(help="Decisions per evaluation (§5.2.8: 250).")] = 250,
         orientations: Annotated[int, typer.Option(help="Start headings per seed.")] = 3,
         seeds: Annotated[int, typer.Option(help="Simulator seeds 0..N-1 of the evaluations.")] = 3,
+        lam: Annotated[
+            float | None,
+            typer.Option(
+                "--lambda",
+                help="λ of the fixed point. Default: each learner's own (the robot's).",
+                show_default=False,
+            ),
+        ] = None,
         plot_path: Annotated[
             Path | None, typer.Option("--plot", help="Write a PNG of the results.")
         ] = None,
         out: Annotated[Path | None, typer.Option(help="Write the results as JSON here.")] = None,
         as_json: JsonOption = False,
     ) -> None:
-        """The least-squares reference of a learning run: LSPI (the exact Greedy-GQ(0) fixed
-        point on the robot's features and the log's transitions) per learner, its greedy
-        policy evaluated in the simulator beside the robot's weights. Says whether a learner
-        that misses the bar was held back by its features and data or by its own course."""
+        """The least-squares reference of a learning run: per learner, LSPI to the exact
+        Greedy-GQ(λ) fixed point on the robot's features and the log's transitions, its greedy
+        policy evaluated in the simulator beside the robot's weights. Tells whether a learner
+        that misses the bar was held back by what it sees or by its own course."""
         from rich.console import Console
         from rich.progress import Progress
         from rich.table import Table
@@ -342,8 +475,20 @@ def register(app) -> None:
         try:
             if steps < 1 or orientations < 1 or seeds < 1:
                 raise CritterError("--steps, --orientations and --seeds must be at least 1")
+            if lam is not None and not 0.0 <= lam <= 1.0:
+                raise CritterError(f"--lambda {lam} is outside [0, 1]")
+            demo = None
+            if log.is_dir():
+                demo = _demo_run(log)
+                log, robot = log / "log.parquet", robot or log / "robot.npz"
+                scenario = scenario or demo["config"]["scenario"]
+                if plot_path is None:
+                    plot_path = log.parent / "reference.png"
             if not log.is_file():
-                raise CritterError(f"{log} is not a file: give a pulled step log")
+                raise CritterError(
+                    f"{log} is not a file: give a pulled step log or a `make demo` OUT directory"
+                )
+            scenario = scenario or "lab"
             from critter_sim.scenario import load_scenario
 
             try:
@@ -361,26 +506,39 @@ def register(app) -> None:
                         tasks[name] = bar.add_task(label, total=total)
                     bar.update(tasks[name], completed=done)
 
+                if demo is not None and levels is None:
+                    from critter.logs import read_records
+
+                    level: dict | str | None = levels_of(
+                        demo, read_records(log)[1], str(log.parent / "results.json")
+                    )
+                else:
+                    level = str(levels) if levels else None
                 result = reference(
                     str(log),
                     scenario,
                     robot=str(robot) if robot else None,
-                    levels=str(levels) if levels else None,
+                    levels=level,
                     steps=steps,
                     orientations=orientations,
                     seeds=tuple(range(seeds)),
+                    lam=lam,
                     progress=progress,
                 )
             if plot_path is not None:
                 result["plot"] = plot(result, plot_path)
             if out is not None:
                 out.write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+            if demo is not None:
+                report_paths = attach_to_demo(log.parent, demo, result)
         except CritterError as e:
             raise _fail(str(e)) from None
         if as_json:
             typer.echo(json.dumps(result))
             return
-        scored = levels is not None
+        if demo is not None:
+            typer.echo(f"report: {report_paths['md']} and {report_paths['html']}")
+        scored = levels is not None or demo is not None
         table = Table(title=f"critter reference {log} ({result['transitions']:,} transitions)")
         for name in ["learner", "reward", "LSPI iterations", "LSPI reward"]:
             table.add_column(name)
