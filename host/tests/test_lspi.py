@@ -8,6 +8,7 @@ independently."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -172,6 +173,10 @@ def test_reference_command_end_to_end(short_run, tmp_path):
     )
     assert result.exit_code == 0, result.output
     data = json.loads(out.read_text())
+    import jsonschema
+
+    schema = Path(lspi.__file__).parents[1] / "schemas" / "reference.json"
+    jsonschema.validate(data, json.loads(schema.read_text()))
     assert data["transitions"] == 1499
     assert [r["reward_sensor"] for r in data["rows"]] == ["MagX", "IrDistance2"]
     for r in data["rows"]:
