@@ -170,6 +170,9 @@ pub(super) fn parse_frame(line: &[u8]) -> Result<CanFrame, SlcanError> {
 /// [`parse_command`] would end it and gives the same frame. `None` for anything else (other
 /// commands, remote frames, a bad digit or length, a line without its `\r` yet, an id out of
 /// range): those take the general path, which names the error.
+// Out of line: inlined into the ports' loops it runs short of registers (about 300
+// instructions a lockstep tick more on the QEMU board).
+#[inline(never)]
 pub(super) fn parse_data_frame_line(bytes: &[u8]) -> Option<(usize, CanFrame)> {
     let shape = DataLine::of(bytes)?;
     if *bytes.get(shape.len)? != CR {
@@ -207,22 +210,30 @@ impl DataLine {
     #[inline(always)]
     fn decode(&self, bytes: &[u8]) -> Option<CanFrame> {
         let line = bytes.get(..self.len)?;
-        let dlc_at = if self.extended { 9 } else { 4 };
         // A digit's value is at most 0xF, NOT_HEX_WIDE is bit 8: or-ing every digit's value
         // (and every pair's, its high digit shifted by 4) into `seen` leaves a bit above the
-        // low byte set if any digit is not hex.
-        let mut seen = 0u32;
-        let mut id = 0u32;
-        for &digit in &line[1..dlc_at] {
-            let value = HEX_VALUE_WIDE[usize::from(digit)];
-            seen |= u32::from(value);
-            id = (id << 4) | u32::from(value);
-        }
+        // low byte set if any digit is not hex. The id's digits are read at fixed places, a
+        // standard id's three without a loop.
+        let (id, mut seen, data_digits) = if self.extended {
+            let (digits, data_digits) = line.get(1..)?.split_at_checked(9)?;
+            let mut id = 0u32;
+            let mut seen = 0u32;
+            for &digit in &digits[..8] {
+                let value = hex_wide(digit);
+                seen |= value;
+                id = (id << 4) | value;
+            }
+            (id, seen, data_digits)
+        } else {
+            let [_, a, b, c, _, data_digits @ ..] = line else {
+                return None;
+            };
+            let (a, b, c) = (hex_wide(*a), hex_wide(*b), hex_wide(*c));
+            ((a << 8) | (b << 4) | c, a | b | c, data_digits)
+        };
         let mut data = [0u8; 8];
-        for (byte, pair) in data.iter_mut().zip(line[dlc_at + 1..].chunks_exact(2)) {
-            let high = HEX_VALUE_WIDE[usize::from(pair[0])];
-            let low = HEX_VALUE_WIDE[usize::from(pair[1])];
-            let value = (u32::from(high) << 4) | u32::from(low);
+        for (byte, pair) in data.iter_mut().zip(data_digits.chunks_exact(2)) {
+            let value = (hex_wide(pair[0]) << 4) | hex_wide(pair[1]);
             seen |= value;
             *byte = value as u8;
         }
@@ -232,6 +243,12 @@ impl DataLine {
         // The bytes past the length are still clear.
         CanFrame::data_frame_cleared(id, self.extended, data, self.dlc)
     }
+}
+
+/// A digit's value from [`HEX_VALUE_WIDE`].
+#[inline(always)]
+fn hex_wide(digit: u8) -> u32 {
+    u32::from(HEX_VALUE_WIDE[usize::from(digit)])
 }
 
 /// A valid `t`/`T` line (without its `\r`) decoded in one pass, with one test for all its
