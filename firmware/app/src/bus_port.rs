@@ -338,7 +338,9 @@ impl SlcanPort {
     /// Takes the lines at the start of `bytes`, queuing their output, until it answered a
     /// TickMarker, the output lacks room for another line's, or the bytes end; a short line
     /// cut by their end is left for later when `more_follow` (the rest comes right after it),
-    /// else taken into the device's line buffer. Returns the bytes taken.
+    /// else taken into the device's line buffer. Returns the bytes taken. Out of line: its
+    /// loop is register-starved inside the firmware's pass.
+    #[inline(never)]
     fn take_lines<B: LearnerBank>(
         &mut self,
         bytes: &[u8],

@@ -336,8 +336,15 @@ pub fn encode_frame(frame: &CanFrame, out: &mut [u8]) -> Result<usize, SlcanErro
         (true, true) => b'R',
     };
     let id = frame.raw_id();
-    for i in 0..id_digits {
-        out[1 + i] = HEX[((id >> (4 * (id_digits - 1 - i))) & 0xF) as usize];
+    if frame.is_extended_id() {
+        for (i, digit) in out[1..9].iter_mut().enumerate() {
+            *digit = HEX[((id >> (4 * (7 - i))) & 0xF) as usize];
+        }
+    } else {
+        // The robot bus's ids: three digits at fixed places.
+        out[1] = HEX[((id >> 8) & 0xF) as usize];
+        out[2] = HEX[((id >> 4) & 0xF) as usize];
+        out[3] = HEX[(id & 0xF) as usize];
     }
     out[1 + id_digits] = b'0' + frame.length_code();
     for (pair, &byte) in out[2 + id_digits..len - 1].chunks_exact_mut(2).zip(data) {
