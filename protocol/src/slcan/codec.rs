@@ -232,17 +232,27 @@ impl DataLine {
             ((a << 8) | (b << 4) | c, a | b | c, data_digits)
         };
         let mut data = [0u8; 8];
-        for (byte, pair) in data.iter_mut().zip(data_digits.chunks_exact(2)) {
-            let value = (hex_wide(pair[0]) << 4) | hex_wide(pair[1]);
-            seen |= value;
-            *byte = value as u8;
-        }
+        seen |= decode_data(data_digits, &mut data);
         if seen & !0xFF != 0 {
             return None;
         }
         // The bytes past the length are still clear.
         CanFrame::data_frame_cleared(id, self.extended, data, self.dlc)
     }
+}
+
+/// The bytes of a line's data digits (pairs, at most 8) into `data`; returns every pair's
+/// value or-ed together (above the low byte if a digit is not hex). Out of line, so that its
+/// loop has the registers to itself.
+#[inline(never)]
+fn decode_data(digits: &[u8], data: &mut [u8; 8]) -> u32 {
+    let mut seen = 0;
+    for (byte, pair) in data.iter_mut().zip(digits.chunks_exact(2)) {
+        let value = (hex_wide(pair[0]) << 4) | hex_wide(pair[1]);
+        seen |= value;
+        *byte = value as u8;
+    }
+    seen
 }
 
 /// A digit's value from [`HEX_VALUE_WIDE`].
