@@ -9,9 +9,9 @@
 use crate::features::FeatureView;
 use crate::numerics::{Arith, Numerics};
 
-/// Old entries per index of φ_t above which a merge decays them in runs
-/// ([`TraceView::merge_forward`]).
-const RUN_LOOP_MIN_ENTRIES_PER_INDEX: usize = 4;
+/// Old entries per index of φ_t above which a merge takes them in runs, one loop per index
+/// of φ_t ([`TraceView::merge_forward_long`]).
+const RUN_LOOP_MIN_ENTRIES_PER_INDEX: usize = 2;
 
 /// One trace entry.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -76,24 +76,20 @@ impl<N: Numerics> TraceView<'_, N> {
         let k = x.index.len();
         if n + k <= self.slots.len() {
             // Long traces take their old entries before each of φ_t's indices in one tight
-            // loop (`Numerics::trace_decay_run`); for short ones, runs of one or two entries,
-            // the call costs more than it saves. Both give the same entries.
+            // loop; for short ones, runs of one or two entries, the loop costs more than it
+            // saves. Both give the same entries.
             let runs = n > RUN_LOOP_MIN_ENTRIES_PER_INDEX * (k + 1);
             let one = |_: usize, _: &mut Arith| N::TRACE_ONE;
             let entry = |j: usize, arith: &mut Arith| entering(x, weight, j, arith);
             let (d, t, b) = (decay, threshold, block);
             match (weight, x.value, runs) {
                 // Binary features entering unweighted, the common case: φ_i = 1.
-                (None, None, false) => {
-                    self.merge_forward::<false>(n, d, t, b, x.index, kind, arith, one)
-                }
                 (None, None, true) => {
-                    self.merge_forward::<true>(n, d, t, b, x.index, kind, arith, one)
+                    self.merge_forward_long(n, d, t, b, x.index, kind, arith, one)
                 }
-                (_, _, false) => {
-                    self.merge_forward::<false>(n, d, t, b, x.index, kind, arith, entry)
-                }
-                (_, _, true) => self.merge_forward::<true>(n, d, t, b, x.index, kind, arith, entry),
+                (None, None, false) => self.merge_forward(n, d, t, b, x.index, kind, arith, one),
+                (_, _, true) => self.merge_forward_long(n, d, t, b, x.index, kind, arith, entry),
+                (_, _, false) => self.merge_forward(n, d, t, b, x.index, kind, arith, entry),
             }
             0
         } else {
@@ -108,7 +104,7 @@ impl<N: Numerics> TraceView<'_, N> {
     /// [`TraceView::decay_and_add_full`] (a test checks it).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn merge_forward<const RUNS: bool>(
+    fn merge_forward(
         &mut self,
         n: usize,
         decay: N::Scale,
@@ -136,13 +132,6 @@ impl<N: Numerics> TraceView<'_, N> {
         let mut key = key_at(0);
         // Old entries (decayed, dropped below the threshold) and φ_t's, in index order.
         while r < capacity {
-            if RUNS {
-                (r, out) =
-                    N::trace_decay_run(self.slots, r, capacity, out, key, decay, threshold, arith);
-                if r >= capacity {
-                    break;
-                }
-            }
             let mut e = self.slots[r];
             if key < e.index {
                 self.slots[out] = TraceEntry {
@@ -182,6 +171,68 @@ impl<N: Numerics> TraceView<'_, N> {
             out += 1;
             j += 1;
         }
+        *self.start = first;
+        *self.len = out - first;
+    }
+
+    /// [`TraceView::merge_forward`] for a trace of several old entries per index of φ_t: the
+    /// old entries below each index of φ_t in one tight loop ([`Numerics::trace_decay_run`]),
+    /// then φ_t's entry. The entries and counters are those of
+    /// [`TraceView::merge_forward`] (a test checks it).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
+    fn merge_forward_long(
+        &mut self,
+        n: usize,
+        decay: N::Scale,
+        threshold: N::Trace,
+        block: u32,
+        index: &[u32],
+        kind: TraceKind,
+        arith: &mut Arith,
+        value: impl Fn(usize, &mut Arith) -> N::Trace,
+    ) {
+        let k = index.len();
+        let mut base = *self.start;
+        if base < k {
+            // Not enough room before the trace: it moves to the end of the slots.
+            let end = self.slots.len() - n;
+            self.slots.copy_within(base..base + n, end);
+            base = end;
+        }
+        let first = base - k;
+        // The reads (r) run ahead of the writes (out): r − out starts at k and falls by one
+        // only for each index of φ_t the trace does not hold.
+        let end = base + n;
+        let slots = &mut self.slots[..end];
+        let (mut r, mut out) = (base, first);
+        let accumulate = kind == TraceKind::Accumulating;
+        for (j, &i) in index.iter().enumerate() {
+            let key = block + i;
+            // The old entries before φ_t's next index.
+            (r, out) = N::trace_decay_run(slots, r, end, out, key, decay, threshold, arith);
+            let mut entry = TraceEntry {
+                index: key,
+                value: value(j, arith),
+            };
+            if let Some(&e) = slots.get(r) {
+                if e.index == key {
+                    // Held by the trace too; a dropped entry is entered afresh.
+                    r += 1;
+                    let mut decayed = e.value;
+                    N::trace_scale(&mut decayed, decay, arith);
+                    let dropped = decayed == N::TRACE_ZERO || N::trace_below(decayed, threshold);
+                    if accumulate & !dropped {
+                        N::trace_add(&mut decayed, entry.value, &mut arith.saturations);
+                        entry.value = decayed;
+                    }
+                }
+            }
+            slots[out] = entry;
+            out += 1;
+        }
+        // The old entries after φ_t's last index (below u32::MAX, which no index reaches).
+        (_, out) = N::trace_decay_run(slots, r, end, out, u32::MAX, decay, threshold, arith);
         *self.start = first;
         *self.len = out - first;
     }
@@ -381,12 +432,12 @@ mod tests {
     /// The one-pass merge gives the entries, length and counters of the two-pass path it
     /// replaces, for traces that share some, all or none of
     /// φ_t's indices, entries that decay below the threshold, both trace kinds, binary and
-    /// valued features, TD(λ)-IS weights, and traces anywhere in the slots (with and without
-    /// room for φ_t before them).
+    /// valued features, TD(λ)-IS weights, traces anywhere in the slots (with and without
+    /// room for φ_t before them), and traces short and long (both loops of the forward merge).
     #[test]
     fn forward_merge_equals_the_two_pass_path() {
         let mut rng = Dither::from_seed(3);
-        let (mut below, mut moved) = (0, 0);
+        let (mut below, mut moved, mut long) = (0, 0, 0);
         for round in 0..2000 {
             let capacity = 48;
             let n = (rng.next_u32() % 30) as usize;
@@ -462,11 +513,14 @@ mod tests {
             let entries_b = &b[start_b..start_b + len_b];
             assert_eq!(a[start_a..start_a + len_a], *entries_b, "round {round}");
             moved += usize::from(start < index.len());
+            long += usize::from(!zero && len > RUN_LOOP_MIN_ENTRIES_PER_INDEX * (index.len() + 1));
             assert_eq!(arith_a.saturations, arith_b.saturations, "round {round}");
             below += usize::from(len_b < len + index.len());
         }
         // The cases above include dropped and shared entries.
         assert!(below > 1000, "{below}");
         assert!(moved > 100 && moved < 1900, "{moved}");
+        // Both loops of the forward merge.
+        assert!(long > 300 && long < 1700, "{long}");
     }
 }

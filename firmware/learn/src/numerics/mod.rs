@@ -623,11 +623,10 @@ pub(crate) fn trace_decay_run_each<N: Numerics>(
         }
         r += 1;
         N::trace_scale(&mut e.value, decay, arith);
-        if e.value == N::TRACE_ZERO || N::trace_below(e.value, threshold) {
-            continue;
-        }
+        // Written whether kept or not, and the write position moves on only if kept: the drop
+        // follows no pattern, so this is cheaper than a branch on it.
         slots[out] = e;
-        out += 1;
+        out += usize::from(!(e.value == N::TRACE_ZERO) & !N::trace_below(e.value, threshold));
     }
     (r, out)
 }
