@@ -9,9 +9,15 @@
 use crate::features::FeatureView;
 use crate::numerics::{Arith, Numerics};
 
-/// Old entries per index of φ_t above which a merge takes them in runs, one loop per index
-/// of φ_t ([`TraceView::merge_forward_long`]).
-const RUN_LOOP_MIN_ENTRIES_PER_INDEX: usize = 2;
+/// Old entries per index of φ_t above which a merge decays them in runs
+/// ([`TraceView::merge_forward`]).
+const RUN_LOOP_MIN_ENTRIES_PER_INDEX: usize = 4;
+
+/// Indices of φ_t from which a merge of a trace of more than this many old entries per index
+/// runs out of line in its own loop ([`TraceView::merge_large`]): a merge of hundreds of
+/// indices into thousands of entries (nexting scale), not the few of a tile coder's state.
+const LARGE_MERGE_MIN_INDICES: usize = 64;
+const LARGE_MERGE_MIN_ENTRIES_PER_INDEX: usize = 2;
 
 /// One trace entry.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -76,20 +82,31 @@ impl<N: Numerics> TraceView<'_, N> {
         let k = x.index.len();
         if n + k <= self.slots.len() {
             // Long traces take their old entries before each of φ_t's indices in one tight
-            // loop; for short ones, runs of one or two entries, the loop costs more than it
-            // saves. Both give the same entries.
+            // loop (`Numerics::trace_decay_run`); for short ones, runs of one or two entries,
+            // the call costs more than it saves. Both give the same entries.
             let runs = n > RUN_LOOP_MIN_ENTRIES_PER_INDEX * (k + 1);
             let one = |_: usize, _: &mut Arith| N::TRACE_ONE;
             let entry = |j: usize, arith: &mut Arith| entering(x, weight, j, arith);
             let (d, t, b) = (decay, threshold, block);
+            if k >= LARGE_MERGE_MIN_INDICES && n > LARGE_MERGE_MIN_ENTRIES_PER_INDEX * (k + 1) {
+                match (weight, x.value) {
+                    (None, None) => self.merge_large(n, d, t, b, x.index, kind, arith, one),
+                    _ => self.merge_large(n, d, t, b, x.index, kind, arith, entry),
+                }
+                return 0;
+            }
             match (weight, x.value, runs) {
                 // Binary features entering unweighted, the common case: φ_i = 1.
-                (None, None, true) => {
-                    self.merge_forward_long(n, d, t, b, x.index, kind, arith, one)
+                (None, None, false) => {
+                    self.merge_forward::<false>(n, d, t, b, x.index, kind, arith, one)
                 }
-                (None, None, false) => self.merge_forward(n, d, t, b, x.index, kind, arith, one),
-                (_, _, true) => self.merge_forward_long(n, d, t, b, x.index, kind, arith, entry),
-                (_, _, false) => self.merge_forward(n, d, t, b, x.index, kind, arith, entry),
+                (None, None, true) => {
+                    self.merge_forward::<true>(n, d, t, b, x.index, kind, arith, one)
+                }
+                (_, _, false) => {
+                    self.merge_forward::<false>(n, d, t, b, x.index, kind, arith, entry)
+                }
+                (_, _, true) => self.merge_forward::<true>(n, d, t, b, x.index, kind, arith, entry),
             }
             0
         } else {
@@ -104,7 +121,7 @@ impl<N: Numerics> TraceView<'_, N> {
     /// [`TraceView::decay_and_add_full`] (a test checks it).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn merge_forward(
+    fn merge_forward<const RUNS: bool>(
         &mut self,
         n: usize,
         decay: N::Scale,
@@ -132,6 +149,13 @@ impl<N: Numerics> TraceView<'_, N> {
         let mut key = key_at(0);
         // Old entries (decayed, dropped below the threshold) and φ_t's, in index order.
         while r < capacity {
+            if RUNS {
+                (r, out) =
+                    N::trace_decay_run(self.slots, r, capacity, out, key, decay, threshold, arith);
+                if r >= capacity {
+                    break;
+                }
+            }
             let mut e = self.slots[r];
             if key < e.index {
                 self.slots[out] = TraceEntry {
@@ -175,13 +199,16 @@ impl<N: Numerics> TraceView<'_, N> {
         *self.len = out - first;
     }
 
-    /// [`TraceView::merge_forward`] for a trace of several old entries per index of φ_t: the
-    /// old entries below each index of φ_t in one tight loop ([`Numerics::trace_decay_run`]),
-    /// then φ_t's entry. The entries and counters are those of
-    /// [`TraceView::merge_forward`] (a test checks it).
+    /// [`TraceView::merge_forward`] for a large merge (hundreds of indices of φ_t, several old
+    /// entries per index), out of line: in its own function the loop keeps its state in
+    /// registers, where inside the update it spilled (38 instructions per old entry, 20 here).
+    /// The old entries before each index of φ_t are taken in one tight loop, each decayed and
+    /// written whether kept or not, the write position moving on only past kept ones: whether
+    /// an entry drops follows no pattern, so this is cheaper than a branch on it. The entries
+    /// and counters are those of [`TraceView::merge_forward`] (a test checks it).
     #[allow(clippy::too_many_arguments)]
     #[inline(never)]
-    fn merge_forward_long(
+    fn merge_large(
         &mut self,
         n: usize,
         decay: N::Scale,
@@ -203,14 +230,25 @@ impl<N: Numerics> TraceView<'_, N> {
         let first = base - k;
         // The reads (r) run ahead of the writes (out): r − out starts at k and falls by one
         // only for each index of φ_t the trace does not hold.
-        let end = base + n;
-        let slots = &mut self.slots[..end];
+        let slots = &mut self.slots[..base + n];
         let (mut r, mut out) = (base, first);
-        let accumulate = kind == TraceKind::Accumulating;
+        let kept = |v: N::Trace| !(v == N::TRACE_ZERO) & !N::trace_below(v, threshold);
         for (j, &i) in index.iter().enumerate() {
             let key = block + i;
             // The old entries before φ_t's next index.
-            (r, out) = N::trace_decay_run(slots, r, end, out, key, decay, threshold, arith);
+            while let Some(&e) = slots.get(r) {
+                if e.index >= key {
+                    break;
+                }
+                r += 1;
+                let mut v = e.value;
+                N::trace_scale(&mut v, decay, arith);
+                slots[out] = TraceEntry {
+                    index: e.index,
+                    value: v,
+                };
+                out += usize::from(kept(v));
+            }
             let mut entry = TraceEntry {
                 index: key,
                 value: value(j, arith),
@@ -219,20 +257,28 @@ impl<N: Numerics> TraceView<'_, N> {
                 if e.index == key {
                     // Held by the trace too; a dropped entry is entered afresh.
                     r += 1;
-                    let mut decayed = e.value;
-                    N::trace_scale(&mut decayed, decay, arith);
-                    let dropped = decayed == N::TRACE_ZERO || N::trace_below(decayed, threshold);
-                    if accumulate & !dropped {
-                        N::trace_add(&mut decayed, entry.value, &mut arith.saturations);
-                        entry.value = decayed;
+                    let mut v = e.value;
+                    N::trace_scale(&mut v, decay, arith);
+                    if kind == TraceKind::Accumulating && kept(v) {
+                        N::trace_add(&mut v, entry.value, &mut arith.saturations);
+                        entry.value = v;
                     }
                 }
             }
             slots[out] = entry;
             out += 1;
         }
-        // The old entries after φ_t's last index (below u32::MAX, which no index reaches).
-        (_, out) = N::trace_decay_run(slots, r, end, out, u32::MAX, decay, threshold, arith);
+        // The old entries after φ_t's last index.
+        while let Some(&e) = slots.get(r) {
+            r += 1;
+            let mut v = e.value;
+            N::trace_scale(&mut v, decay, arith);
+            slots[out] = TraceEntry {
+                index: e.index,
+                value: v,
+            };
+            out += usize::from(kept(v));
+        }
         *self.start = first;
         *self.len = out - first;
     }
@@ -432,19 +478,41 @@ mod tests {
     /// The one-pass merge gives the entries, length and counters of the two-pass path it
     /// replaces, for traces that share some, all or none of
     /// φ_t's indices, entries that decay below the threshold, both trace kinds, binary and
-    /// valued features, TD(λ)-IS weights, traces anywhere in the slots (with and without
-    /// room for φ_t before them), and traces short and long (both loops of the forward merge).
+    /// valued features, TD(λ)-IS weights, and traces anywhere in the slots (with and without
+    /// room for φ_t before them).
     #[test]
     fn forward_merge_equals_the_two_pass_path() {
-        let mut rng = Dither::from_seed(3);
-        let (mut below, mut moved, mut long) = (0, 0, 0);
-        for round in 0..2000 {
-            let capacity = 48;
-            let n = (rng.next_u32() % 30) as usize;
-            let mut keys: Vec<u32> = (0..n).map(|_| rng.next_u32() % 96).collect();
+        let (below, moved, large) = compare_forward_merge(3, 2000, 1);
+        // The cases above include dropped and shared entries.
+        assert!(below > 1000, "{below}");
+        assert!(moved > 100 && moved < 1900, "{moved}");
+        assert_eq!(large, 0);
+    }
+
+    /// The same for merges 16 times the size (up to 192 indices of φ_t into up to 480 entries),
+    /// which include large ones ([`TraceView::merge_large`]).
+    #[test]
+    fn large_merge_equals_the_two_pass_path() {
+        let (below, moved, large) = compare_forward_merge(4, 600, 16);
+        assert!(below > 300, "{below}");
+        assert!(moved > 30 && moved < 570, "{moved}");
+        assert!(large > 100 && large < 500, "{large}");
+    }
+
+    /// Runs `rounds` random merges of the forward path against the two-pass path, with
+    /// capacities, lengths and index ranges `scale` times those of the small case; returns how
+    /// many dropped or shared entries, how many moved the trace, and how many were large.
+    fn compare_forward_merge(seed: u64, rounds: usize, scale: usize) -> (usize, usize, usize) {
+        let mut rng = Dither::from_seed(seed);
+        let (mut below, mut moved, mut large) = (0, 0, 0);
+        let s = scale as u32;
+        for round in 0..rounds {
+            let capacity = 48 * scale;
+            let n = (rng.next_u32() % (30 * s)) as usize;
+            let mut keys: Vec<u32> = (0..n).map(|_| rng.next_u32() % (96 * s)).collect();
             keys.sort_unstable();
             keys.dedup();
-            let mut slots = [TraceEntry::<Fixed>::EMPTY; 48];
+            let mut slots = std::vec![TraceEntry::<Fixed>::EMPTY; capacity];
             let start = (rng.next_u32() as usize) % (capacity - keys.len() + 1);
             for (slot, &index) in slots[start..].iter_mut().zip(&keys) {
                 // Some entries land below the threshold after decay.
@@ -452,9 +520,9 @@ mod tests {
                 *slot = TraceEntry { index, value };
             }
             let len = keys.len();
-            let block = [0u32, 32][round % 2];
-            let k = 1 + (rng.next_u32() % 12) as usize;
-            let mut index: Vec<u32> = (0..k).map(|_| rng.next_u32() % 64).collect();
+            let block = [0u32, 32 * s][round % 2];
+            let k = 1 + (rng.next_u32() % (12 * s)) as usize;
+            let mut index: Vec<u32> = (0..k).map(|_| rng.next_u32() % (64 * s)).collect();
             index.sort_unstable();
             index.dedup();
             let values: Vec<i32> = index.iter().map(|_| (rng.next_u32() >> 6) as i32).collect();
@@ -474,7 +542,12 @@ mod tests {
             let zero = round % 11 == 0;
             let threshold = Fixed::trace_from_f64(1.0 / 64.0, &mut sat);
 
-            let (mut a, mut len_a, mut arith_a) = (slots, len, Arith::new(1));
+            let zero_len = if zero { 0 } else { len };
+            large += usize::from(
+                index.len() >= LARGE_MERGE_MIN_INDICES
+                    && zero_len > LARGE_MERGE_MIN_ENTRIES_PER_INDEX * (index.len() + 1),
+            );
+            let (mut a, mut len_a, mut arith_a) = (slots.clone(), len, Arith::new(1));
             let mut start_a = start;
             let mut view = TraceView {
                 slots: &mut a[..capacity],
@@ -513,14 +586,9 @@ mod tests {
             let entries_b = &b[start_b..start_b + len_b];
             assert_eq!(a[start_a..start_a + len_a], *entries_b, "round {round}");
             moved += usize::from(start < index.len());
-            long += usize::from(!zero && len > RUN_LOOP_MIN_ENTRIES_PER_INDEX * (index.len() + 1));
             assert_eq!(arith_a.saturations, arith_b.saturations, "round {round}");
             below += usize::from(len_b < len + index.len());
         }
-        // The cases above include dropped and shared entries.
-        assert!(below > 1000, "{below}");
-        assert!(moved > 100 && moved < 1900, "{moved}");
-        // Both loops of the forward merge.
-        assert!(long > 300 && long < 1700, "{long}");
+        (below, moved, large)
     }
 }

@@ -584,7 +584,7 @@ impl Numerics for Fixed {
 /// [`Numerics::trace_decay_run`] for a decay of `FRAC` fractional bits: each entry as
 /// `Fixed::trace_scale` (round to nearest, saturating, counted) and `trace_below` do it.
 #[allow(clippy::too_many_arguments)]
-#[inline(always)]
+#[inline(never)]
 fn decay_run<const FRAC: u32>(
     slots: &mut [crate::trace::TraceEntry<Fixed>],
     mut r: usize,
@@ -606,13 +606,15 @@ fn decay_run<const FRAC: u32>(
         r += 1;
         let p = mantissa as i64 * e.value as i64;
         let value = saturate_i64_to_i32((p + (1i64 << (FRAC - 1))) >> FRAC, &mut saturated);
-        // out < r ≤ end: the write trails the read. Written whether kept or not, as in
-        // `trace_decay_run_each`.
+        if value == 0 || value.unsigned_abs() < floor {
+            continue;
+        }
+        // out < r ≤ end: the write trails the read.
         slots[out] = crate::trace::TraceEntry {
             index: e.index,
             value,
         };
-        out += usize::from((value != 0) & (value.unsigned_abs() >= floor));
+        out += 1;
     }
     *count = saturated;
     (r, out)

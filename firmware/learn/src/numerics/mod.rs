@@ -623,10 +623,11 @@ pub(crate) fn trace_decay_run_each<N: Numerics>(
         }
         r += 1;
         N::trace_scale(&mut e.value, decay, arith);
-        // Written whether kept or not, and the write position moves on only if kept: the drop
-        // follows no pattern, so this is cheaper than a branch on it.
+        if e.value == N::TRACE_ZERO || N::trace_below(e.value, threshold) {
+            continue;
+        }
         slots[out] = e;
-        out += usize::from(!(e.value == N::TRACE_ZERO) & !N::trace_below(e.value, threshold));
+        out += 1;
     }
     (r, out)
 }
