@@ -589,7 +589,12 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             );
             w_dot_e = N::gq_trace_pass(theta, w, trace.entries(), &pass, arith);
         } else if alpha_delta != N::WIDE_ZERO {
-            N::td_trace_pass(theta, trace.entries(), s_theta, arith);
+            let entries = trace.entries();
+            if entries.len() > LONG_PASS {
+                td_trace_pass_long(theta, entries, s_theta, arith);
+            } else {
+                N::td_trace_pass(theta, entries, s_theta, arith);
+            }
         }
         if gradient_correction {
             // θ −= α_θ γ_{t+1} (1 − λ) (wᵀe_t) φ̄_{t+1} (Figure 3.1, second term of θ).
@@ -762,6 +767,23 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
     pub fn storage(&self) -> &S {
         &self.storage
     }
+}
+
+/// Trace entries above which the TD(λ) θ pass runs out of line ([`td_trace_pass_long`]).
+const LONG_PASS: usize = 256;
+
+/// [`Numerics::td_trace_pass`] out of line, for long traces: inside the update its loop
+/// shares the registers with everything the update keeps live and spills; on its own it keeps
+/// its state in registers. Short traces keep it inline, where a call would cost more than it
+/// saves.
+#[inline(never)]
+fn td_trace_pass_long<N: Numerics>(
+    theta: &mut [N::Theta],
+    trace: &[TraceEntry<N>],
+    s: N::Scale,
+    arith: &mut Arith,
+) {
+    N::td_trace_pass(theta, trace, s, arith);
 }
 
 #[inline(always)]
