@@ -6,7 +6,7 @@
 //! same code for both.
 
 use crate::features::FeatureView;
-use crate::numerics::{Arith, Numerics, Saturations};
+use crate::numerics::{Arith, Numerics, Saturations, LONG_TRACE_PASS};
 use crate::trace::{TraceEntry, TraceKind, TraceView};
 use crate::{ConfigError, StepError, MAX_ACTIONS};
 
@@ -590,7 +590,7 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             w_dot_e = N::gq_trace_pass(theta, w, trace.entries(), &pass, arith);
         } else if alpha_delta != N::WIDE_ZERO {
             let entries = trace.entries();
-            if entries.len() > LONG_PASS {
+            if entries.len() > LONG_TRACE_PASS {
                 td_trace_pass_long(theta, entries, s_theta, arith);
             } else {
                 N::td_trace_pass(theta, entries, s_theta, arith);
@@ -769,13 +769,7 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
     }
 }
 
-/// Trace entries above which the TD(λ) θ pass runs out of line ([`td_trace_pass_long`]).
-const LONG_PASS: usize = 256;
-
-/// [`Numerics::td_trace_pass`] out of line, for long traces: inside the update its loop
-/// shares the registers with everything the update keeps live and spills; on its own it keeps
-/// its state in registers. Short traces keep it inline, where a call would cost more than it
-/// saves.
+/// [`Numerics::td_trace_pass`] out of line, for long traces (numerics::LONG_TRACE_PASS).
 #[inline(never)]
 fn td_trace_pass_long<N: Numerics>(
     theta: &mut [N::Theta],

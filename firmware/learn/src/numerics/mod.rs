@@ -303,13 +303,7 @@ pub trait Numerics: Copy + Debug + Default + 'static {
         pass: &Self::GqPass,
         arith: &mut Arith,
     ) -> Self::Wide {
-        let mut w_dot_e = Self::WIDE_ZERO;
-        for e in trace {
-            let j = e.index as usize;
-            let term = Self::gq_entry(pass, &mut theta[j], &mut w[j], e.value, arith);
-            w_dot_e = Self::wide_add(w_dot_e, term, &mut arith.saturations);
-        }
-        w_dot_e
+        gq_trace_pass_each(theta, w, trace, pass, arith)
     }
 
     /// The part of a trace merge before φ_t's next index: from `slots[r]` on, while `r < end`
@@ -549,6 +543,20 @@ impl Numerics for F64 {
         term
     }
     #[inline(always)]
+    fn gq_trace_pass(
+        theta: &mut [f64],
+        w: &mut [f64],
+        trace: &[crate::trace::TraceEntry<F64>],
+        pass: &(f64, f64, bool),
+        arith: &mut Arith,
+    ) -> f64 {
+        if trace.len() > LONG_TRACE_PASS {
+            f64_gq_trace_pass_long(theta, w, trace, pass, arith)
+        } else {
+            gq_trace_pass_each(theta, w, trace, pass, arith)
+        }
+    }
+    #[inline(always)]
     fn trace_max(a: f64, b: f64) -> f64 {
         if b > a {
             b
@@ -586,6 +594,44 @@ fn sum_blocks<T: Copy, S: Copy + core::ops::AddAssign + From<T>, const A: usize>
             sum[a] += S::from(blocks[a][i]);
         }
     }
+}
+
+/// Trace entries above which a pass over e_t runs out of line: inside the update its loop
+/// shares the registers with everything the update keeps live and spills; on its own it keeps
+/// its state in registers. Shorter passes (the thesis bank's, the horde's) stay inline, where a
+/// call would cost more than it saves. (Fixed's GQ(λ) pass stays inline whatever the length:
+/// wrapping it cost the thesis bank 75 to 150 instructions per learner-step on the M4.)
+pub(crate) const LONG_TRACE_PASS: usize = 256;
+
+/// [`Numerics::gq_trace_pass`] entry by entry through [`Numerics::gq_entry`]: the definition
+/// the tighter loops must equal.
+#[inline(always)]
+pub(crate) fn gq_trace_pass_each<N: Numerics>(
+    theta: &mut [N::Theta],
+    w: &mut [N::W],
+    trace: &[crate::trace::TraceEntry<N>],
+    pass: &N::GqPass,
+    arith: &mut Arith,
+) -> N::Wide {
+    let mut w_dot_e = N::WIDE_ZERO;
+    for e in trace {
+        let j = e.index as usize;
+        let term = N::gq_entry(pass, &mut theta[j], &mut w[j], e.value, arith);
+        w_dot_e = N::wide_add(w_dot_e, term, &mut arith.saturations);
+    }
+    w_dot_e
+}
+
+/// [`gq_trace_pass_each`] out of line, for F64's long passes ([`LONG_TRACE_PASS`]).
+#[inline(never)]
+fn f64_gq_trace_pass_long(
+    theta: &mut [f64],
+    w: &mut [f64],
+    trace: &[crate::trace::TraceEntry<F64>],
+    pass: &(f64, f64, bool),
+    arith: &mut Arith,
+) -> f64 {
+    gq_trace_pass_each(theta, w, trace, pass, arith)
 }
 
 /// [`Numerics::td_trace_pass`] entry by entry through [`Numerics::theta_add_scaled`]: the
