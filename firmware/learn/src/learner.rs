@@ -6,7 +6,7 @@
 //! same code for both.
 
 use crate::features::FeatureView;
-use crate::numerics::{Arith, Numerics, Saturations, LONG_TRACE_PASS};
+use crate::numerics::{Arith, Numerics, Saturations};
 use crate::trace::{TraceEntry, TraceKind, TraceView};
 use crate::{ConfigError, StepError, MAX_ACTIONS};
 
@@ -589,12 +589,7 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             );
             w_dot_e = N::gq_trace_pass(theta, w, trace.entries(), &pass, arith);
         } else if alpha_delta != N::WIDE_ZERO {
-            let entries = trace.entries();
-            if entries.len() > LONG_TRACE_PASS {
-                td_trace_pass_long(theta, entries, s_theta, arith);
-            } else {
-                N::td_trace_pass(theta, entries, s_theta, arith);
-            }
+            N::td_trace_pass(theta, trace.entries(), s_theta, arith);
         }
         if gradient_correction {
             // θ −= α_θ γ_{t+1} (1 − λ) (wᵀe_t) φ̄_{t+1} (Figure 3.1, second term of θ).
@@ -767,17 +762,6 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
     pub fn storage(&self) -> &S {
         &self.storage
     }
-}
-
-/// [`Numerics::td_trace_pass`] out of line, for long traces (numerics::LONG_TRACE_PASS).
-#[inline(never)]
-fn td_trace_pass_long<N: Numerics>(
-    theta: &mut [N::Theta],
-    trace: &[TraceEntry<N>],
-    s: N::Scale,
-    arith: &mut Arith,
-) {
-    N::td_trace_pass(theta, trace, s, arith);
 }
 
 #[inline(always)]

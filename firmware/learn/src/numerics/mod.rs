@@ -543,6 +543,19 @@ impl Numerics for F64 {
         term
     }
     #[inline(always)]
+    fn td_trace_pass(
+        theta: &mut [f64],
+        trace: &[crate::trace::TraceEntry<F64>],
+        s: f64,
+        arith: &mut Arith,
+    ) {
+        if trace.len() > LONG_TRACE_PASS {
+            f64_td_trace_pass_long(theta, trace, s, arith);
+        } else {
+            td_trace_pass_each(theta, trace, s, arith);
+        }
+    }
+    #[inline(always)]
     fn gq_trace_pass(
         theta: &mut [f64],
         w: &mut [f64],
@@ -598,9 +611,10 @@ fn sum_blocks<T: Copy, S: Copy + core::ops::AddAssign + From<T>, const A: usize>
 
 /// Trace entries above which a pass over e_t runs out of line: inside the update its loop
 /// shares the registers with everything the update keeps live and spills; on its own it keeps
-/// its state in registers. Shorter passes (the thesis bank's, the horde's) stay inline, where a
-/// call would cost more than it saves. (Fixed's GQ(λ) pass stays inline whatever the length:
-/// wrapping it cost the thesis bank 75 to 150 instructions per learner-step on the M4.)
+/// its state in registers. Shorter passes stay inline, where a call would cost more than it
+/// saves. Only F64 does this: in Fixed, which the Cortex-M4 runs, the out-of-line copy, even
+/// untaken, made the update's code worse there (the thesis bank's GQ(λ) learner-step 75 to 150
+/// instructions more, the horde's TD(λ) prediction step 170 more).
 pub(crate) const LONG_TRACE_PASS: usize = 256;
 
 /// [`Numerics::gq_trace_pass`] entry by entry through [`Numerics::gq_entry`]: the definition
@@ -620,6 +634,17 @@ pub(crate) fn gq_trace_pass_each<N: Numerics>(
         w_dot_e = N::wide_add(w_dot_e, term, &mut arith.saturations);
     }
     w_dot_e
+}
+
+/// [`td_trace_pass_each`] out of line, for F64's long passes ([`LONG_TRACE_PASS`]).
+#[inline(never)]
+fn f64_td_trace_pass_long(
+    theta: &mut [f64],
+    trace: &[crate::trace::TraceEntry<F64>],
+    s: f64,
+    arith: &mut Arith,
+) {
+    td_trace_pass_each(theta, trace, s, arith);
 }
 
 /// [`gq_trace_pass_each`] out of line, for F64's long passes ([`LONG_TRACE_PASS`]).
