@@ -13,6 +13,12 @@ use crate::numerics::{Arith, Numerics};
 /// ([`TraceView::merge_forward`]).
 const RUN_LOOP_MIN_ENTRIES_PER_INDEX: usize = 4;
 
+/// Indices of φ_t from which a merge of a trace of more than this many old entries per index
+/// runs out of line in its own loop ([`TraceView::merge_large`]): a merge of hundreds of
+/// indices into thousands of entries (nexting scale), not the few of a tile coder's state.
+const LARGE_MERGE_MIN_INDICES: usize = 64;
+const LARGE_MERGE_MIN_ENTRIES_PER_INDEX: usize = 2;
+
 /// One trace entry.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TraceEntry<N: Numerics> {
@@ -82,6 +88,13 @@ impl<N: Numerics> TraceView<'_, N> {
             let one = |_: usize, _: &mut Arith| N::TRACE_ONE;
             let entry = |j: usize, arith: &mut Arith| entering(x, weight, j, arith);
             let (d, t, b) = (decay, threshold, block);
+            if k >= LARGE_MERGE_MIN_INDICES && n > LARGE_MERGE_MIN_ENTRIES_PER_INDEX * (k + 1) {
+                match (weight, x.value) {
+                    (None, None) => self.merge_large(n, d, t, b, x.index, kind, arith, one),
+                    _ => self.merge_large(n, d, t, b, x.index, kind, arith, entry),
+                }
+                return 0;
+            }
             match (weight, x.value, runs) {
                 // Binary features entering unweighted, the common case: φ_i = 1.
                 (None, None, false) => {
@@ -181,6 +194,90 @@ impl<N: Numerics> TraceView<'_, N> {
             };
             out += 1;
             j += 1;
+        }
+        *self.start = first;
+        *self.len = out - first;
+    }
+
+    /// [`TraceView::merge_forward`] for a large merge (hundreds of indices of φ_t, several old
+    /// entries per index), out of line: in its own function the loop keeps its state in
+    /// registers, where inside the update it spilled (38 instructions per old entry, 20 here).
+    /// The old entries before each index of φ_t are taken in one tight loop, each decayed and
+    /// written whether kept or not, the write position moving on only past kept ones: whether
+    /// an entry drops follows no pattern, so this is cheaper than a branch on it. The entries
+    /// and counters are those of [`TraceView::merge_forward`] (a test checks it).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
+    fn merge_large(
+        &mut self,
+        n: usize,
+        decay: N::Scale,
+        threshold: N::Trace,
+        block: u32,
+        index: &[u32],
+        kind: TraceKind,
+        arith: &mut Arith,
+        value: impl Fn(usize, &mut Arith) -> N::Trace,
+    ) {
+        let k = index.len();
+        let mut base = *self.start;
+        if base < k {
+            // Not enough room before the trace: it moves to the end of the slots.
+            let end = self.slots.len() - n;
+            self.slots.copy_within(base..base + n, end);
+            base = end;
+        }
+        let first = base - k;
+        // The reads (r) run ahead of the writes (out): r − out starts at k and falls by one
+        // only for each index of φ_t the trace does not hold.
+        let slots = &mut self.slots[..base + n];
+        let (mut r, mut out) = (base, first);
+        let kept = |v: N::Trace| !(v == N::TRACE_ZERO) & !N::trace_below(v, threshold);
+        for (j, &i) in index.iter().enumerate() {
+            let key = block + i;
+            // The old entries before φ_t's next index.
+            while let Some(&e) = slots.get(r) {
+                if e.index >= key {
+                    break;
+                }
+                r += 1;
+                let mut v = e.value;
+                N::trace_scale(&mut v, decay, arith);
+                slots[out] = TraceEntry {
+                    index: e.index,
+                    value: v,
+                };
+                out += usize::from(kept(v));
+            }
+            let mut entry = TraceEntry {
+                index: key,
+                value: value(j, arith),
+            };
+            if let Some(&e) = slots.get(r) {
+                if e.index == key {
+                    // Held by the trace too; a dropped entry is entered afresh.
+                    r += 1;
+                    let mut v = e.value;
+                    N::trace_scale(&mut v, decay, arith);
+                    if kind == TraceKind::Accumulating && kept(v) {
+                        N::trace_add(&mut v, entry.value, &mut arith.saturations);
+                        entry.value = v;
+                    }
+                }
+            }
+            slots[out] = entry;
+            out += 1;
+        }
+        // The old entries after φ_t's last index.
+        while let Some(&e) = slots.get(r) {
+            r += 1;
+            let mut v = e.value;
+            N::trace_scale(&mut v, decay, arith);
+            slots[out] = TraceEntry {
+                index: e.index,
+                value: v,
+            };
+            out += usize::from(kept(v));
         }
         *self.start = first;
         *self.len = out - first;
@@ -385,15 +482,37 @@ mod tests {
     /// room for φ_t before them).
     #[test]
     fn forward_merge_equals_the_two_pass_path() {
-        let mut rng = Dither::from_seed(3);
-        let (mut below, mut moved) = (0, 0);
-        for round in 0..2000 {
-            let capacity = 48;
-            let n = (rng.next_u32() % 30) as usize;
-            let mut keys: Vec<u32> = (0..n).map(|_| rng.next_u32() % 96).collect();
+        let (below, moved, large) = compare_forward_merge(3, 2000, 1);
+        // The cases above include dropped and shared entries.
+        assert!(below > 1000, "{below}");
+        assert!(moved > 100 && moved < 1900, "{moved}");
+        assert_eq!(large, 0);
+    }
+
+    /// The same for merges 16 times the size (up to 192 indices of φ_t into up to 480 entries),
+    /// which include large ones ([`TraceView::merge_large`]).
+    #[test]
+    fn large_merge_equals_the_two_pass_path() {
+        let (below, moved, large) = compare_forward_merge(4, 600, 16);
+        assert!(below > 300, "{below}");
+        assert!(moved > 30 && moved < 570, "{moved}");
+        assert!(large > 100 && large < 500, "{large}");
+    }
+
+    /// Runs `rounds` random merges of the forward path against the two-pass path, with
+    /// capacities, lengths and index ranges `scale` times those of the small case; returns how
+    /// many dropped or shared entries, how many moved the trace, and how many were large.
+    fn compare_forward_merge(seed: u64, rounds: usize, scale: usize) -> (usize, usize, usize) {
+        let mut rng = Dither::from_seed(seed);
+        let (mut below, mut moved, mut large) = (0, 0, 0);
+        let s = scale as u32;
+        for round in 0..rounds {
+            let capacity = 48 * scale;
+            let n = (rng.next_u32() % (30 * s)) as usize;
+            let mut keys: Vec<u32> = (0..n).map(|_| rng.next_u32() % (96 * s)).collect();
             keys.sort_unstable();
             keys.dedup();
-            let mut slots = [TraceEntry::<Fixed>::EMPTY; 48];
+            let mut slots = std::vec![TraceEntry::<Fixed>::EMPTY; capacity];
             let start = (rng.next_u32() as usize) % (capacity - keys.len() + 1);
             for (slot, &index) in slots[start..].iter_mut().zip(&keys) {
                 // Some entries land below the threshold after decay.
@@ -401,9 +520,9 @@ mod tests {
                 *slot = TraceEntry { index, value };
             }
             let len = keys.len();
-            let block = [0u32, 32][round % 2];
-            let k = 1 + (rng.next_u32() % 12) as usize;
-            let mut index: Vec<u32> = (0..k).map(|_| rng.next_u32() % 64).collect();
+            let block = [0u32, 32 * s][round % 2];
+            let k = 1 + (rng.next_u32() % (12 * s)) as usize;
+            let mut index: Vec<u32> = (0..k).map(|_| rng.next_u32() % (64 * s)).collect();
             index.sort_unstable();
             index.dedup();
             let values: Vec<i32> = index.iter().map(|_| (rng.next_u32() >> 6) as i32).collect();
@@ -423,7 +542,12 @@ mod tests {
             let zero = round % 11 == 0;
             let threshold = Fixed::trace_from_f64(1.0 / 64.0, &mut sat);
 
-            let (mut a, mut len_a, mut arith_a) = (slots, len, Arith::new(1));
+            let zero_len = if zero { 0 } else { len };
+            large += usize::from(
+                index.len() >= LARGE_MERGE_MIN_INDICES
+                    && zero_len > LARGE_MERGE_MIN_ENTRIES_PER_INDEX * (index.len() + 1),
+            );
+            let (mut a, mut len_a, mut arith_a) = (slots.clone(), len, Arith::new(1));
             let mut start_a = start;
             let mut view = TraceView {
                 slots: &mut a[..capacity],
@@ -465,8 +589,6 @@ mod tests {
             assert_eq!(arith_a.saturations, arith_b.saturations, "round {round}");
             below += usize::from(len_b < len + index.len());
         }
-        // The cases above include dropped and shared entries.
-        assert!(below > 1000, "{below}");
-        assert!(moved > 100 && moved < 1900, "{moved}");
+        (below, moved, large)
     }
 }
