@@ -229,7 +229,9 @@ def test_a_lossy_link_pulls_the_same_log(session) -> None:
 
     host_port = int(env["CRITTER_LINK"].rsplit(":", 1)[1])
     proxy = FaultProxy(("127.0.0.1", host_port), seed=7, cut_after_bytes=15_000).start()
-    lossy = Cli({**env, "CRITTER_LINK": f"tcp://127.0.0.1:{proxy.port}", "CRITTER_TIMEOUT": "0.15"})
+    # A short wait for each answer keeps the test quick; 0.15 s ran out nine times in a row once
+    # on a loaded 2-core CI machine (a query gives up after nine tries), so 0.3 s.
+    lossy = Cli({**env, "CRITTER_LINK": f"tcp://127.0.0.1:{proxy.port}", "CRITTER_TIMEOUT": "0.3"})
     try:
         pulled = lossy("logs", "pull", str(work / "lossy.parquet"), "--json")
     finally:
