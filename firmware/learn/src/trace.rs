@@ -114,6 +114,19 @@ impl<N: Numerics> TraceView<'_, N> {
         }
     }
 
+    /// Where the n old entries start once k new ones fit before them: where they are, or, with
+    /// too little room before the trace, at the end of the slots, where they are moved.
+    #[inline(always)]
+    fn room_before(&mut self, n: usize, k: usize) -> usize {
+        let base = *self.start;
+        if base >= k {
+            return base;
+        }
+        let end = self.slots.len() - n;
+        self.slots.copy_within(base..base + n, end);
+        end
+    }
+
     /// [`TraceView::decay_and_add`] when the old trace and φ_t fit in the slots together, in
     /// one forward pass: the n old entries are first moved to the end of the slots, then
     /// merged with φ_t from the front. The write position stays below the read position
@@ -133,13 +146,7 @@ impl<N: Numerics> TraceView<'_, N> {
         value: impl Fn(usize, &mut Arith) -> N::Trace,
     ) {
         let k = index.len();
-        let mut base = *self.start;
-        if base < k {
-            // Not enough room before the trace: it moves to the end of the slots.
-            let end = self.slots.len() - n;
-            self.slots.copy_within(base..base + n, end);
-            base = end;
-        }
+        let base = self.room_before(n, k);
         let capacity = base + n;
         let first = base - k;
         let (mut r, mut j, mut out) = (base, 0, first);
@@ -220,13 +227,7 @@ impl<N: Numerics> TraceView<'_, N> {
         value: impl Fn(usize, &mut Arith) -> N::Trace,
     ) {
         let k = index.len();
-        let mut base = *self.start;
-        if base < k {
-            // Not enough room before the trace: it moves to the end of the slots.
-            let end = self.slots.len() - n;
-            self.slots.copy_within(base..base + n, end);
-            base = end;
-        }
+        let base = self.room_before(n, k);
         let first = base - k;
         // The reads (r) run ahead of the writes (out): r − out starts at k and falls by one
         // only for each index of φ_t the trace does not hold.
