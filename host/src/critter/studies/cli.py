@@ -71,6 +71,16 @@ def _scalar(value: str) -> str:
     return value
 
 
+def check_scenario(name: str) -> None:
+    """A typed error unless `--scenario` names a simulator scenario that loads."""
+    from critter_sim.scenario import load_scenario
+
+    try:
+        load_scenario(name)
+    except (OSError, ValueError, KeyError) as e:
+        raise CritterError(f"--scenario {name!r} does not load ({e})") from None
+
+
 def _command_line() -> str:
     return "critter " + " ".join(sys.argv[1:]) if sys.argv else "critter"
 

@@ -32,6 +32,7 @@ from critter.studies.cli import (
     WorkersOption,
     _fail,
     _scalar,
+    check_scenario,
 )
 
 PARAMETERS = {
@@ -386,12 +387,7 @@ def register(app: typer.Typer) -> None:
             if steps < 1 or orientations < 1:
                 raise CritterError("--steps and --orientations must be at least 1")
             g = parse_grid(grid)
-            from critter_sim.scenario import load_scenario
-
-            try:
-                load_scenario(scenario)
-            except (OSError, ValueError, KeyError) as e:
-                raise CritterError(f"--scenario {scenario!r} does not load ({e})") from None
+            check_scenario(scenario)
             update, bar = rich_progress("study grid points")
             with bar, Runner(cache_dir, scheduler, workers, processes, update) as runner:
                 result = run_study(

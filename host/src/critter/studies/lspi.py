@@ -33,7 +33,7 @@ import numpy as np
 import typer
 
 from critter.errors import CritterError
-from critter.studies.cli import JsonOption, _fail
+from critter.studies.cli import JsonOption, _fail, check_scenario
 
 RIDGE = 1e-3
 MAX_ITERATIONS = 30
@@ -225,7 +225,7 @@ def reference(
     scenario: str,
     *,
     robot: str | None = None,
-    levels: str | dict[int, tuple[float, float]] | None = None,
+    levels: str | dict | None = None,
     steps: int = 250,
     orientations: int = 3,
     seeds: tuple[int, ...] = (0, 1, 2),
@@ -235,8 +235,9 @@ def reference(
     """LSPI on the log, each learner's reference policy evaluated in the simulator by the
     offline trial protocol (`logstudy.evaluate_bank`: learning off, `steps` decisions from each
     of `orientations` headings, once per simulator seed), beside the robot's weights under the
-    same protocol when `robot` (a weights file) is given. With `levels`, a demo's results.json,
-    each reward is also scored against that run's random and oracle levels."""
+    same protocol when `robot` (a weights file) is given. With `levels`, a demo's results.json
+    (its path, or its contents already read), each reward is also scored against that run's
+    random and oracle levels."""
     from critter.experiment import SENSOR_NAMES
     from critter.logs import read_records
     from critter.studies.logstudy import evaluate_bank
@@ -273,7 +274,12 @@ def reference(
             if progress is not None:
                 progress(name, i + 1, len(seeds))
         rewards[name] = np.concatenate(runs, axis=1)  # [learner, evaluation]
-    level = _levels(levels, experiment) if isinstance(levels, str) else levels
+    if isinstance(levels, str):
+        level = _levels(levels, experiment)
+    elif levels is not None:  # a demo's results, already read
+        level = levels_of(levels, experiment, "the demo's results.json")
+    else:
+        level = None
     rows = []
     for k in ks:
         row = {
@@ -489,12 +495,7 @@ def register(app) -> None:
                     f"{log} is not a file: give a pulled step log or a `make demo` OUT directory"
                 )
             scenario = scenario or "lab"
-            from critter_sim.scenario import load_scenario
-
-            try:
-                load_scenario(scenario)
-            except (OSError, ValueError, KeyError) as e:
-                raise CritterError(f"--scenario {scenario!r} does not load ({e})") from None
+            check_scenario(scenario)
             with Progress(transient=True, disable=as_json) as bar:
                 tasks: dict[str, int] = {}
 
@@ -506,14 +507,8 @@ def register(app) -> None:
                         tasks[name] = bar.add_task(label, total=total)
                     bar.update(tasks[name], completed=done)
 
-                if demo is not None and levels is None:
-                    from critter.logs import read_records
-
-                    level: dict | str | None = levels_of(
-                        demo, read_records(log)[1], str(log.parent / "results.json")
-                    )
-                else:
-                    level = str(levels) if levels else None
+                # The demo's own yardsticks unless --levels names others.
+                level = str(levels) if levels else demo
                 result = reference(
                     str(log),
                     scenario,
