@@ -11,7 +11,7 @@
 //! [`FrameDecoder`] takes bytes in any chunking, resyncs at the next 0x00 and reports each run
 //! of bad input between two good frames once (the first error in it), never panicking.
 
-use crate::messages::{Frame, MESSAGE_KINDS};
+use crate::messages::{Frame, Message, StateDrop, MESSAGE_KINDS};
 use crc::{Crc, CRC_32_ISO_HDLC};
 
 /// The protocol version; bump it on any change of the wire format.
@@ -91,9 +91,54 @@ pub fn encode_frame(frame: &Frame, out: &mut [u8]) -> Result<usize, EncodeError>
     let body_len = postcard::to_slice(frame, &mut payload[1..MAX_PAYLOAD - 4])
         .map_err(|_| EncodeError::TooLarge)?
         .len();
-    let crc = CRC32.checksum(&payload[..1 + body_len]);
-    payload[1 + body_len..5 + body_len].copy_from_slice(&crc.to_le_bytes());
-    let payload = &payload[..5 + body_len];
+    seal_frame(&mut payload, 1 + body_len, out)
+}
+
+/// [`encode_frame`] of `Frame { seq, message: Message::StateDrop(*drop) }`, the telemetry
+/// of every period, byte for byte (a test checks it against postcard's for any drop): the
+/// fields are written straight into the payload as postcard lays them out (varints for the
+/// sequence number, the message id, tick, time and mode; the sensors' 92 little-endian bytes
+/// and the other bytes as they are) rather than through serde, byte by byte.
+pub fn encode_state_drop(seq: u16, drop: &StateDrop, out: &mut [u8]) -> Result<usize, EncodeError> {
+    let mut payload = [0u8; MAX_PAYLOAD];
+    payload[0] = PROTOCOL_VERSION;
+    let mut at = put_varint(&mut payload, 1, u32::from(seq));
+    // The message id is its variant's index, as postcard writes an enum's.
+    at = put_varint(&mut payload, at, Message::StateDrop(*drop).id());
+    at = put_varint(&mut payload, at, drop.tick);
+    at = put_varint(&mut payload, at, drop.time_ms);
+    for (pair, sensor) in payload[at..].chunks_exact_mut(2).zip(&drop.sensors.0) {
+        pair.copy_from_slice(&sensor.to_le_bytes());
+    }
+    at += 2 * drop.sensors.0.len();
+    let [w0, w1, w2] = drop.wheel_commands.map(|w| w as u8);
+    let tail = [w0, w1, w2, drop.action, drop.mode as u8, drop.faults];
+    payload[at..at + tail.len()].copy_from_slice(&tail);
+    seal_frame(&mut payload, at + tail.len(), out)
+}
+
+/// postcard's varint of `value` (LEB128: 7 bits a byte, low bits first) at `at` of `buf`;
+/// returns where it ends. `buf` has room for the 5 bytes of the largest.
+fn put_varint(buf: &mut [u8; MAX_PAYLOAD], mut at: usize, mut value: u32) -> usize {
+    while value >= 0x80 {
+        buf[at] = value as u8 | 0x80;
+        value >>= 7;
+        at += 1;
+    }
+    buf[at] = value as u8;
+    at + 1
+}
+
+/// The CRC of the first `len` bytes of `payload` (version and postcard bytes) appended, the
+/// whole COBS-encoded between two delimiters into `out`; returns the bytes written.
+fn seal_frame(
+    payload: &mut [u8; MAX_PAYLOAD],
+    len: usize,
+    out: &mut [u8],
+) -> Result<usize, EncodeError> {
+    let crc = CRC32.checksum(&payload[..len]);
+    payload[len..len + 4].copy_from_slice(&crc.to_le_bytes());
+    let payload = &payload[..len + 4];
     let needed = cobs::max_encoding_length(payload.len()) + 2;
     if out.len() < needed.min(MAX_WIRE_FRAME) {
         return Err(EncodeError::BufferTooSmall);

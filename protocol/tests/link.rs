@@ -328,3 +328,45 @@ fn decoder_and_frame_sizes_fit_a_small_firmware_stack() {
     // The verifier holds the key, the session key and the answers of the last requests.
     assert!(sizes[4].1 <= 256, "{sizes:?}");
 }
+
+proptest! {
+    /// The StateDrop encoder writes what encode_frame writes for the same frame.
+    #[test]
+    fn state_drops_encode_as_every_frame_does(
+        seq in any::<u16>(),
+        tick in any::<u32>(),
+        time_ms in any::<u32>(),
+        sensors in prop::array::uniform32(any::<i16>()),
+        more_sensors in prop::array::uniform14(any::<i16>()),
+        wheel_commands in any::<[i8; 3]>(),
+        action in any::<u8>(),
+        mode in prop::sample::select(vec![
+            ModeKind::Idle,
+            ModeKind::Calibrating,
+            ModeKind::Learning,
+            ModeKind::Evaluating,
+            ModeKind::Stopped,
+        ]),
+        faults in any::<u8>(),
+    ) {
+        let mut all = [0i16; 46];
+        all[..32].copy_from_slice(&sensors);
+        all[32..].copy_from_slice(&more_sensors);
+        let drop = StateDrop {
+            tick,
+            time_ms,
+            sensors: RawSensors(all),
+            wheel_commands,
+            action,
+            mode,
+            faults,
+        };
+        let frame = Frame { seq, message: Message::StateDrop(drop) };
+        let mut expected = [0u8; MAX_WIRE_FRAME];
+        let n = encode_frame(&frame, &mut expected).unwrap();
+        let mut got = [0u8; MAX_WIRE_FRAME];
+        prop_assert_eq!(encode_state_drop(seq, &drop, &mut got), Ok(n));
+        prop_assert_eq!(&got[..n], &expected[..n]);
+        prop_assert!(n <= STATE_DROP_MAX_WIRE);
+    }
+}

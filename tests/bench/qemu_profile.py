@@ -43,7 +43,7 @@ CF_LAST_IO = 0x8000
 # Functions listed under each part with --functions.
 TOP_FUNCTIONS = 8
 # The function the robot bus's port calls once for each frame it takes.
-FRAME_ENTRY = "SlcanPort8on_frame"
+FRAME_ENTRY = "SlcanPort12answer_frame"
 MEM_FUNCTIONS = re.compile(r"memcpy|memset|memclr|memmove|copy_forward|copy_backward|set_bytes")
 
 sys.path.insert(0, str(ROOT / "tests" / "bench"))

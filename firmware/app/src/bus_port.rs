@@ -1,6 +1,7 @@
 //! The robot bus as the application sees it: CAN frames of any embedded-can `Frame` type, from a
 //! CAN controller (`embedded_can::nb::Can`) or from SLCAN text over an embedded-io byte stream
-//! (the QEMU board's UART1 and the native build's TCP port).
+//! (the QEMU board's UART1 and the native build's TCP port), or over a stream whose received
+//! bytes are parsed where they lie ([`ReadInPlace`]: the QEMU board's TCP socket).
 
 use critter_protocol::bus::{BusFrame, CanFrame, WheelCommand, MOTOR_COUNT};
 use critter_protocol::slcan::device::REPLY_MAX_LEN;
@@ -8,9 +9,10 @@ use critter_protocol::slcan::{
     encode_frame, frame_reply, DeviceEvent, Reply, SlcanDevice, SLCAN_MAX_FRAME_TEXT,
 };
 use embedded_can::{Frame, Id};
-use embedded_io::{Read, ReadReady, Write};
+use embedded_io::{ErrorType, Read, ReadReady, Write};
 
 use crate::bank::LearnerBank;
+use crate::firmware::POLL_BUDGET_BYTES;
 use crate::robot::{Robot, TickOutput};
 
 /// The three WheelCommand frames answering a TickMarker (TickEcho = its sample counter).
@@ -56,8 +58,90 @@ pub struct SlcanCounters {
 }
 
 /// Bytes of SLCAN output gathered before one write: the replies to the lines of one read,
-/// with the WheelCommands answering a TickMarker among them, go out in one write.
-const TX_BYTES: usize = 128;
+/// with the WheelCommands answering a TickMarker among them, go out in one write. A lockstep
+/// tick's output (20 replies and 3 WheelCommands, about 110 bytes) fits with
+/// [`LINE_OUTPUT_MAX`] to spare, so that an in-place parse writes once per tick.
+const TX_BYTES: usize = 256;
+
+/// The most output one line can add: its reply and, for a TickMarker, the WheelCommands.
+const LINE_OUTPUT_MAX: usize = REPLY_MAX_LEN + MOTOR_COUNT * SLCAN_MAX_FRAME_TEXT;
+const _: () = assert!(LINE_OUTPUT_MAX <= TX_BYTES);
+
+/// A byte stream that lends its received bytes where they lie (a TCP socket's receive
+/// buffer), so that the SLCAN port parses them without copying them out first.
+pub trait ReadInPlace: ErrorType {
+    /// Calls `take` with received bytes that lie contiguous in the stream's buffer (not
+    /// called while none are), and whether more bytes may come right after them in place:
+    /// false when these are not all the bytes received (the rest lie elsewhere) or the peer
+    /// has ended its stream. `take` returns how many it used, at most the bytes it was given;
+    /// those are consumed, the rest stay for the next call. Returns the bytes consumed.
+    fn read_in_place(
+        &mut self,
+        take: impl FnOnce(&[u8], bool) -> usize,
+    ) -> Result<usize, Self::Error>;
+}
+
+/// The stream of a robot bus spoken as SLCAN text, as [`SlcanPort`] reads it: any embedded-io
+/// stream, read into the port's own buffer, or a [`ReadInPlace`] stream wrapped in [`InPlace`],
+/// parsed where its bytes lie.
+pub trait SlcanStream: ErrorType + ReadReady + Write {
+    /// One [`SlcanPort::poll`] of this stream (of at most [`POLL_BUDGET_BYTES`] of `budget`),
+    /// or [`SlcanPort::poll_in_place`].
+    fn poll_port<B: LearnerBank>(
+        &mut self,
+        port: &mut SlcanPort,
+        robot: &mut Robot<'_, B>,
+        now_ms: u64,
+        budget: usize,
+    ) -> Result<BusPoll, Self::Error>;
+}
+
+impl<T: Read + ReadReady + Write> SlcanStream for T {
+    fn poll_port<B: LearnerBank>(
+        &mut self,
+        port: &mut SlcanPort,
+        robot: &mut Robot<'_, B>,
+        now_ms: u64,
+        budget: usize,
+    ) -> Result<BusPoll, Self::Error> {
+        port.poll(self, robot, now_ms, budget.min(POLL_BUDGET_BYTES))
+    }
+}
+
+/// A [`ReadInPlace`] stream, read by the SLCAN port where its bytes lie.
+pub struct InPlace<'s, T>(pub &'s mut T);
+
+impl<T: ErrorType> ErrorType for InPlace<'_, T> {
+    type Error = T::Error;
+}
+
+impl<T: ReadReady> ReadReady for InPlace<'_, T> {
+    fn read_ready(&mut self) -> Result<bool, Self::Error> {
+        self.0.read_ready()
+    }
+}
+
+impl<T: Write> Write for InPlace<'_, T> {
+    fn write(&mut self, data: &[u8]) -> Result<usize, Self::Error> {
+        self.0.write(data)
+    }
+
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        self.0.flush()
+    }
+}
+
+impl<T: ReadInPlace + ReadReady + Write> SlcanStream for InPlace<'_, T> {
+    fn poll_port<B: LearnerBank>(
+        &mut self,
+        port: &mut SlcanPort,
+        robot: &mut Robot<'_, B>,
+        now_ms: u64,
+        budget: usize,
+    ) -> Result<BusPoll, Self::Error> {
+        port.poll_in_place(self.0, robot, now_ms, budget)
+    }
+}
 
 /// Room before a read's bytes for the start of a line the previous read cut: more than the
 /// longest data-frame line, a multiple of the word size.
@@ -72,7 +156,7 @@ pub struct SlcanPort {
     /// same alignment, which keeps the copy into it fast); a short line cut by the end of a
     /// read is moved to just before that (`carry` bytes), so that the robot bus's lines are
     /// always parsed whole. A longer cut line goes to the device's line buffer.
-    rx: [u8; CARRY_ROOM + crate::firmware::POLL_BUDGET_BYTES],
+    rx: [u8; CARRY_ROOM + POLL_BUDGET_BYTES],
     carry: usize,
     tx: [u8; TX_BYTES],
     tx_len: usize,
@@ -104,7 +188,7 @@ impl SlcanPort {
                 frames_out: 0,
                 ticks_answered: 0,
             },
-            rx: [0; CARRY_ROOM + crate::firmware::POLL_BUDGET_BYTES],
+            rx: [0; CARRY_ROOM + POLL_BUDGET_BYTES],
             carry: 0,
             tx: [0; TX_BYTES],
             tx_len: 0,
@@ -183,13 +267,121 @@ impl SlcanPort {
         now_ms: u64,
         result: &mut BusPoll,
     ) -> Result<(), IO::Error> {
-        self.counters.frames_in = self.counters.frames_in.wrapping_add(1);
-        if let Some(out) = handle_can_frame(robot, frame, now_ms) {
-            self.send_wheel_commands(io, &out)?;
-            result.ticks += 1;
-            result.tick = Some(out);
+        if self.tx_len + MOTOR_COUNT * SLCAN_MAX_FRAME_TEXT > TX_BYTES {
+            self.write_queued(io)?;
+        }
+        if self.answer_frame(robot, frame, now_ms, result) {
+            self.write_queued(io)?;
+            io.flush()?;
         }
         Ok(())
+    }
+
+    /// A frame the device accepted, to the robot; a TickMarker's WheelCommands are queued
+    /// (with room for them in the output). Returns whether it was a TickMarker answered.
+    /// Kept out of line: tests/bench/qemu_profile.py counts the robot bus's frames by its
+    /// entry.
+    #[inline(never)]
+    fn answer_frame<B: LearnerBank>(
+        &mut self,
+        robot: &mut Robot<'_, B>,
+        frame: &CanFrame,
+        now_ms: u64,
+        result: &mut BusPoll,
+    ) -> bool {
+        self.counters.frames_in = self.counters.frames_in.wrapping_add(1);
+        let Some(out) = handle_can_frame(robot, frame, now_ms) else {
+            return false;
+        };
+        self.queue_wheel_commands(&out);
+        result.ticks += 1;
+        result.tick = Some(out);
+        true
+    }
+
+    /// The robot bus's bytes parsed where the stream holds them ([`ReadInPlace`]), with the
+    /// same answers as [`SlcanPort::poll`] gives for the same bytes. It takes at most `budget`
+    /// bytes and returns once it answered a TickMarker, so that each tick's StateDrop is
+    /// decided at that tick however many ticks the stream holds. A line cut by the end of the
+    /// bytes at hand stays in the stream until the rest of it comes (or goes to the device's
+    /// line buffer when the rest cannot come in place), and the output of the lines taken is
+    /// written after each look at the stream, the WheelCommands of a TickMarker flushed.
+    pub fn poll_in_place<IO: ReadInPlace + ReadReady + Write, B: LearnerBank>(
+        &mut self,
+        io: &mut IO,
+        robot: &mut Robot<'_, B>,
+        now_ms: u64,
+        budget: usize,
+    ) -> Result<BusPoll, IO::Error> {
+        let mut result = BusPoll::default();
+        while result.bytes < budget && io.read_ready()? {
+            let room = budget - result.bytes;
+            let taken = io.read_in_place(|bytes, more_follow| {
+                // A line cut by the budget goes to the line buffer, as in `poll`.
+                let more_follow = more_follow && bytes.len() <= room;
+                let bytes = &bytes[..bytes.len().min(room)];
+                self.take_lines(bytes, more_follow, robot, now_ms, &mut result)
+            })?;
+            result.bytes += taken;
+            self.write_queued(io)?;
+            if result.ticks > 0 {
+                io.flush()?;
+                break;
+            }
+            if taken == 0 {
+                break;
+            }
+        }
+        Ok(result)
+    }
+
+    /// Takes the lines at the start of `bytes`, queuing their output, until it answered a
+    /// TickMarker, the output lacks room for another line's, or the bytes end; a short line
+    /// cut by their end is left for later when `more_follow` (the rest comes right after it),
+    /// else taken into the device's line buffer. Returns the bytes taken. Out of line: its
+    /// loop is register-starved inside the firmware's pass.
+    #[inline(never)]
+    fn take_lines<B: LearnerBank>(
+        &mut self,
+        bytes: &[u8],
+        more_follow: bool,
+        robot: &mut Robot<'_, B>,
+        now_ms: u64,
+        result: &mut BusPoll,
+    ) -> usize {
+        let mut at = 0;
+        while at < bytes.len() && result.ticks == 0 && self.tx_len + LINE_OUTPUT_MAX <= TX_BYTES {
+            if let Some((taken, frame)) = self.device.take_data_frame(&bytes[at..]) {
+                at += taken;
+                self.push_output(frame_reply(frame.is_extended_id()));
+                self.answer_frame(robot, &frame, now_ms, result);
+                continue;
+            }
+            let rest = &bytes[at..];
+            if more_follow && rest.len() < SLCAN_MAX_FRAME_TEXT && !rest.contains(&b'\r') {
+                break;
+            }
+            let (taken, step) = self.device.push_bytes(rest);
+            at += taken;
+            let Some(step) = step else {
+                continue;
+            };
+            let (reply, len) = step.reply.padded();
+            self.push_output(&reply[..len]);
+            if step.error.is_some() {
+                robot.on_refused_bus_line();
+            }
+            if let DeviceEvent::Frame(frame) = step.event {
+                self.answer_frame(robot, &frame, now_ms, result);
+            }
+        }
+        at
+    }
+
+    /// Adds bytes to the output, which has room for them ([`LINE_OUTPUT_MAX`] per line).
+    fn push_output(&mut self, bytes: &[u8]) {
+        self.tx[self.tx_len..self.tx_len + bytes.len()].copy_from_slice(bytes);
+        self.tx_len += bytes.len();
     }
 
     /// Adds a frame's two-byte reply to the output, writing what is queued first if it does
@@ -222,16 +414,9 @@ impl SlcanPort {
         Ok(())
     }
 
-    /// The three WheelCommands, each encoded once straight into the output, which is then
-    /// written and flushed.
-    fn send_wheel_commands<IO: Write>(
-        &mut self,
-        io: &mut IO,
-        out: &TickOutput,
-    ) -> Result<(), IO::Error> {
-        if self.tx_len + MOTOR_COUNT * SLCAN_MAX_FRAME_TEXT > TX_BYTES {
-            self.write_queued(io)?;
-        }
+    /// The three WheelCommands, each encoded once straight into the output, which has room
+    /// for them.
+    fn queue_wheel_commands(&mut self, out: &TickOutput) {
         for (m, &wheel) in out.wheels.iter().enumerate() {
             let Ok(cmd) = WheelCommand::new(m as u8, wheel, out.flags, out.tick) else {
                 continue;
@@ -243,8 +428,6 @@ impl SlcanPort {
             }
         }
         self.counters.ticks_answered = self.counters.ticks_answered.wrapping_add(1);
-        self.write_queued(io)?;
-        io.flush()
     }
 }
 

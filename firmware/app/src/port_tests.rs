@@ -12,7 +12,7 @@ use critter_protocol::sensors::SENSOR_COUNT;
 use critter_protocol::slcan::encode_frame;
 
 use crate::bank::{BankError, LearnerBank, LearnerHealth, LearnerParams};
-use crate::bus_port::{CanPort, SlcanPort};
+use crate::bus_port::{CanPort, ReadInPlace, SlcanPort};
 use crate::calibration::SensorRanges;
 use crate::robot::{Robot, RobotConfig};
 use crate::step_log::CHUNK_BYTES;
@@ -103,6 +103,77 @@ impl embedded_io::ReadReady for StreamDouble {
     }
 }
 impl embedded_io::Write for StreamDouble {
+    fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
+        self.tx.extend_from_slice(buf);
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
+/// A byte stream received into a ring buffer, as a TCP socket holds it: the peer's bytes
+/// arrive into the ring as it has room, and are lent where they lie, up to its end.
+struct RingDouble {
+    ring: Vec<u8>,
+    read_at: usize,
+    len: usize,
+    /// Bytes the peer sent that have not arrived in the ring yet.
+    to_come: VecDeque<u8>,
+    /// The peer has ended its stream.
+    ended: bool,
+    tx: Vec<u8>,
+}
+
+impl RingDouble {
+    fn new(capacity: usize, text: &[u8]) -> Self {
+        Self {
+            ring: vec![0; capacity],
+            read_at: 0,
+            len: 0,
+            to_come: text.iter().copied().collect(),
+            ended: false,
+            tx: Vec::new(),
+        }
+    }
+
+    /// Up to `n` of the peer's bytes arrive (as many as the ring has room for).
+    fn arrive(&mut self, n: usize) {
+        let capacity = self.ring.len();
+        for _ in 0..n.min(capacity - self.len) {
+            let Some(byte) = self.to_come.pop_front() else {
+                break;
+            };
+            self.ring[(self.read_at + self.len) % capacity] = byte;
+            self.len += 1;
+        }
+        self.ended = self.to_come.is_empty();
+    }
+}
+
+impl embedded_io::ErrorType for RingDouble {
+    type Error = core::convert::Infallible;
+}
+impl ReadInPlace for RingDouble {
+    fn read_in_place(
+        &mut self,
+        take: impl FnOnce(&[u8], bool) -> usize,
+    ) -> Result<usize, Self::Error> {
+        let contiguous = self.len.min(self.ring.len() - self.read_at);
+        let bytes = &self.ring[self.read_at..self.read_at + contiguous];
+        let n = take(bytes, !self.ended && contiguous == self.len);
+        assert!(n <= contiguous);
+        self.read_at = (self.read_at + n) % self.ring.len();
+        self.len -= n;
+        Ok(n)
+    }
+}
+impl embedded_io::ReadReady for RingDouble {
+    fn read_ready(&mut self) -> Result<bool, Self::Error> {
+        Ok(self.len > 0)
+    }
+}
+impl embedded_io::Write for RingDouble {
     fn write(&mut self, buf: &[u8]) -> Result<usize, Self::Error> {
         self.tx.extend_from_slice(buf);
         Ok(buf.len())
@@ -249,6 +320,41 @@ fn the_bus_stream_cut_anywhere_gives_the_same_answers() {
     }
     for budget in [1, 7, 26, 27, 100, 256] {
         assert_eq!(run(0, budget), whole, "a budget of {budget} bytes");
+    }
+    // Parsed where they lie in a ring buffer: lines cut by the ring's end and by bytes yet to
+    // come, at every place.
+    let in_place = |capacity: usize, arrive: usize, budget: usize| {
+        let mut mem = vec![0u8; 4 * CHUNK_BYTES];
+        let mut robot = Robot::new(NoLearners, &mut mem, RobotConfig::default(), 0);
+        let mut port = SlcanPort::new();
+        let mut io = RingDouble::new(capacity, &text);
+        let mut ticks = 0;
+        let mut polls = 0;
+        while !io.to_come.is_empty() || io.len > 0 {
+            io.arrive(arrive);
+            let poll = port.poll_in_place(&mut io, &mut robot, 0, budget).unwrap();
+            assert!(poll.ticks <= 1, "a poll answers one tick at most");
+            ticks += poll.ticks;
+            polls += 1;
+            assert!(polls < 100 * text.len(), "no progress");
+        }
+        (io.tx, ticks, port.counters, robot.counters())
+    };
+    for capacity in [32, 33, 61, 100, 4096] {
+        for arrive in 1..=text.len() {
+            assert_eq!(
+                in_place(capacity, arrive, usize::MAX),
+                whole,
+                "a ring of {capacity} bytes, {arrive} bytes arriving at a time"
+            );
+        }
+    }
+    for budget in [1, 7, 26, 27, 100, 256] {
+        assert_eq!(
+            in_place(4096, text.len(), budget),
+            whole,
+            "in place, a budget of {budget} bytes"
+        );
     }
 }
 

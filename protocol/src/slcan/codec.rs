@@ -170,6 +170,9 @@ pub(super) fn parse_frame(line: &[u8]) -> Result<CanFrame, SlcanError> {
 /// [`parse_command`] would end it and gives the same frame. `None` for anything else (other
 /// commands, remote frames, a bad digit or length, a line without its `\r` yet, an id out of
 /// range): those take the general path, which names the error.
+// Out of line: inlined into the ports' loops it runs short of registers (about 300
+// instructions a lockstep tick more on the QEMU board).
+#[inline(never)]
 pub(super) fn parse_data_frame_line(bytes: &[u8]) -> Option<(usize, CanFrame)> {
     let shape = DataLine::of(bytes)?;
     if *bytes.get(shape.len)? != CR {
@@ -207,31 +210,55 @@ impl DataLine {
     #[inline(always)]
     fn decode(&self, bytes: &[u8]) -> Option<CanFrame> {
         let line = bytes.get(..self.len)?;
-        let dlc_at = if self.extended { 9 } else { 4 };
         // A digit's value is at most 0xF, NOT_HEX_WIDE is bit 8: or-ing every digit's value
         // (and every pair's, its high digit shifted by 4) into `seen` leaves a bit above the
-        // low byte set if any digit is not hex.
-        let mut seen = 0u32;
-        let mut id = 0u32;
-        for &digit in &line[1..dlc_at] {
-            let value = HEX_VALUE_WIDE[usize::from(digit)];
-            seen |= u32::from(value);
-            id = (id << 4) | u32::from(value);
-        }
+        // low byte set if any digit is not hex. The id's digits are read at fixed places, a
+        // standard id's three without a loop.
+        let (id, mut seen, data_digits) = if self.extended {
+            let (digits, data_digits) = line.get(1..)?.split_at_checked(9)?;
+            let mut id = 0u32;
+            let mut seen = 0u32;
+            for &digit in &digits[..8] {
+                let value = hex_wide(digit);
+                seen |= value;
+                id = (id << 4) | value;
+            }
+            (id, seen, data_digits)
+        } else {
+            let [_, a, b, c, _, data_digits @ ..] = line else {
+                return None;
+            };
+            let (a, b, c) = (hex_wide(*a), hex_wide(*b), hex_wide(*c));
+            ((a << 8) | (b << 4) | c, a | b | c, data_digits)
+        };
         let mut data = [0u8; 8];
-        for (byte, pair) in data.iter_mut().zip(line[dlc_at + 1..].chunks_exact(2)) {
-            let high = HEX_VALUE_WIDE[usize::from(pair[0])];
-            let low = HEX_VALUE_WIDE[usize::from(pair[1])];
-            let value = (u32::from(high) << 4) | u32::from(low);
-            seen |= value;
-            *byte = value as u8;
-        }
+        seen |= decode_data(data_digits, &mut data);
         if seen & !0xFF != 0 {
             return None;
         }
         // The bytes past the length are still clear.
         CanFrame::data_frame_cleared(id, self.extended, data, self.dlc)
     }
+}
+
+/// The bytes of a line's data digits (pairs, at most 8) into `data`; returns every pair's
+/// value or-ed together (above the low byte if a digit is not hex). Out of line, so that its
+/// loop has the registers to itself.
+#[inline(never)]
+fn decode_data(digits: &[u8], data: &mut [u8; 8]) -> u32 {
+    let mut seen = 0;
+    for (byte, pair) in data.iter_mut().zip(digits.chunks_exact(2)) {
+        let value = (hex_wide(pair[0]) << 4) | hex_wide(pair[1]);
+        seen |= value;
+        *byte = value as u8;
+    }
+    seen
+}
+
+/// A digit's value from [`HEX_VALUE_WIDE`].
+#[inline(always)]
+fn hex_wide(digit: u8) -> u32 {
+    u32::from(HEX_VALUE_WIDE[usize::from(digit)])
 }
 
 /// A valid `t`/`T` line (without its `\r`) decoded in one pass, with one test for all its
@@ -319,8 +346,15 @@ pub fn encode_frame(frame: &CanFrame, out: &mut [u8]) -> Result<usize, SlcanErro
         (true, true) => b'R',
     };
     let id = frame.raw_id();
-    for i in 0..id_digits {
-        out[1 + i] = HEX[((id >> (4 * (id_digits - 1 - i))) & 0xF) as usize];
+    if frame.is_extended_id() {
+        for (i, digit) in out[1..9].iter_mut().enumerate() {
+            *digit = HEX[((id >> (4 * (7 - i))) & 0xF) as usize];
+        }
+    } else {
+        // The robot bus's ids: three digits at fixed places.
+        out[1] = HEX[((id >> 8) & 0xF) as usize];
+        out[2] = HEX[((id >> 4) & 0xF) as usize];
+        out[3] = HEX[(id & 0xF) as usize];
     }
     out[1 + id_digits] = b'0' + frame.length_code();
     for (pair, &byte) in out[2 + id_digits..len - 1].chunks_exact_mut(2).zip(data) {

@@ -23,7 +23,8 @@ mod telemetry;
 
 use critter_protocol::auth::{Key, Nonce, Verifier, NONCE_LEN};
 use critter_protocol::link::{
-    encode_frame, hello_verdict, FrameDecoder, LinkError, MAX_WIRE_FRAME, PROTOCOL_VERSION,
+    encode_frame, hello_verdict, EncodeError, FrameDecoder, LinkError, MAX_WIRE_FRAME,
+    PROTOCOL_VERSION,
 };
 use critter_protocol::messages::{
     ErrorCode, ErrorReport, Frame, HelloAck, HelloVerdict, Message, Version,
@@ -135,15 +136,21 @@ impl HostPort {
 
     /// Sends one message in a frame with the next sequence number.
     pub fn send<IO: Write>(&mut self, io: &mut IO, message: Message) -> Result<(), IO::Error> {
-        let frame = Frame {
-            seq: self.tx_seq,
-            message,
-        };
+        self.send_encoded(io, |seq, wire| encode_frame(&Frame { seq, message }, wire))
+    }
+
+    /// Sends the frame `encode` writes with the next sequence number.
+    fn send_encoded<IO: Write>(
+        &mut self,
+        io: &mut IO,
+        encode: impl FnOnce(u16, &mut [u8]) -> Result<usize, EncodeError>,
+    ) -> Result<(), IO::Error> {
+        let seq = self.tx_seq;
         self.tx_seq = self.tx_seq.wrapping_add(1);
         let mut wire = [0u8; MAX_WIRE_FRAME];
         // Every message type is bounded to fit MAX_WIRE_FRAME (a protocol test checks it), so
         // an encode error is a bug in a bound; the frame is dropped rather than sent broken.
-        if let Ok(n) = encode_frame(&frame, &mut wire) {
+        if let Ok(n) = encode(seq, &mut wire) {
             self.counters.frames_out = self.counters.frames_out.wrapping_add(1);
             io.write_all(&wire[..n])?;
             io.flush()?;

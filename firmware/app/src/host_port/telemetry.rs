@@ -1,7 +1,8 @@
 //! StateDrops: one per telemetry period of ticks, or on the robot's clock while the bus is
 //! silent, each built from the robot's [`Snapshot`] alone.
 
-use critter_protocol::messages::{fault, Message, ModeKind, RawSensors, StateDrop, NO_ACTION};
+use critter_protocol::link::encode_state_drop;
+use critter_protocol::messages::{fault, ModeKind, RawSensors, StateDrop, NO_ACTION};
 use embedded_io::Write;
 
 use crate::bank::LearnerBank;
@@ -75,7 +76,7 @@ impl HostPort {
         };
         self.counters.state_drops = self.counters.state_drops.wrapping_add(1);
         self.last_drop_ms = now_ms;
-        self.send(io, Message::StateDrop(drop))
+        self.send_encoded(io, |seq, wire| encode_state_drop(seq, &drop, wire))
     }
 
     /// The [`fault`] bits now: active safety stops, plus saturations and refusals since the

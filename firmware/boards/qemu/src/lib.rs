@@ -8,6 +8,7 @@ pub mod clock;
 pub mod entropy;
 pub mod key;
 pub mod lan9118;
+pub mod mem;
 pub mod net;
 pub mod serve;
 pub mod uart;

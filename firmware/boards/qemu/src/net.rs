@@ -254,6 +254,34 @@ impl embedded_io::Read for TcpPort<'_, '_> {
     }
 }
 
+impl critter_app::bus_port::ReadInPlace for TcpPort<'_, '_> {
+    /// The received bytes where they lie in the socket's buffer (its contiguous part); more
+    /// may follow them in place while they are all the bytes received and the peer can
+    /// still send.
+    fn read_in_place(
+        &mut self,
+        take: impl FnOnce(&[u8], bool) -> usize,
+    ) -> Result<usize, Infallible> {
+        let mut stack = self.stack.borrow_mut();
+        let socket = stack.socket(self.handle);
+        let received = socket.recv_queue();
+        if received == 0 {
+            return Ok(0);
+        }
+        let peer_sends = matches!(
+            socket.state(),
+            State::Established | State::FinWait1 | State::FinWait2
+        );
+        // recv fails only once the peer's data is over (a closed stream).
+        let taken = socket.recv(|bytes| {
+            let more_follow = peer_sends && bytes.len() == received;
+            let n = take(bytes, more_follow).min(bytes.len());
+            (n, n)
+        });
+        Ok(taken.unwrap_or(0))
+    }
+}
+
 impl embedded_io::Write for TcpPort<'_, '_> {
     /// Queues everything for the peer, polling the network while the send buffer is full;
     /// with no peer the bytes go nowhere, as on an unplugged UART.

@@ -7,7 +7,7 @@
 use core::cell::RefCell;
 use core::ptr::addr_of_mut;
 
-use critter_app::bus_port::SlcanPort;
+use critter_app::bus_port::{InPlace, SlcanPort};
 use critter_app::firmware::Firmware;
 use critter_app::host_port::HostPort;
 use critter_app::robot::{Robot, RobotConfig};
@@ -151,7 +151,7 @@ pub fn ethernet(mut meter: Option<&mut LoopMeter>) -> ! {
         refuser.maintain();
         let frames = stack.borrow().device_stats().frames() - frames_before;
         let t1 = meter.as_ref().map(|_| clock.now_counts());
-        let moved = match fw.poll(&mut host_io, &mut bus_io, clock.now_ms()) {
+        let moved = match fw.poll(&mut host_io, &mut InPlace(&mut bus_io), clock.now_ms()) {
             Ok(moved) => moved,
             Err(e) => match e {},
         };

@@ -1,6 +1,7 @@
 //! Boot check for CI: the image starts on mps2-an386, the step log's PSRAM region is really
-//! RAM over its whole length, SysTick advances and UART0 transmits. Exits through semihosting
-//! with 0 when every check holds, 1 otherwise.
+//! RAM over its whole length, the board's copy routine (`critter_board_qemu::mem`) copies
+//! every length at every alignment, SysTick advances and UART0 transmits. Exits through
+//! semihosting with 0 when every check holds, 1 otherwise.
 #![no_std]
 #![no_main]
 
@@ -38,6 +39,32 @@ fn log_region_is_ram() -> bool {
         .all(|i| unsafe { probe.add(i).read_volatile() } == (i as u32).wrapping_mul(0x9E37_79B9))
 }
 
+/// Copies of every length up to 70 bytes between every pair of source and destination
+/// alignments, through `copy_from_slice` (the board's `__aeabi_memcpy`): each copies its bytes
+/// and touches none around them.
+fn copies_are_exact() -> bool {
+    const GUARD: u8 = 0xA5;
+    let mut source = [0u8; 80];
+    for (i, byte) in source.iter_mut().enumerate() {
+        *byte = (i as u8).wrapping_mul(37).wrapping_add(1);
+    }
+    let mut ok = true;
+    for len in 0..=70 {
+        for from in 0..4 {
+            for to in 0..4 {
+                let mut dest = [GUARD; 80];
+                // The length is not known to the compiler, so this is a call to the routine.
+                let len = core::hint::black_box(len);
+                dest[to..to + len].copy_from_slice(&source[from..from + len]);
+                ok &= dest[..to].iter().all(|&b| b == GUARD)
+                    && dest[to..to + len] == source[from..from + len]
+                    && dest[to + len..].iter().all(|&b| b == GUARD);
+            }
+        }
+    }
+    ok
+}
+
 #[entry]
 fn main() -> ! {
     let core = cortex_m::Peripherals::take().expect("first and only take at boot");
@@ -50,6 +77,7 @@ fn main() -> ! {
             115_200,
         )
     };
+    let copy_ok = copies_are_exact();
     let (log_start, log_end) = log_region_bounds();
     let log_ok = log_start == 0x2100_0000 && log_end > log_start && log_region_is_ram();
     let t0 = clock.now_counts();
@@ -61,7 +89,7 @@ fn main() -> ! {
     let _ = writeln!(
         Line(&mut uart0),
         "critter selftest: log region {log_start:#010x}..{log_end:#010x} ok={log_ok}, \
-         systick ok={clock_ok} ({spin} spins in 2 ms)"
+         copies ok={copy_ok}, systick ok={clock_ok} ({spin} spins in 2 ms)"
     );
-    exit(log_ok && clock_ok)
+    exit(log_ok && copy_ok && clock_ok)
 }
