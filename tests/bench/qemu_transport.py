@@ -8,7 +8,8 @@ per tick under -icount and the network stack's share of them, RAM and flash of e
    (signed keep-alives every 100 ms, StateDrops at the default telemetry rate read), the robot
    learning, `critter-sim run --lockstep` over SLCAN on TCP, started by run-qemu.sh (the same
    QEMU flags as the tests).
-2. Instructions per tick: the same runs on the loop-meter images (`critter-qemu-eth-meter`,
+2. Instructions per tick (the run of median busy instructions of REPEATS): the same runs on
+   the loop-meter images (`critter-qemu-eth-meter`,
    `critter-qemu-uart-meter`, firmware/boards/qemu/src/serve.rs), whose main loop reads SysTick
    around its two parts, the network (smoltcp's poll of the LAN9118 and the ports' upkeep) and
    the app (`Firmware::poll`: SLCAN, learners, host link, the socket or UART reads and writes),
@@ -109,6 +110,8 @@ def meter_per_tick(board_out: str) -> dict[str, float]:
     if last["tick"] <= first["tick"]:
         raise RuntimeError(f"the meter image reported no ticks: {board_out[-500:]}")
     d = {k: last[k] - first[k] for k in first}
+    if any(v < 0 for v in d.values()):
+        raise RuntimeError(f"a meter counter went backwards between its reports: {d}")
     ticks = d["tick"]
     per_tick = {k: d[k] * INSTRUCTIONS_PER_COUNT / ticks for k in ("net_busy", "app_busy")}
     per_tick["busy"] = per_tick["net_busy"] + per_tick["app_busy"]
@@ -131,15 +134,30 @@ def main() -> int:
         rates["sim"].append(sim_speed.buffered_slcan()[0])
         for board in ("native", "eth", "uart"):
             rates[board].append(lockstep(board, images, TICKS[board])[0])
-    meters = {}
+    meters, meter_runs = {}, {}
     for board in ("eth", "uart"):
-        meters[board] = meter_per_tick(lockstep(board, images, METER_TICKS[board], True)[1])
+        # How the simulator's writes fall into segments moves the count by a few hundred
+        # between runs: the run of median busy instructions stands for the board.
+        meter_runs[board] = sorted(
+            (
+                meter_per_tick(lockstep(board, images, METER_TICKS[board], True)[1])
+                for _ in range(repeats)
+            ),
+            key=lambda m: m["busy"],
+        )
+        meters[board] = meter_runs[board][len(meter_runs[board]) // 2]
     memory = {
         "eth": firmware_memory.memory_report(images["critter-qemu"]),
         "uart": firmware_memory.memory_report(images["critter-qemu-uart"]),
     }
     medians = {k: statistics.median(v) for k, v in rates.items()}
-    report = {"ticks_per_s": medians, "runs": rates, "per_tick": meters, "memory": memory}
+    report = {
+        "ticks_per_s": medians,
+        "runs": rates,
+        "per_tick": meters,
+        "per_tick_runs": meter_runs,
+        "memory": memory,
+    }
     if "--json" in args:
         print(json.dumps(report))
         return 0
@@ -159,11 +177,15 @@ def main() -> int:
         f"  QEMU over Ethernet / native: {medians['eth'] / medians['native']:.2f}; "
         f"/ QEMU over the UARTs: {medians['eth'] / medians['uart']:.0f}x"
     )
-    print("instructions per lockstep tick (-icount, learning, host connected):")
+    print(
+        f"instructions per lockstep tick (-icount, learning, host connected), the run of median "
+        f"busy instructions of {repeats}:"
+    )
     for board in ("eth", "uart"):
         m = meters[board]
+        runs = ", ".join(f"{r['busy']:.0f}" for r in meter_runs[board])
         print(
-            f"  {names[board]:<48}{m['busy']:>8.0f} = network {m['net_busy']:.0f} "
+            f"  {names[board]:<48}{m['busy']:>8.0f} ({runs}) = network {m['net_busy']:.0f} "
             f"({100 * m['net_share']:.1f}%) + app {m['app_busy']:.0f}; "
             f"{m['frames']:.1f} frames, {m['busy_turns']:.1f} busy and {m['idle_turns']:.0f} "
             f"idle loop turns per tick ({m['per_idle_turn']:.0f} instructions each), "

@@ -5,6 +5,7 @@
 //! SysTick count (40 ns at 25 MHz) is 40 instructions: deltas of `now_cycles` are repeatable
 //! instruction counts (the benchmark calibrates the ratio against a loop of known length).
 
+use core::cell::Cell;
 use core::sync::atomic::{AtomicU32, Ordering};
 use cortex_m::peripheral::{syst::SystClkSource, SYST};
 use cortex_m_rt::exception;
@@ -19,6 +20,8 @@ static MILLIS: AtomicU32 = AtomicU32::new(0);
 /// The running SysTick time base.
 pub struct SysTickClock {
     _syst: SYST,
+    /// The last [`SysTickClock::now_counts`], which time never goes behind.
+    last_counts: Cell<u64>,
 }
 
 impl SysTickClock {
@@ -29,7 +32,10 @@ impl SysTickClock {
         syst.clear_current();
         syst.enable_interrupt();
         syst.enable_counter();
-        Self { _syst: syst }
+        Self {
+            _syst: syst,
+            last_counts: Cell::new(0),
+        }
     }
 
     /// Milliseconds since start.
@@ -38,6 +44,10 @@ impl SysTickClock {
     }
 
     /// SysTick counts since start (25 per µs), read without a race against the 1 ms wrap.
+    ///
+    /// The counter can show its reload value a little before the emulator marks the SysTick
+    /// exception pending (the wrap is then in neither MILLIS nor the pending bit): a reading
+    /// that would go behind the last one is such a wrap, and counts its millisecond.
     pub fn now_counts(&self) -> u64 {
         loop {
             let ms_before = MILLIS.load(Ordering::Acquire);
@@ -45,7 +55,13 @@ impl SysTickClock {
             let ms_after = MILLIS.load(Ordering::Acquire);
             if ms_before == ms_after && !SYST::has_wrapped_pending() {
                 let elapsed = (COUNTS_PER_MS - 1).saturating_sub(current);
-                return u64::from(ms_before) * u64::from(COUNTS_PER_MS) + u64::from(elapsed);
+                let mut counts =
+                    u64::from(ms_before) * u64::from(COUNTS_PER_MS) + u64::from(elapsed);
+                if counts < self.last_counts.get() {
+                    counts += u64::from(COUNTS_PER_MS);
+                }
+                self.last_counts.set(counts);
+                return counts;
             }
             // A wrap happened while reading: the exception runs, then read again.
             cortex_m::asm::nop();
