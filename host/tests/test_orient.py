@@ -8,7 +8,14 @@ from types import SimpleNamespace
 import pytest
 
 from critter.errors import CritterError
-from critter.orient import MAGX, REST_DROPS, SETTLE_TICKS, STOP_WHEELS, Spinner
+from critter.orient import (
+    MAGX,
+    REST_DROPS,
+    SETTLE_TICKS,
+    STOP_WHEELS,
+    SURVEY_TICKS,
+    Spinner,
+)
 
 
 class ScriptedRobot:
@@ -53,3 +60,33 @@ def test_a_spin_whose_tick_goes_back_ends_with_an_error_that_says_so() -> None:
     with pytest.raises(CritterError, match="tick went back during the survey spin"):
         spinner._drive((10, 10, 10), lambda: False, "the survey spin")
     assert robot.driven[-1] == STOP_WHEELS
+
+
+def test_a_world_far_faster_than_real_time_is_refused_after_the_survey_spin() -> None:
+    # A scripted world gives its ticks as fast as the spinner pumps: thousands of ticks a
+    # wall second, the lockstep simulator's pace, where the host's stops land late.
+    robot = ScriptedRobot(list(range(0, 20 * SURVEY_TICKS, 2)))
+    spinner = Spinner(robot)
+    with pytest.raises(CritterError, match=r"x real time .*--realtime, or use --orient sim"):
+        spinner.survey()
+    assert robot.driven[-1] == STOP_WHEELS
+
+
+def test_a_world_in_real_time_passes_the_rate_check(monkeypatch) -> None:
+    # The same script at 100 ticks a wall second (the clock advanced per pump) passes the rate
+    # check and goes on to the period analysis, which this flat MagX fails with its own error.
+    import critter.orient as orient
+
+    clock = {"t": 0.0}
+    monkeypatch.setattr(orient.time, "monotonic", lambda: clock["t"])
+    robot = ScriptedRobot(list(range(0, 20 * SURVEY_TICKS, 2)))
+    pump = robot.pump
+
+    def paced(seconds: float) -> None:
+        clock["t"] += 0.02  # 2 ticks each 20 ms
+        pump(seconds)
+
+    robot.pump = paced
+    spinner = Spinner(robot)
+    with pytest.raises(CritterError, match="MagX does not repeat"):
+        spinner.survey()

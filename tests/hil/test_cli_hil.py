@@ -55,12 +55,17 @@ class Cli:
         return result
 
 
+# The session's simulator process and bus port, for the test that restarts its world in real time.
+SIM: dict = {}
+
+
 @pytest.fixture(scope="module")
 def session(native_binary, harness, tmp_path_factory):
     """Native firmware + simulator (with its control channel), shared by the module."""
     proc, host_port, bus_port = harness.start_native(native_binary)
     control_port = harness.free_port()
-    sim = harness.start_sim(bus_port, control_port=control_port)
+    SIM["bus_port"] = bus_port
+    SIM["process"] = harness.start_sim(bus_port, control_port=control_port)
     work = tmp_path_factory.mktemp("cli")
     env = {
         "CRITTER_LINK": f"tcp://127.0.0.1:{host_port}",
@@ -71,7 +76,7 @@ def session(native_binary, harness, tmp_path_factory):
         harness.connect(control_port).close()  # the simulator is up
         yield Cli(env), work, control_port, env
     finally:
-        harness.stop_process(sim)
+        harness.stop_process(SIM.pop("process"))
         harness.stop_process(proc)
 
 
@@ -429,9 +434,11 @@ def test_a_second_host_is_told_the_link_is_busy(session) -> None:
         time.sleep(0.2)
 
 
-def test_orient_spin_reaches_headings_the_simulator_confirms(session) -> None:
+def test_orient_spin_reaches_headings_the_simulator_confirms(session, harness) -> None:
     """critter.orient turns the robot by its own MagX and IrDistance2; the simulator's ground
-    truth (read by the test only) shows the headings 120° apart as asked, and repeatable."""
+    truth (read by the test only) shows the headings 120° apart as asked, and repeatable. The
+    world runs in real time, as a robot does: the spin's stops close through the host (last in
+    the module, since it replaces the session's lockstep world)."""
     _cli, _work, control_port, env = session
     from critter.orient import TOLERANCE_DEG, Spinner
     from critter.robot import Robot
@@ -440,6 +447,22 @@ def test_orient_spin_reaches_headings_the_simulator_confirms(session) -> None:
     settings = resolve(env["CRITTER_LINK"], Path(env["CRITTER_KEY"]), None)
     truth = {}
     with Robot.connect(settings) as robot:
+        robot.pump(0.3)
+        assert robot.last_drop is not None, "no telemetry from the lockstep world"
+        before = robot.last_drop.tick
+        harness.stop_process(SIM["process"])
+        SIM["process"] = harness.start_sim(
+            SIM["bus_port"], control_port=control_port, lockstep=False
+        )
+
+        def new_world() -> bool:
+            # Its ticks start again from 0 (the robot takes the simulator's tick numbers).
+            robot.pump(0.2)
+            return robot.last_drop is not None and 0 < robot.last_drop.tick < before
+
+        deadline = time.monotonic() + 30
+        while not new_world():
+            assert time.monotonic() < deadline, "the real-time world never started"
         spinner = Spinner(robot)
         spinner.survey()
         for heading in (0, 120, 240, 0):

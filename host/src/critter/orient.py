@@ -48,6 +48,11 @@ TOLERANCE_DEG = 15.0
 # simulator or robot bus), or a spin that never gets there.
 STALL_S = 15.0
 SPIN_TIMEOUT_S = 300.0
+# The fastest world (robot ticks a wall second; a robot runs 100) the stops, which close through
+# the host, are made for: in a lockstep world many times faster, the host's latency turns into
+# so many ticks of spin that a stop can land past half a turn, where the resting heading is
+# mistaken for its mirror image.
+MAX_TICKS_PER_S = 250.0
 
 
 @dataclass
@@ -170,11 +175,21 @@ class Spinner:
         self._settle()
         start = self.samples[-1][0]
         begin = len(self.samples)
+        t0 = time.monotonic()
         self._drive(
             SPIN_WHEELS,
             lambda: self._ticks_since(start) >= SPIN_UP_TICKS + SURVEY_TICKS,
             "the survey spin",
         )
+        rate = self._ticks_since(start) / max(time.monotonic() - t0, 1e-3)
+        if rate > MAX_TICKS_PER_S:
+            self._settle()
+            raise CritterError(
+                f"--orient spin: the robot's world runs {rate:,.0f} ticks a second, "
+                f"{rate / 100:.0f}x real time (a lockstep simulator), and the stops close "
+                "through the host, whose latency that multiplies: run the simulator with "
+                "--realtime, or use --orient sim"
+            )
         rows = [s for s in self.samples[begin:] if s[0] >= start + SPIN_UP_TICKS]
         raw = np.asarray(rows, dtype=np.float64)[:, 1:]
         self.center = raw.mean(axis=0)
