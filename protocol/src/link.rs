@@ -399,3 +399,52 @@ pub fn hello_verdict(
         HelloVerdict::Accepted
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `seal_frame` for every payload length a frame can have, with zeros nowhere, everywhere
+    /// and scattered: a delimiter, the payload and its CRC in COBS, a delimiter, exactly as
+    /// long as the encoding needs (one byte less is refused, not written past), decoding back.
+    #[test]
+    fn sealed_frames_are_delimited_cobs_of_payload_and_crc_and_decode_back() {
+        let mut state = 0x2545_f491_u32;
+        for len in 0..=MAX_PAYLOAD - 4 {
+            for pattern in 0..4 {
+                let mut payload = [0u8; MAX_PAYLOAD];
+                for b in payload[..len].iter_mut() {
+                    state ^= state << 13;
+                    state ^= state >> 17;
+                    state ^= state << 5;
+                    *b = match pattern {
+                        0 => (state % 255) as u8 + 1,
+                        1 => 0,
+                        2 => (state % 4) as u8,
+                        _ => state as u8,
+                    };
+                }
+                let mut out = [0u8; MAX_WIRE_FRAME];
+                let n = seal_frame(&mut payload, len, &mut out).unwrap();
+                let mut reference = [0u8; MAX_WIRE_FRAME];
+                let m = cobs::encode(&payload[..len + 4], &mut reference[1..]);
+                assert_eq!(n, m + 2, "length {len}, pattern {pattern}");
+                assert_eq!(
+                    out[..n - 1],
+                    reference[..n - 1],
+                    "length {len}, pattern {pattern}"
+                );
+                assert_eq!((out[0], out[n - 1]), (0, 0));
+                let mut back = [0u8; MAX_WIRE_FRAME];
+                let k = cobs::decode(&out[1..n - 1], &mut back).unwrap();
+                assert_eq!(back[..k], payload[..len + 4]);
+                // One byte short of the frame is refused, not written past.
+                let mut short = [0u8; MAX_WIRE_FRAME];
+                assert_eq!(
+                    seal_frame(&mut payload, len, &mut short[..n - 1]),
+                    Err(EncodeError::BufferTooSmall)
+                );
+            }
+        }
+    }
+}

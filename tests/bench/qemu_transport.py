@@ -116,7 +116,9 @@ def meter_per_tick(board_out: str) -> dict[str, float]:
     per_tick = {k: d[k] * INSTRUCTIONS_PER_COUNT / ticks for k in ("net_busy", "app_busy")}
     per_tick["busy"] = per_tick["net_busy"] + per_tick["app_busy"]
     per_tick["net_share"] = per_tick["net_busy"] / per_tick["busy"]
-    per_tick["frames"] = d["frames"] / ticks
+    per_tick["rx_frames"] = d["rx_frames"] / ticks
+    per_tick["tx_frames"] = d["tx_frames"] / ticks
+    per_tick["frames"] = per_tick["rx_frames"] + per_tick["tx_frames"]
     per_tick["busy_turns"] = d["busy_turns"] / ticks
     per_tick["idle_turns"] = d["idle_turns"] / ticks
     idle = (d["net_idle"] + d["app_idle"]) * INSTRUCTIONS_PER_COUNT
@@ -187,7 +189,8 @@ def main() -> int:
         print(
             f"  {names[board]:<48}{m['busy']:>8.0f} ({runs}) = network {m['net_busy']:.0f} "
             f"({100 * m['net_share']:.1f}%) + app {m['app_busy']:.0f}; "
-            f"{m['frames']:.1f} frames, {m['busy_turns']:.1f} busy and {m['idle_turns']:.0f} "
+            f"{m['frames']:.1f} frames ({m['rx_frames']:.2f} in, {m['tx_frames']:.2f} out), "
+            f"{m['busy_turns']:.1f} busy and {m['idle_turns']:.0f} "
             f"idle loop turns per tick ({m['per_idle_turn']:.0f} instructions each), "
             f"over {m['ticks']} ticks"
         )

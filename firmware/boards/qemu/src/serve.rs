@@ -138,7 +138,7 @@ pub fn ethernet(mut meter: Option<&mut LoopMeter>) -> ! {
     unsafe { crate::lan9118::unmask_interrupt() };
     loop {
         let t0 = meter.as_ref().map(|_| clock.now_counts());
-        let frames_before = stack.borrow().device_stats().frames();
+        let before = stack.borrow().device_stats();
         stack.borrow_mut().poll();
         if bus_io.maintain() {
             fw.bus = SlcanPort::new();
@@ -149,7 +149,10 @@ pub fn ethernet(mut meter: Option<&mut LoopMeter>) -> ! {
             fw.host.reset_session();
         }
         refuser.maintain();
-        let frames = stack.borrow().device_stats().frames() - frames_before;
+        let after = stack.borrow().device_stats();
+        let rx = after.rx_frames.wrapping_sub(before.rx_frames);
+        let tx = after.tx_frames.wrapping_sub(before.tx_frames);
+        let frames = rx.wrapping_add(tx);
         let t1 = meter.as_ref().map(|_| clock.now_counts());
         let moved = match fw.poll(&mut host_io, &mut InPlace(&mut bus_io), clock.now_ms()) {
             Ok(moved) => moved,
@@ -157,7 +160,7 @@ pub fn ethernet(mut meter: Option<&mut LoopMeter>) -> ! {
         };
         if let (Some(m), Some(t0), Some(t1)) = (meter.as_deref_mut(), t0, t1) {
             let t2 = clock.now_counts();
-            m.record(t1 - t0, t2 - t1, frames, moved);
+            m.record(t1 - t0, t2 - t1, rx, tx, moved);
             m.report_every(&fw);
         }
         if frames == 0 && !moved {
@@ -184,7 +187,7 @@ pub fn uart(mut meter: Option<&mut LoopMeter>) -> ! {
         };
         if let (Some(m), Some(t1)) = (meter.as_deref_mut(), t1) {
             let t2 = clock.now_counts();
-            m.record(0, t2 - t1, 0, moved);
+            m.record(0, t2 - t1, 0, 0, moved);
             m.report_every(&fw);
         }
     }
@@ -204,7 +207,9 @@ pub struct LoopMeter {
     pub app_idle: u64,
     pub busy_turns: u64,
     pub idle_turns: u64,
-    pub frames: u64,
+    /// Ethernet frames received and sent.
+    pub rx_frames: u64,
+    pub tx_frames: u64,
     last_report: Option<u32>,
 }
 
@@ -218,14 +223,16 @@ impl LoopMeter {
             app_idle: 0,
             busy_turns: 0,
             idle_turns: 0,
-            frames: 0,
+            rx_frames: 0,
+            tx_frames: 0,
             last_report: None,
         }
     }
 
-    fn record(&mut self, net: u64, app: u64, frames: u32, moved: bool) {
-        self.frames += u64::from(frames);
-        if frames > 0 || moved {
+    fn record(&mut self, net: u64, app: u64, rx: u32, tx: u32, moved: bool) {
+        self.rx_frames += u64::from(rx);
+        self.tx_frames += u64::from(tx);
+        if rx > 0 || tx > 0 || moved {
             self.net_busy += net;
             self.app_busy += app;
             self.busy_turns += 1;
@@ -247,7 +254,7 @@ impl LoopMeter {
         if due {
             self.last_report = Some(tick);
             cortex_m_semihosting::hprintln!(
-                "LOOP tick={} net_busy={} net_idle={} app_busy={} app_idle={} busy_turns={} idle_turns={} frames={}",
+                "LOOP tick={} net_busy={} net_idle={} app_busy={} app_idle={} busy_turns={} idle_turns={} rx_frames={} tx_frames={}",
                 tick,
                 self.net_busy,
                 self.net_idle,
@@ -255,7 +262,8 @@ impl LoopMeter {
                 self.app_idle,
                 self.busy_turns,
                 self.idle_turns,
-                self.frames
+                self.rx_frames,
+                self.tx_frames
             );
         }
     }
