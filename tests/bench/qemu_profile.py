@@ -52,7 +52,7 @@ import qemu_transport  # noqa: E402
 # Each part: a name and the source paths (or crate names) whose code it is; first match wins.
 PARTS: list[tuple[str, tuple[str, ...]]] = [
     ("network: smoltcp (TCP/IP)", ("smoltcp",)),
-    ("network: LAN9118 driver", ("boards/qemu/src/lan9118.rs",)),
+    ("network: LAN9118 driver", ("boards/qemu/src/lan9118.rs", "boards/qemu/src/checksum.rs")),
     ("network: TCP ports (net.rs)", ("boards/qemu/src/net.rs",)),
     ("bus: SLCAN text", ("protocol/src/slcan",)),
     ("bus: frames and sample assembly", ("protocol/src/bus.rs", "protocol/src/assembler.rs")),

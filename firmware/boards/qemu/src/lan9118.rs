@@ -1,6 +1,7 @@
 //! The SMSC LAN9118 Ethernet controller of mps2-an386 (at 0x4020_0000), polled, as a smoltcp
 //! [`Device`]: one received frame is copied out of the RX data FIFO into a buffer of the
-//! driver, one frame to send is built in another and pushed into the TX data FIFO. No heap,
+//! driver, one frame to send is built in another and pushed into the TX data FIFO; the driver
+//! checks and fills in the IPv4 and TCP checksums on the way ([`crate::checksum`]). No heap,
 //! no interrupt (the board polls it from its main loop, which also works under `-icount`).
 //!
 //! Registers used (SMSC LAN9118 datasheet, §5): the RX/TX data FIFO ports at 0x00/0x20, the
@@ -10,8 +11,10 @@
 
 use core::ptr::{read_volatile, write_volatile};
 
-use smoltcp::phy::{Device, DeviceCapabilities, Medium};
+use smoltcp::phy::{Checksum, Device, DeviceCapabilities, Medium};
 use smoltcp::time::Instant;
+
+use crate::checksum;
 
 const RX_DATA_FIFO: usize = 0x00;
 const TX_DATA_FIFO: usize = 0x20;
@@ -88,6 +91,8 @@ pub struct Stats {
     pub tx_frames: u32,
     /// Frames received with the error bit set, or longer than [`MAX_FRAME`]: dropped.
     pub rx_dropped: u32,
+    /// Frames received whose IPv4 header or TCP segment does not sum right: dropped.
+    pub rx_bad_checksum: u32,
 }
 
 impl Stats {
@@ -215,6 +220,10 @@ impl Lan9118 {
                 bytes.copy_from_slice(&read(self.base, RX_DATA_FIFO).to_le_bytes());
             }
             self.stats.rx_frames += 1;
+            if !checksum::verify(&self.rx_buf[..len - 4]) {
+                self.stats.rx_bad_checksum += 1;
+                continue;
+            }
             return Some(len - 4);
         }
     }
@@ -305,6 +314,7 @@ impl smoltcp::phy::TxToken for TxToken<'_> {
         // smoltcp never asks for more than the MTU of `capabilities`.
         let len = len.min(MAX_FRAME);
         let result = f(&mut self.buf[..len]);
+        checksum::fill(&mut self.buf[..len]);
         send_frame(self.base, &self.buf[..len]);
         *self.sent += 1;
         result
@@ -351,6 +361,10 @@ impl Device for Lan9118 {
         let mut caps = DeviceCapabilities::default();
         caps.medium = Medium::Ethernet;
         caps.max_transmission_unit = MAX_FRAME;
+        // The driver sums IPv4 headers and TCP segments both ways, as the chip's checksum
+        // offload would ([`checksum`]); smoltcp keeps ICMP's.
+        caps.checksum.ipv4 = Checksum::None;
+        caps.checksum.tcp = Checksum::None;
         caps
     }
 }

@@ -4,6 +4,7 @@
 
 use cortex_m_semihosting::debug;
 
+pub mod checksum;
 pub mod clock;
 pub mod entropy;
 pub mod key;

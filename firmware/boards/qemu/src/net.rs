@@ -128,6 +128,14 @@ impl<'a> NetStack<'a> {
         self.iface.poll(now, &mut self.device, &mut self.sockets);
     }
 
+    /// Sends what the sockets hold to send, without looking at received frames: after a pass
+    /// that wrote, so that its answers leave in that turn of the loop rather than the next.
+    pub fn send(&mut self) {
+        let now = Instant::from_millis((self.now_ms)() as i64);
+        self.iface
+            .poll_egress(now, &mut self.device, &mut self.sockets);
+    }
+
     /// Sleeps until a frame arrives or the next SysTick (at most 1 ms), when the loop has
     /// nothing to do: the emulator then gives its host CPU to the peers.
     pub fn sleep(&mut self) {

@@ -149,21 +149,26 @@ pub fn ethernet(mut meter: Option<&mut LoopMeter>) -> ! {
             fw.host.reset_session();
         }
         refuser.maintain();
-        let after = stack.borrow().device_stats();
-        let rx = after.rx_frames.wrapping_sub(before.rx_frames);
-        let tx = after.tx_frames.wrapping_sub(before.tx_frames);
-        let frames = rx.wrapping_add(tx);
+        let received = stack.borrow().device_stats();
         let t1 = meter.as_ref().map(|_| clock.now_counts());
         let moved = match fw.poll(&mut host_io, &mut InPlace(&mut bus_io), clock.now_ms()) {
             Ok(moved) => moved,
             Err(e) => match e {},
         };
-        if let (Some(m), Some(t0), Some(t1)) = (meter.as_deref_mut(), t0, t1) {
-            let t2 = clock.now_counts();
-            m.record(t1 - t0, t2 - t1, rx, tx, moved);
+        let t2 = meter.as_ref().map(|_| clock.now_counts());
+        if moved {
+            // The pass's answers and telemetry go out now, not one turn later.
+            stack.borrow_mut().send();
+        }
+        let after = stack.borrow().device_stats();
+        let rx = after.rx_frames.wrapping_sub(before.rx_frames);
+        let tx = after.tx_frames.wrapping_sub(before.tx_frames);
+        if let (Some(m), Some(t0), Some(t1), Some(t2)) = (meter.as_deref_mut(), t0, t1, t2) {
+            let t3 = clock.now_counts();
+            m.record((t1 - t0) + (t3 - t2), t2 - t1, rx, tx, moved);
             m.report_every(&fw);
         }
-        if frames == 0 && !moved {
+        if received.frames() == before.frames() && !moved {
             stack.borrow_mut().sleep();
         }
     }
