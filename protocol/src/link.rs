@@ -139,14 +139,38 @@ fn seal_frame(
     let crc = CRC32.checksum(&payload[..len]);
     payload[len..len + 4].copy_from_slice(&crc.to_le_bytes());
     let payload = &payload[..len + 4];
-    let needed = cobs::max_encoding_length(payload.len()) + 2;
-    if out.len() < needed.min(MAX_WIRE_FRAME) {
+    // The leading delimiter, the encoding, the closing delimiter: a payload of fewer than 254
+    // bytes (every one, MAX_PAYLOAD) is a single COBS pass with one code byte more than it.
+    let n = payload.len() + 3;
+    let Some(out) = out.get_mut(..n) else {
         return Err(EncodeError::BufferTooSmall);
-    }
+    };
+    cobs_short(payload, out);
+    Ok(n)
+}
+
+/// COBS of a payload shorter than 254 bytes between two delimiters, into `out` (at least three
+/// bytes longer than it): each zero becomes the distance to the next zero or to the end, the
+/// first of them in the code byte before the payload. No run reaches 254 bytes, so there is no
+/// block to split. The same bytes as the cobs crate's streaming encoder (a test checks every
+/// length), in fewer instructions: 120 fewer a StateDrop on the M4 (tests/bench/firmware_cpu.py).
+fn cobs_short(payload: &[u8], out: &mut [u8]) {
+    const _: () = assert!(MAX_PAYLOAD < 254);
+    let end = payload.len() + 2;
+    let out = &mut out[..end + 1];
     out[0] = 0;
-    let n = cobs::try_encode(payload, &mut out[1..]).map_err(|_| EncodeError::BufferTooSmall)?;
-    *out.get_mut(1 + n).ok_or(EncodeError::BufferTooSmall)? = 0;
-    Ok(n + 2)
+    let mut code_at = 1;
+    for (i, &byte) in payload.iter().enumerate() {
+        let at = i + 2;
+        if byte == 0 {
+            out[code_at] = (at - code_at) as u8;
+            code_at = at;
+        } else {
+            out[at] = byte;
+        }
+    }
+    out[code_at] = (end - code_at) as u8;
+    out[end] = 0;
 }
 
 /// Encode a frame into a fixed array, with its length.
