@@ -11,7 +11,7 @@
 //! [`FrameDecoder`] takes bytes in any chunking, resyncs at the next 0x00 and reports each run
 //! of bad input between two good frames once (the first error in it), never panicking.
 
-use crate::messages::{Frame, MESSAGE_KINDS};
+use crate::messages::{Frame, Message, StateDrop, MESSAGE_KINDS};
 use crc::{Crc, CRC_32_ISO_HDLC};
 
 /// The protocol version; bump it on any change of the wire format.
@@ -91,17 +91,86 @@ pub fn encode_frame(frame: &Frame, out: &mut [u8]) -> Result<usize, EncodeError>
     let body_len = postcard::to_slice(frame, &mut payload[1..MAX_PAYLOAD - 4])
         .map_err(|_| EncodeError::TooLarge)?
         .len();
-    let crc = CRC32.checksum(&payload[..1 + body_len]);
-    payload[1 + body_len..5 + body_len].copy_from_slice(&crc.to_le_bytes());
-    let payload = &payload[..5 + body_len];
-    let needed = cobs::max_encoding_length(payload.len()) + 2;
-    if out.len() < needed.min(MAX_WIRE_FRAME) {
-        return Err(EncodeError::BufferTooSmall);
+    seal_frame(&mut payload, 1 + body_len, out)
+}
+
+/// [`encode_frame`] of `Frame { seq, message: Message::StateDrop(*drop) }`, the telemetry
+/// of every period, byte for byte (a test checks it against postcard's for any drop): the
+/// fields are written straight into the payload as postcard lays them out (varints for the
+/// sequence number, the message id, tick, time and mode; the sensors' 92 little-endian bytes
+/// and the other bytes as they are) rather than through serde, byte by byte.
+pub fn encode_state_drop(seq: u16, drop: &StateDrop, out: &mut [u8]) -> Result<usize, EncodeError> {
+    let mut payload = [0u8; MAX_PAYLOAD];
+    payload[0] = PROTOCOL_VERSION;
+    let mut at = put_varint(&mut payload, 1, u32::from(seq));
+    // The message id is its variant's index, as postcard writes an enum's.
+    at = put_varint(&mut payload, at, Message::StateDrop(*drop).id());
+    at = put_varint(&mut payload, at, drop.tick);
+    at = put_varint(&mut payload, at, drop.time_ms);
+    for (pair, sensor) in payload[at..].chunks_exact_mut(2).zip(&drop.sensors.0) {
+        pair.copy_from_slice(&sensor.to_le_bytes());
     }
+    at += 2 * drop.sensors.0.len();
+    let [w0, w1, w2] = drop.wheel_commands.map(|w| w as u8);
+    let tail = [w0, w1, w2, drop.action, drop.mode as u8, drop.faults];
+    payload[at..at + tail.len()].copy_from_slice(&tail);
+    seal_frame(&mut payload, at + tail.len(), out)
+}
+
+/// postcard's varint of `value` (LEB128: 7 bits a byte, low bits first) at `at` of `buf`;
+/// returns where it ends. `buf` has room for the 5 bytes of the largest.
+fn put_varint(buf: &mut [u8; MAX_PAYLOAD], mut at: usize, mut value: u32) -> usize {
+    while value >= 0x80 {
+        buf[at] = value as u8 | 0x80;
+        value >>= 7;
+        at += 1;
+    }
+    buf[at] = value as u8;
+    at + 1
+}
+
+/// The CRC of the first `len` bytes of `payload` (version and postcard bytes) appended, the
+/// whole COBS-encoded between two delimiters into `out`; returns the bytes written.
+fn seal_frame(
+    payload: &mut [u8; MAX_PAYLOAD],
+    len: usize,
+    out: &mut [u8],
+) -> Result<usize, EncodeError> {
+    let crc = CRC32.checksum(&payload[..len]);
+    payload[len..len + 4].copy_from_slice(&crc.to_le_bytes());
+    let payload = &payload[..len + 4];
+    // The leading delimiter, the encoding, the closing delimiter: a payload of fewer than 254
+    // bytes (every one, MAX_PAYLOAD) is a single COBS pass with one code byte more than it.
+    let n = payload.len() + 3;
+    let Some(out) = out.get_mut(..n) else {
+        return Err(EncodeError::BufferTooSmall);
+    };
+    cobs_short(payload, out);
+    Ok(n)
+}
+
+/// COBS of a payload shorter than 254 bytes between two delimiters, into `out` (at least three
+/// bytes longer than it): each zero becomes the distance to the next zero or to the end, the
+/// first of them in the code byte before the payload. No run reaches 254 bytes, so there is no
+/// block to split. The same bytes as the cobs crate's streaming encoder (a test checks every
+/// length), in fewer instructions: 120 fewer a StateDrop on the M4 (tests/bench/firmware_cpu.py).
+fn cobs_short(payload: &[u8], out: &mut [u8]) {
+    const _: () = assert!(MAX_PAYLOAD < 254);
+    let end = payload.len() + 2;
+    let out = &mut out[..end + 1];
     out[0] = 0;
-    let n = cobs::try_encode(payload, &mut out[1..]).map_err(|_| EncodeError::BufferTooSmall)?;
-    *out.get_mut(1 + n).ok_or(EncodeError::BufferTooSmall)? = 0;
-    Ok(n + 2)
+    let mut code_at = 1;
+    for (i, &byte) in payload.iter().enumerate() {
+        let at = i + 2;
+        if byte == 0 {
+            out[code_at] = (at - code_at) as u8;
+            code_at = at;
+        } else {
+            out[at] = byte;
+        }
+    }
+    out[code_at] = (end - code_at) as u8;
+    out[end] = 0;
 }
 
 /// Encode a frame into a fixed array, with its length.
@@ -352,5 +421,54 @@ pub fn hello_verdict(
         HelloVerdict::ConfigMismatch
     } else {
         HelloVerdict::Accepted
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `seal_frame` for every payload length a frame can have, with zeros nowhere, everywhere
+    /// and scattered: a delimiter, the payload and its CRC in COBS, a delimiter, exactly as
+    /// long as the encoding needs (one byte less is refused, not written past), decoding back.
+    #[test]
+    fn sealed_frames_are_delimited_cobs_of_payload_and_crc_and_decode_back() {
+        let mut state = 0x2545_f491_u32;
+        for len in 0..=MAX_PAYLOAD - 4 {
+            for pattern in 0..4 {
+                let mut payload = [0u8; MAX_PAYLOAD];
+                for b in payload[..len].iter_mut() {
+                    state ^= state << 13;
+                    state ^= state >> 17;
+                    state ^= state << 5;
+                    *b = match pattern {
+                        0 => (state % 255) as u8 + 1,
+                        1 => 0,
+                        2 => (state % 4) as u8,
+                        _ => state as u8,
+                    };
+                }
+                let mut out = [0u8; MAX_WIRE_FRAME];
+                let n = seal_frame(&mut payload, len, &mut out).unwrap();
+                let mut reference = [0u8; MAX_WIRE_FRAME];
+                let m = cobs::encode(&payload[..len + 4], &mut reference[1..]);
+                assert_eq!(n, m + 2, "length {len}, pattern {pattern}");
+                assert_eq!(
+                    out[..n - 1],
+                    reference[..n - 1],
+                    "length {len}, pattern {pattern}"
+                );
+                assert_eq!((out[0], out[n - 1]), (0, 0));
+                let mut back = [0u8; MAX_WIRE_FRAME];
+                let k = cobs::decode(&out[1..n - 1], &mut back).unwrap();
+                assert_eq!(back[..k], payload[..len + 4]);
+                // One byte short of the frame is refused, not written past.
+                let mut short = [0u8; MAX_WIRE_FRAME];
+                assert_eq!(
+                    seal_frame(&mut payload, len, &mut short[..n - 1]),
+                    Err(EncodeError::BufferTooSmall)
+                );
+            }
+        }
     }
 }

@@ -43,7 +43,7 @@ CF_LAST_IO = 0x8000
 # Functions listed under each part with --functions.
 TOP_FUNCTIONS = 8
 # The function the robot bus's port calls once for each frame it takes.
-FRAME_ENTRY = "SlcanPort8on_frame"
+FRAME_ENTRY = "SlcanPort12answer_frame"
 MEM_FUNCTIONS = re.compile(r"memcpy|memset|memclr|memmove|copy_forward|copy_backward|set_bytes")
 
 sys.path.insert(0, str(ROOT / "tests" / "bench"))
@@ -52,7 +52,7 @@ import qemu_transport  # noqa: E402
 # Each part: a name and the source paths (or crate names) whose code it is; first match wins.
 PARTS: list[tuple[str, tuple[str, ...]]] = [
     ("network: smoltcp (TCP/IP)", ("smoltcp",)),
-    ("network: LAN9118 driver", ("boards/qemu/src/lan9118.rs",)),
+    ("network: LAN9118 driver", ("boards/qemu/src/lan9118.rs", "boards/qemu/src/checksum.rs")),
     ("network: TCP ports (net.rs)", ("boards/qemu/src/net.rs",)),
     ("bus: SLCAN text", ("protocol/src/slcan",)),
     ("bus: frames and sample assembly", ("protocol/src/bus.rs", "protocol/src/assembler.rs")),

@@ -4,10 +4,12 @@
 
 use cortex_m_semihosting::debug;
 
+pub mod checksum;
 pub mod clock;
 pub mod entropy;
 pub mod key;
 pub mod lan9118;
+pub mod mem;
 pub mod net;
 pub mod serve;
 pub mod uart;

@@ -128,6 +128,14 @@ impl<'a> NetStack<'a> {
         self.iface.poll(now, &mut self.device, &mut self.sockets);
     }
 
+    /// Sends what the sockets hold to send, without looking at received frames: after a pass
+    /// that wrote, so that its answers leave in that turn of the loop rather than the next.
+    pub fn send(&mut self) {
+        let now = Instant::from_millis((self.now_ms)() as i64);
+        self.iface
+            .poll_egress(now, &mut self.device, &mut self.sockets);
+    }
+
     /// Sleeps until a frame arrives or the next SysTick (at most 1 ms), when the loop has
     /// nothing to do: the emulator then gives its host CPU to the peers.
     pub fn sleep(&mut self) {
@@ -251,6 +259,34 @@ impl embedded_io::Read for TcpPort<'_, '_> {
             drop(stack);
             self.maintain();
         }
+    }
+}
+
+impl critter_app::bus_port::ReadInPlace for TcpPort<'_, '_> {
+    /// The received bytes where they lie in the socket's buffer (its contiguous part); more
+    /// may follow them in place while they are all the bytes received and the peer can
+    /// still send.
+    fn read_in_place(
+        &mut self,
+        take: impl FnOnce(&[u8], bool) -> usize,
+    ) -> Result<usize, Infallible> {
+        let mut stack = self.stack.borrow_mut();
+        let socket = stack.socket(self.handle);
+        let received = socket.recv_queue();
+        if received == 0 {
+            return Ok(0);
+        }
+        let peer_sends = matches!(
+            socket.state(),
+            State::Established | State::FinWait1 | State::FinWait2
+        );
+        // recv fails only once the peer's data is over (a closed stream).
+        let taken = socket.recv(|bytes| {
+            let more_follow = peer_sends && bytes.len() == received;
+            let n = take(bytes, more_follow).min(bytes.len());
+            (n, n)
+        });
+        Ok(taken.unwrap_or(0))
     }
 }
 
