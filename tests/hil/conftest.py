@@ -209,6 +209,30 @@ def wait_for_simulator(robot: Robot, timeout: float = 30.0) -> None:
     robot.wait_for(lambda s: s.tick > 0, timeout, "the simulator's first ticks")
 
 
+def restart_sim(
+    old: subprocess.Popen,
+    bus_port: int,
+    robot,
+    *,
+    control_port: int | None = None,
+    lockstep: bool = True,
+) -> subprocess.Popen:
+    """Stop the simulator `old` and start another world on `bus_port` (in real time with
+    `lockstep=False`); return it once `robot` (a Robot or a ServedRobot, pumped here) sees the
+    new world's ticks, which start again from 0 (the robot takes the simulator's tick numbers)."""
+    robot.pump(0.3)
+    assert robot.last_drop is not None, "no telemetry from the old world"
+    before = robot.last_drop.tick
+    stop_process(old)
+    sim = start_sim(bus_port, control_port=control_port, lockstep=lockstep)
+    deadline = time.monotonic() + 30
+    while True:
+        robot.pump(0.2)
+        if robot.last_drop is not None and 0 < robot.last_drop.tick < before:
+            return sim
+        assert time.monotonic() < deadline, "the new world's first ticks never came"
+
+
 class RecordingTransport(SocketTransport):
     """A SocketTransport that keeps every write: what an eavesdropper on the link records."""
 
@@ -350,6 +374,7 @@ def harness() -> types.SimpleNamespace:
         start_qemu=start_qemu,
         start_board=start_board,
         start_sim=start_sim,
+        restart_sim=restart_sim,
         connect=connect,
         stop_process=stop_process,
         handshake=handshake,

@@ -447,22 +447,9 @@ def test_orient_spin_reaches_headings_the_simulator_confirms(session, harness) -
     settings = resolve(env["CRITTER_LINK"], Path(env["CRITTER_KEY"]), None)
     truth = {}
     with Robot.connect(settings) as robot:
-        robot.pump(0.3)
-        assert robot.last_drop is not None, "no telemetry from the lockstep world"
-        before = robot.last_drop.tick
-        harness.stop_process(SIM["process"])
-        SIM["process"] = harness.start_sim(
-            SIM["bus_port"], control_port=control_port, lockstep=False
+        SIM["process"] = harness.restart_sim(
+            SIM["process"], SIM["bus_port"], robot, control_port=control_port, lockstep=False
         )
-
-        def new_world() -> bool:
-            # Its ticks start again from 0 (the robot takes the simulator's tick numbers).
-            robot.pump(0.2)
-            return robot.last_drop is not None and 0 < robot.last_drop.tick < before
-
-        deadline = time.monotonic() + 30
-        while not new_world():
-            assert time.monotonic() < deadline, "the real-time world never started"
         spinner = Spinner(robot)
         spinner.survey()
         for heading in (0, 120, 240, 0):

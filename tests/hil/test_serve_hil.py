@@ -202,17 +202,7 @@ def realtime(served, harness):
     back in lockstep: --orient spin closes its loop through the host, whose latency a lockstep
     world running many times faster than real time would multiply."""
     with ServedRobot.connect(served.sock) as watcher:
-        watcher.pump(0.3)
-        before = watcher.last_drop.tick
-        harness.stop_process(served.sim)
-        served.sim = harness.start_sim(served.bus_port, lockstep=False)
-
-        def new_world() -> bool:
-            # Its ticks start again from 0 (the robot takes the simulator's tick numbers).
-            watcher.pump(0.2)
-            return 0 < watcher.last_drop.tick < before
-
-        wait_until(new_world, 30, "the real-time world's first ticks")
+        served.sim = harness.restart_sim(served.sim, served.bus_port, watcher, lockstep=False)
     try:
         yield served
     finally:
