@@ -149,7 +149,6 @@ pub fn ethernet(mut meter: Option<&mut LoopMeter>) -> ! {
             fw.host.reset_session();
         }
         refuser.maintain();
-        let received = stack.borrow().device_stats();
         let t1 = meter.as_ref().map(|_| clock.now_counts());
         let moved = match fw.poll(&mut host_io, &mut InPlace(&mut bus_io), clock.now_ms()) {
             Ok(moved) => moved,
@@ -160,15 +159,17 @@ pub fn ethernet(mut meter: Option<&mut LoopMeter>) -> ! {
             // The pass's answers and telemetry go out now, not one turn later.
             stack.borrow_mut().send();
         }
+        // Without a pass that moved bytes nothing was sent after it, so the frames counted
+        // now are those the network poll moved.
         let after = stack.borrow().device_stats();
-        let rx = after.rx_frames.wrapping_sub(before.rx_frames);
-        let tx = after.tx_frames.wrapping_sub(before.tx_frames);
         if let (Some(m), Some(t0), Some(t1), Some(t2)) = (meter.as_deref_mut(), t0, t1, t2) {
             let t3 = clock.now_counts();
+            let rx = after.rx_frames.wrapping_sub(before.rx_frames);
+            let tx = after.tx_frames.wrapping_sub(before.tx_frames);
             m.record((t1 - t0) + (t3 - t2), t2 - t1, rx, tx, moved);
             m.report_every(&fw);
         }
-        if received.frames() == before.frames() && !moved {
+        if after.frames() == before.frames() && !moved {
             stack.borrow_mut().sleep();
         }
     }
