@@ -291,6 +291,12 @@ pub enum ParameterId {
     CalibrationRange(u8),
     /// The robot-bus silence threshold.
     BusSilence,
+    /// How many demons of each kind the robot's horde holds now ([`Parameter::HordeShape`]).
+    HordeShape,
+    /// Demon k of the horde (control demons first, then prediction demons).
+    Demon(u8),
+    /// The most demons of each kind the board's pool holds ([`Parameter::HordeCapacity`]).
+    HordeCapacity,
 }
 
 /// A parameter value (SetParameter, and the answer to GetParameter).
@@ -335,6 +341,65 @@ pub enum Parameter {
         /// Milliseconds of the robot's clock.
         ms: u16,
     },
+    /// The horde's make-up: `control` control demons then `prediction` prediction demons
+    /// (Idle only, within [`Parameter::HordeCapacity`]). A new experiment: every weight is
+    /// zeroed and a log epoch starts; demons past the old counts take [`DemonConfig`]'s
+    /// defaults until a [`Parameter::Demon`] sets them. Refused with `UnknownParameter` by a
+    /// firmware built with the fixed thesis bank.
+    HordeShape {
+        /// Control demons (Greedy-GQ(λ) on the thesis tile coder).
+        control: u8,
+        /// Prediction demons (TD(λ) or GQ(λ) on its one-action twin).
+        prediction: u8,
+    },
+    /// Demon `demon`'s configuration (Idle only): a new experiment, as `HordeShape`. Demons
+    /// `0..control` take a control role, the rest a prediction role.
+    Demon {
+        /// Demon index.
+        demon: u8,
+        /// Its configuration.
+        config: DemonConfig,
+    },
+    /// Read-only: the board's pool, the most demons of each kind a `HordeShape` may ask for.
+    HordeCapacity {
+        /// Control demon slots.
+        control: u8,
+        /// Prediction demon slots.
+        prediction: u8,
+    },
+}
+
+/// What a demon of the horde does with its sensor.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum DemonRole {
+    /// Control: Greedy-GQ(λ) maximizing the normalized reading.
+    Maximize,
+    /// Control: Greedy-GQ(λ) minimizing it (reward 1 − the normalized reading).
+    Minimize,
+    /// Prediction by TD(λ): the discounted sum of the normalized reading under the behaviour.
+    PredictTd,
+    /// Prediction by GQ(λ) on policy (GTD(λ), secondary step size α_w).
+    PredictGq,
+}
+
+/// One demon's configuration. Step sizes travel before the division by the 6 active features,
+/// which the robot applies, as for [`LearnerConfig`].
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DemonConfig {
+    /// Its role.
+    pub role: DemonRole,
+    /// The sensor it maximizes, minimizes or predicts.
+    pub sensor: u8,
+    /// Discount γ (a prediction's time scale), in [0, 1] (a prediction's below 1).
+    pub gamma: f32,
+    /// Trace decay λ in [0, 1].
+    pub lambda: f32,
+    /// Step size α_θ.
+    pub alpha_theta: f32,
+    /// Step size α_w (unused by `PredictTd`).
+    pub alpha_w: f32,
+    /// Trace kind.
+    pub trace: TraceKind,
 }
 
 /// Which weight vector of a learner.
@@ -577,6 +642,13 @@ pub enum Argument {
     LogOffset,
     /// A weight offset and length (within the vector's total).
     WeightsRange,
+    /// A demon index (below the horde's control + prediction demons), or a role of the wrong
+    /// kind for its place.
+    Demon,
+    /// A horde shape past the board's pool ([`Parameter::HordeCapacity`]).
+    HordeShape,
+    /// A prediction demon whose γλ keeps more trace entries alive than its slot holds.
+    DemonTrace,
 }
 
 /// The robot's status (answer to GetStatus).

@@ -87,6 +87,7 @@ pub fn wire_enums() -> Vec<(&'static str, &'static [&'static str])> {
         variants_of::<Mode>(),
         variants_of::<Algorithm>(),
         variants_of::<TraceKind>(),
+        variants_of::<DemonRole>(),
         variants_of::<BehaviourPolicy>(),
         variants_of::<ParameterId>(),
         variants_of::<Parameter>(),

@@ -5,7 +5,7 @@ use crate::messages::*;
 use crate::sensors::SENSOR_COUNT;
 
 /// Number of specimens in [`typical`].
-pub const TYPICAL_COUNT: usize = 42;
+pub const TYPICAL_COUNT: usize = 47;
 /// Number of specimens in [`largest`].
 pub const LARGEST_COUNT: usize = MESSAGE_KINDS as usize;
 
@@ -575,6 +575,81 @@ pub fn typical() -> [(&'static str, Frame); TYPICAL_COUNT] {
                     Command::SetMode(Mode::LearnFor { decisions: 2_000 }),
                     Some(5),
                 )),
+            ),
+        ),
+        (
+            "command_set_horde_shape",
+            f(
+                49,
+                Message::Command(request(
+                    48,
+                    Command::SetParameter(Parameter::HordeShape {
+                        control: 92,
+                        prediction: 108,
+                    }),
+                    Some(6),
+                )),
+            ),
+        ),
+        (
+            "command_set_demon",
+            f(
+                50,
+                Message::Command(request(
+                    49,
+                    Command::SetParameter(Parameter::Demon {
+                        demon: 150,
+                        config: DemonConfig {
+                            role: DemonRole::PredictTd,
+                            sensor: 30,
+                            gamma: 0.95,
+                            lambda: 0.9,
+                            alpha_theta: 0.1,
+                            alpha_w: 0.0,
+                            trace: TraceKind::Replacing,
+                        },
+                    }),
+                    Some(7),
+                )),
+            ),
+        ),
+        (
+            "command_get_demon",
+            f(
+                51,
+                Message::Command(request(
+                    50,
+                    Command::GetParameter(ParameterId::Demon(3)),
+                    None,
+                )),
+            ),
+        ),
+        (
+            "parameter_horde_capacity",
+            f(
+                52,
+                Message::Parameter(Parameter::HordeCapacity {
+                    control: 92,
+                    prediction: 108,
+                }),
+            ),
+        ),
+        (
+            "parameter_demon_minimize",
+            f(
+                53,
+                Message::Parameter(Parameter::Demon {
+                    demon: 60,
+                    config: DemonConfig {
+                        role: DemonRole::Minimize,
+                        sensor: 45,
+                        gamma: 0.98,
+                        lambda: 0.4,
+                        alpha_theta: 0.1,
+                        alpha_w: 0.001,
+                        trace: TraceKind::Accumulating,
+                    },
+                }),
             ),
         ),
     ]

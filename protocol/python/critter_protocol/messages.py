@@ -182,6 +182,18 @@ class Argument(enum.IntEnum):
     Log = 15
     LogOffset = 16
     WeightsRange = 17
+    Demon = 18
+    HordeShape = 19
+    DemonTrace = 20
+
+
+class DemonRole(enum.IntEnum):
+    """What a horde demon does with its sensor."""
+
+    Maximize = 0
+    Minimize = 1
+    PredictTd = 2
+    PredictGq = 3
 
 
 class ErrorCode(enum.IntEnum):
@@ -200,6 +212,7 @@ HELLO_VERDICT = UnitEnum(HelloVerdict)
 NACK_REASON = UnitEnum(NackReason)
 ARGUMENT = UnitEnum(Argument)
 ERROR_CODE = UnitEnum(ErrorCode)
+DEMON_ROLE = UnitEnum(DemonRole)
 
 # ---------------------------------------------------------------- structs
 Version = record("Version", [("major", U16), ("minor", U16), ("patch", U16)], "A semantic version.")
@@ -269,6 +282,21 @@ LearnerConfig = record(
 )
 LEARNER_CONFIG = StructType(LearnerConfig)
 
+DemonConfig = record(
+    "DemonConfig",
+    [
+        ("role", DEMON_ROLE),
+        ("sensor", U8),
+        ("gamma", F32),
+        ("lambda_", F32),
+        ("alpha_theta", F32),
+        ("alpha_w", F32),
+        ("trace", TRACE_KIND),
+    ],
+    "One horde demon's configuration (step sizes before the division by the active features).",
+)
+DEMON_CONFIG = StructType(DemonConfig)
+
 
 class BehaviourPolicy(Record):
     """The behaviour policy while learning."""
@@ -296,6 +324,9 @@ PARAMETER_ID = union(
         ("SafetyTimeout", "unit", [], "The host-link safety timeout."),
         ("CalibrationRange", "newtype", [("sensor", U8)], "Sensor k's calibrated range."),
         ("BusSilence", "unit", [], "The robot-bus silence threshold."),
+        ("HordeShape", "unit", [], "The horde's demons of each kind."),
+        ("Demon", "newtype", [("demon", U8)], "Demon k's configuration."),
+        ("HordeCapacity", "unit", [], "The board's pool of demon slots."),
     ],
 )
 
@@ -327,6 +358,24 @@ PARAMETER = union(
             "struct",
             [("ms", U16)],
             "Flag the bus silent after this long without a TickMarker (Idle only).",
+        ),
+        (
+            "HordeShape",
+            "struct",
+            [("control", U8), ("prediction", U8)],
+            "The horde's control and prediction demons (Idle only; a new experiment).",
+        ),
+        (
+            "Demon",
+            "struct",
+            [("demon", U8), ("config", DEMON_CONFIG)],
+            "Demon k's configuration (Idle only; a new experiment).",
+        ),
+        (
+            "HordeCapacity",
+            "struct",
+            [("control", U8), ("prediction", U8)],
+            "Read-only: the most demons of each kind the board holds.",
         ),
     ],
 )
