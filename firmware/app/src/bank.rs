@@ -4,7 +4,7 @@
 
 use crate::calibration::SensorRanges;
 use critter_learn::{LearnerKind, TraceKind};
-use critter_protocol::messages::Argument;
+use critter_protocol::messages::{Argument, DemonConfig};
 use critter_protocol::sensors::SENSOR_COUNT;
 
 /// Most actions an action set may have: the learner core's limit. A bank's state-action
@@ -18,6 +18,10 @@ pub enum BankError {
     /// index past 45, a learner index past the bank's), or, as `LearnerConfig`, the learner
     /// core refused a configuration whose parameters are each in range.
     Invalid(Argument),
+    /// This argument asks for more than the board's pool holds (a horde's shape).
+    OutOfBudget(Argument),
+    /// This bank has no horde to configure (the fixed thesis bank).
+    Unsupported,
 }
 
 /// One learner's parameters as the host sets them. Step sizes are given before the division
@@ -147,6 +151,37 @@ pub trait LearnerBank {
     /// A hash of everything that shapes what the bank learns (parameters, reward and tile
     /// sensors, seeds, layout), for Hello.
     fn config_hash(&self) -> u32;
+
+    /// Whether learner `k` has a policy to evaluate (a control demon; a prediction demon
+    /// has none).
+    fn controls(&self, k: usize) -> bool {
+        k < self.learners()
+    }
+
+    /// A horde's control and prediction demons now, or `None` for a fixed bank.
+    fn horde_shape(&self) -> Option<(usize, usize)> {
+        None
+    }
+
+    /// The most control and prediction demons the board's pool holds, or `None`.
+    fn horde_capacity(&self) -> Option<(usize, usize)> {
+        None
+    }
+
+    /// A new make-up of the horde: a new experiment, every weight zeroed.
+    fn set_horde_shape(&mut self, _control: usize, _prediction: usize) -> Result<(), BankError> {
+        Err(BankError::Unsupported)
+    }
+
+    /// Demon `k`'s configuration, or `None` (no such demon, or a fixed bank).
+    fn demon(&self, _k: usize) -> Option<DemonConfig> {
+        None
+    }
+
+    /// A new configuration of demon `k`: a new experiment, every weight zeroed.
+    fn set_demon(&mut self, _k: usize, _config: DemonConfig) -> Result<(), BankError> {
+        Err(BankError::Unsupported)
+    }
 }
 
 /// A learner's counters, reported in LearnerStatus (with [`LearnerBank::weights_crc`]).

@@ -12,6 +12,7 @@ pub mod bus_port;
 pub mod calibration;
 pub mod firmware;
 pub mod horde;
+pub mod horde_bank;
 pub mod host_port;
 pub mod robot;
 pub mod safety;

@@ -160,6 +160,9 @@ pub enum CommandError {
     /// The robot is in a fault state: these [`crate::safety`] flags are active; clear their
     /// cause (host keep-alive, motors, bus) first.
     Faulted(u16),
+    /// This firmware has nothing to set by this command (a horde parameter on the fixed
+    /// thesis bank).
+    Unsupported,
 }
 
 /// The running or last finished evaluation.
@@ -193,6 +196,15 @@ impl Default for RobotConfig {
             calibration_ticks_per_action: 500,
             safety: SafetyConfig::default(),
         }
+    }
+}
+
+/// A bank's refusal as the robot's.
+fn bank_refusal(e: BankError) -> CommandError {
+    match e {
+        BankError::Invalid(argument) => CommandError::InvalidArgument(argument),
+        BankError::OutOfBudget(argument) => CommandError::OutOfBudget(argument),
+        BankError::Unsupported => CommandError::Unsupported,
     }
 }
 
@@ -726,9 +738,29 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         if k >= self.bank.learners() {
             return Err(CommandError::OutOfBudget(Argument::Learner));
         }
+        self.bank.set_learner_params(k, params).map_err(bank_refusal)?;
+        self.new_log_epoch();
+        Ok(())
+    }
+
+    /// A new make-up of the horde (Idle only): zeroes the weights, starts a log epoch.
+    pub fn set_horde_shape(&mut self, control: usize, prediction: usize) -> Result<(), CommandError> {
+        self.require_idle()?;
         self.bank
-            .set_learner_params(k, params)
-            .map_err(|BankError::Invalid(argument)| CommandError::InvalidArgument(argument))?;
+            .set_horde_shape(control, prediction)
+            .map_err(bank_refusal)?;
+        self.new_log_epoch();
+        Ok(())
+    }
+
+    /// Demon `k`'s configuration (Idle only): zeroes the weights, starts a log epoch.
+    pub fn set_demon(
+        &mut self,
+        k: usize,
+        config: critter_protocol::messages::DemonConfig,
+    ) -> Result<(), CommandError> {
+        self.require_idle()?;
+        self.bank.set_demon(k, config).map_err(bank_refusal)?;
         self.new_log_epoch();
         Ok(())
     }
@@ -805,7 +837,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         if self.mode() == Mode::Calibrating {
             return Err(CommandError::Busy(Mode::Calibrating));
         }
-        if k >= self.bank.learners() {
+        if k >= self.bank.learners() || !self.bank.controls(k) {
             return Err(CommandError::InvalidArgument(Argument::Learner));
         }
         if steps == 0 {

@@ -217,15 +217,24 @@ impl<
 {
     /// A bank from configured slots (the host bindings build them on the heap).
     pub fn from_slots(tile_coder: TileCoder, slots: Slots) -> Result<Self, ConfigError> {
+        Self::try_from_slots(tile_coder, slots).map_err(|(e, _)| e)
+    }
+
+    /// As [`Bank::from_slots`], but a refusal hands the slots back.
+    pub fn try_from_slots(
+        tile_coder: TileCoder,
+        slots: Slots,
+    ) -> Result<Self, (ConfigError, Slots)> {
         for slot in slots.as_ref() {
             let l = &slot.learner;
             if l.n_state_features() != tile_coder.n_state_features()
                 || l.n_actions() != tile_coder.n_actions()
             {
-                return Err(ConfigError::Storage {
+                let e = ConfigError::Storage {
                     needed: tile_coder.n_state_features() * tile_coder.n_actions(),
                     capacity: l.n_features(),
-                });
+                };
+                return Err((e, slots));
             }
         }
         Ok(Bank {
@@ -235,6 +244,11 @@ impl<
             started: false,
             _storage: core::marker::PhantomData,
         })
+    }
+
+    /// The slots back, to configure again (a horde whose make-up the host changes).
+    pub fn into_slots(self) -> Slots {
+        self.slots
     }
 
     /// Starts an episode at the raw sensors of s_0, with `last_action` in the features.

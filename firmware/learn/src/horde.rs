@@ -80,9 +80,10 @@ pub struct ControlDemon {
     pub learner: LearnerConfig,
 }
 
-/// A prediction demon: TD(λ) of the sensor's normalized reading on the one-action twin coder.
-/// The horde sets the kind, target and behaviour (TD(λ)-IS, π = (1), b = 1); `learner` gives
-/// γ (the time scale), λ, α_θ (divided by the active features), the trace and the seed.
+/// A prediction demon: TD(λ) of the sensor's normalized reading on the one-action twin coder,
+/// or GQ(λ) on policy if `learner.kind` is GQ(λ). The horde sets the target and behaviour
+/// (π = (1), b = 1) and any other kind to TD(λ)-IS; `learner` gives γ (the time scale), λ,
+/// α_θ and α_w (divided by the active features), the trace and the seed.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct PredictionDemon {
     /// The sensor (0..46) whose normalized reading is the cumulant.
@@ -153,7 +154,11 @@ pub fn prediction_config(demon: &PredictionDemon, range: SensorRange) -> BankLea
     target[0] = 1.0;
     BankLearnerConfig {
         learner: LearnerConfig {
-            kind: LearnerKind::TdIs,
+            // GQ(λ) on policy (GTD(λ)) if asked for; TD(λ) otherwise.
+            kind: match demon.learner.kind {
+                LearnerKind::Gq => LearnerKind::Gq,
+                _ => LearnerKind::TdIs,
+            },
             target: TargetPolicy::Fixed(target),
             behaviour: BehaviourMode::AssumedOne,
             ..demon.learner
@@ -225,38 +230,70 @@ where
     /// Configures every slot in place (weights zeroed) and builds the two banks. `layout`
     /// names one demon per slot.
     pub fn new(
-        mut control_slots: C,
-        mut prediction_slots: P,
+        control_slots: C,
+        prediction_slots: P,
         layout: &HordeLayout<'_>,
     ) -> Result<Self, ConfigError> {
-        let ranges = layout.ranges;
+        Self::build(
+            control_slots,
+            prediction_slots,
+            layout.tile_sensors,
+            layout.ranges,
+            layout.control.iter().copied(),
+            layout.prediction.iter().copied(),
+        )
+        .map_err(|(e, _, _)| e)
+    }
+
+    /// As [`Horde::new`], with the demons as iterators (one per slot, so a board configures
+    /// hundreds without a table of them on its stack); a refusal hands the slots back, for a
+    /// board to build the horde it had.
+    pub fn build(
+        mut control_slots: C,
+        mut prediction_slots: P,
+        tile_sensors: [u16; 3],
+        ranges: &[SensorRange; SENSOR_COUNT],
+        control: impl ExactSizeIterator<Item = ControlDemon>,
+        prediction: impl ExactSizeIterator<Item = PredictionDemon>,
+    ) -> Result<Self, (ConfigError, C, P)> {
         let mut mirror_sum = [0i64; SENSOR_COUNT];
         for (sum, r) in mirror_sum.iter_mut().zip(ranges) {
             *sum = i64::from(r.min) + i64::from(r.max);
         }
-        let control_coder = TileCoder::new(&tile_coder_config(layout.tile_sensors, ranges, 3))?;
-        let prediction_coder = TileCoder::new(&tile_coder_config(layout.tile_sensors, ranges, 1))?;
-        let control = layout
-            .control
-            .iter()
-            .map(|d| Ok(control_config(d, range_of(ranges, d.sensor)?)));
-        configure_slots(control_slots.as_mut(), &control_coder, control, "control")?;
-        let prediction = layout
-            .prediction
-            .iter()
-            .map(|d| Ok(prediction_config(d, range_of(ranges, d.sensor)?)));
-        configure_slots(
+        let coders = TileCoder::new(&tile_coder_config(tile_sensors, ranges, 3)).and_then(|c| {
+            Ok((c, TileCoder::new(&tile_coder_config(tile_sensors, ranges, 1))?))
+        });
+        let (control_coder, prediction_coder) = match coders {
+            Ok(coders) => coders,
+            Err(e) => return Err((e, control_slots, prediction_slots)),
+        };
+        let control = control.map(|d| Ok(control_config(&d, range_of(ranges, d.sensor)?)));
+        if let Err(e) = configure_slots(control_slots.as_mut(), &control_coder, control, "control") {
+            return Err((e, control_slots, prediction_slots));
+        }
+        let prediction =
+            prediction.map(|d| Ok(prediction_config(&d, range_of(ranges, d.sensor)?)));
+        if let Err(e) = configure_slots(
             prediction_slots.as_mut(),
             &prediction_coder,
             prediction,
             "prediction",
-        )?;
-        Ok(Horde {
-            control: Bank::from_slots(control_coder, control_slots)?,
-            prediction: Bank::from_slots(prediction_coder, prediction_slots)?,
-            mirror_sum,
-            mirrored: [0; MIRRORED_SENSORS],
-        })
+        ) {
+            return Err((e, control_slots, prediction_slots));
+        }
+        let control = match Bank::try_from_slots(control_coder, control_slots) {
+            Ok(bank) => bank,
+            Err((e, slots)) => return Err((e, slots, prediction_slots)),
+        };
+        match Bank::try_from_slots(prediction_coder, prediction_slots) {
+            Ok(prediction) => Ok(Horde {
+                control,
+                prediction,
+                mirror_sum,
+                mirrored: [0; MIRRORED_SENSORS],
+            }),
+            Err((e, slots)) => Err((e, control.into_slots(), slots)),
+        }
     }
 
     /// Writes the control bank's vector: the raw sensors, then lo + hi − raw for each.
@@ -316,6 +353,11 @@ where
             .step(sensors_tp1, 0, Behaviour::ONE, terminal)
     }
 
+    /// The slots back, to build a horde of another make-up over them.
+    pub fn into_slots(self) -> (C, P) {
+        (self.control.into_slots(), self.prediction.into_slots())
+    }
+
     /// Prediction demon `j`'s θᵀφ(s_t) at the current state.
     pub fn prediction_value(&self, j: usize) -> Result<N::Wide, StepError> {
         Ok(self.prediction.q_values(j)?[0])
@@ -329,6 +371,16 @@ where
     /// The prediction bank.
     pub fn prediction(&self) -> &Bank<N, SP, P> {
         &self.prediction
+    }
+
+    /// The control bank, to write weights pushed from the host.
+    pub fn control_mut(&mut self) -> &mut Bank<N, SC, C> {
+        &mut self.control
+    }
+
+    /// The prediction bank, to write weights pushed from the host.
+    pub fn prediction_mut(&mut self) -> &mut Bank<N, SP, P> {
+        &mut self.prediction
     }
 
     /// The control bank's vector (raw then mirrored sensors) of the last start or step.

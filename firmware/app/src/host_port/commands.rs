@@ -243,6 +243,13 @@ impl HostPort {
                 ranges.max[usize::from(sensor)] = max;
                 robot.set_ranges(ranges)
             }
+            Parameter::HordeShape {
+                control,
+                prediction,
+            } => robot.set_horde_shape(usize::from(control), usize::from(prediction)),
+            Parameter::Demon { demon, config } => robot.set_demon(usize::from(demon), config),
+            // Read-only: the board's pool is compiled in.
+            Parameter::HordeCapacity { .. } => Err(CommandError::Unsupported),
         }
     }
 
@@ -332,6 +339,25 @@ impl HostPort {
                 NackReason::InvalidArgument,
                 Argument::Sensor,
             )),
+            ParameterId::HordeShape => match robot.bank.horde_shape() {
+                Some((control, prediction)) => Ok(Parameter::HordeShape {
+                    control: control as u8,
+                    prediction: prediction as u8,
+                }),
+                None => Err(Refusal::plain(NackReason::UnknownParameter)),
+            },
+            ParameterId::HordeCapacity => match robot.bank.horde_capacity() {
+                Some((control, prediction)) => Ok(Parameter::HordeCapacity {
+                    control: control.min(255) as u8,
+                    prediction: prediction.min(255) as u8,
+                }),
+                None => Err(Refusal::plain(NackReason::UnknownParameter)),
+            },
+            ParameterId::Demon(k) => match (robot.bank.horde_shape(), robot.bank.demon(usize::from(k))) {
+                (None, _) => Err(Refusal::plain(NackReason::UnknownParameter)),
+                (Some(_), Some(config)) => Ok(Parameter::Demon { demon: k, config }),
+                (Some(_), None) => Err(Refusal::argument(NackReason::InvalidArgument, Argument::Demon)),
+            },
         }
     }
 }

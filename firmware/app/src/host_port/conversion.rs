@@ -59,6 +59,7 @@ impl From<CommandError> for Refusal {
                 reason: NackReason::Faulted,
                 detail: Some(NackDetail::Faults(wire_fault_bits(flags))),
             },
+            CommandError::Unsupported => Self::plain(NackReason::UnknownParameter),
         }
     }
 }
