@@ -303,9 +303,11 @@ def qemu_uart_image() -> Path:
     return target_dir() / THUMB / "release" / "critter-qemu-uart"
 
 
-def start_native(binary: Path) -> tuple[subprocess.Popen, int, int]:
+def start_native(binary: Path, *extra: str) -> tuple[subprocess.Popen, int, int]:
+    """The native build on two free ports; `extra` arguments (`--horde`) after the rest."""
+    ports = ["--host-port", "0", "--bus-port", "0", "--key-file", str(DEV_KEY_FILE)]
     proc = subprocess.Popen(
-        [str(binary), "--host-port", "0", "--bus-port", "0", "--key-file", str(DEV_KEY_FILE)],
+        [str(binary), *ports, *extra],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -206,7 +206,10 @@ fn read_slot<S: LearnerStorage<Fixed>>(
     let mut n = 0;
     for (i, o) in out.iter_mut().enumerate() {
         let at = offset + i;
-        *o = match (theta.get(at), at.checked_sub(theta.len()).and_then(|j| w.get(j))) {
+        *o = match (
+            theta.get(at),
+            at.checked_sub(theta.len()).and_then(|j| w.get(j)),
+        ) {
             (Some(t), _) => *t,
             (None, Some(x)) => *x,
             (None, None) => break,
@@ -275,7 +278,9 @@ impl<'b> HordeLearners<'b> {
     ) -> Result<Self, BankError> {
         let capacity = (
             control.len(),
-            prediction.len().min(MAX_DEMONS - control.len().min(MAX_DEMONS)),
+            prediction
+                .len()
+                .min(MAX_DEMONS - control.len().min(MAX_DEMONS)),
         );
         if capacity.0 > MAX_DEMONS || capacity.0 < LEARNERS {
             return Err(BankError::OutOfBudget(Argument::HordeShape));
@@ -330,13 +335,14 @@ impl<'b> HordeLearners<'b> {
             },
             learner: learner_config(d, seed.wrapping_add(k as u64)),
         });
-        let prediction = demons[n_c..n_c + pp.len]
-            .iter()
-            .enumerate()
-            .map(|(j, d)| PredictionDemon {
-                sensor: u16::from(d.sensor),
-                learner: learner_config(d, seed.wrapping_add((n_c + j) as u64)),
-            });
+        let prediction =
+            demons[n_c..n_c + pp.len]
+                .iter()
+                .enumerate()
+                .map(|(j, d)| PredictionDemon {
+                    sensor: u16::from(d.sensor),
+                    learner: learner_config(d, seed.wrapping_add((n_c + j) as u64)),
+                });
         match FixedHorde::build(cp, pp, ts, &ranges, control, prediction) {
             Ok(h) => {
                 self.horde = Some(h);
@@ -422,8 +428,7 @@ impl LearnerBank for HordeLearners<'_> {
             self.step_errors = self.step_errors.wrapping_add(1);
             return;
         };
-        if h
-            .step(&widen(sensors), usize::from(a_t), behaviour, false)
+        if h.step(&widen(sensors), usize::from(a_t), behaviour, false)
             .is_err()
         {
             self.step_errors = self.step_errors.wrapping_add(1);
@@ -464,10 +469,15 @@ impl LearnerBank for HordeLearners<'_> {
             return 0;
         };
         let r = if k < self.n_control {
-            h.control().slots().get(k).map(|s| s.reward(&self.mirrored(sensors)))
+            h.control()
+                .slots()
+                .get(k)
+                .map(|s| s.reward(&self.mirrored(sensors)))
         } else {
             let slots = h.prediction().slots();
-            slots.get(k - self.n_control).map(|s| s.reward(&widen(sensors)))
+            slots
+                .get(k - self.n_control)
+                .map(|s| s.reward(&widen(sensors)))
         };
         match r {
             Some(Ok(r)) => (r >> (WIDE_FRAC - 16)).clamp(0, 1 << 16) as u32,
@@ -484,7 +494,10 @@ impl LearnerBank for HordeLearners<'_> {
             return 0;
         };
         if k < self.n_control {
-            h.control().slots().get(k).map_or(0, |s| read_slot(s, offset, out))
+            h.control()
+                .slots()
+                .get(k)
+                .map_or(0, |s| read_slot(s, offset, out))
         } else {
             let slots = h.prediction().slots();
             let slot = k.checked_sub(self.n_control).and_then(|j| slots.get(j));
@@ -517,7 +530,9 @@ impl LearnerBank for HordeLearners<'_> {
             h.control().slots().get(k).map(health)
         } else {
             let slots = h.prediction().slots();
-            k.checked_sub(self.n_control).and_then(|j| slots.get(j)).map(health)
+            k.checked_sub(self.n_control)
+                .and_then(|j| slots.get(j))
+                .map(health)
         }
         .unwrap_or_default();
         health.step_errors = self.step_errors;
@@ -673,16 +688,20 @@ mod tests {
     fn a_prediction_trace_bound_matches_the_slot() {
         // γ = 0.99, λ = 0.9 as f32: 117 steps of 6 features fill the 702 entries exactly.
         assert_eq!(
-            trace_steps(f64::from(0.99f32), f64::from(0.9f32), TraceKind::Accumulating),
+            trace_steps(
+                f64::from(0.99f32),
+                f64::from(0.9f32),
+                TraceKind::Accumulating
+            ),
             Some(117)
         );
         let mut c = DEFAULT_PREDICTION;
         c.gamma = 0.99;
         assert_eq!(check_demon(&c, false), Ok(()));
-        c.lambda = 0.95;
+        // λ = 0.91: an accumulating trace keeps its entries 129 steps, a replacing one 107.
+        c.lambda = 0.91;
         assert_eq!(check_demon(&c, false), Err(Argument::DemonTrace));
         c.trace = WireTrace::Replacing;
-        c.lambda = 0.93;
         assert_eq!(check_demon(&c, false), Ok(()));
         c.gamma = 1.0;
         assert_eq!(check_demon(&c, false), Err(Argument::Gamma));

@@ -738,13 +738,19 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         if k >= self.bank.learners() {
             return Err(CommandError::OutOfBudget(Argument::Learner));
         }
-        self.bank.set_learner_params(k, params).map_err(bank_refusal)?;
+        self.bank
+            .set_learner_params(k, params)
+            .map_err(bank_refusal)?;
         self.new_log_epoch();
         Ok(())
     }
 
     /// A new make-up of the horde (Idle only): zeroes the weights, starts a log epoch.
-    pub fn set_horde_shape(&mut self, control: usize, prediction: usize) -> Result<(), CommandError> {
+    pub fn set_horde_shape(
+        &mut self,
+        control: usize,
+        prediction: usize,
+    ) -> Result<(), CommandError> {
         self.require_idle()?;
         self.bank
             .set_horde_shape(control, prediction)

@@ -66,7 +66,10 @@ fn wire_demons() -> Vec<DemonConfig> {
     control.chain(prediction).collect()
 }
 
-fn pools(control: usize, prediction: usize) -> (&'static mut [ControlSlot], &'static mut [PredictionSlot]) {
+fn pools(
+    control: usize,
+    prediction: usize,
+) -> (&'static mut [ControlSlot], &'static mut [PredictionSlot]) {
     (
         vec![ControlSlot::UNCONFIGURED; control].leak(),
         vec![PredictionSlot::UNCONFIGURED; prediction].leak(),
@@ -75,7 +78,11 @@ fn pools(control: usize, prediction: usize) -> (&'static mut [ControlSlot], &'st
 
 /// Runs the seeded synthetic stream through `step` (start at the first state and again at
 /// `RESTART_AT`, as after an evaluation).
-fn run(seed: u64, mut start: impl FnMut(&[i32; SENSOR_COUNT], u8), mut learn: impl FnMut(u8, u16, &[i32; SENSOR_COUNT])) {
+fn run(
+    seed: u64,
+    mut start: impl FnMut(&[i32; SENSOR_COUNT], u8),
+    mut learn: impl FnMut(u8, u16, &[i32; SENSOR_COUNT]),
+) {
     let mut stream = SyntheticThesisStream::new(seed);
     start(&synthetic_sensors(&stream.initial_sensors()), 0);
     for t in 0..STEPS {
@@ -85,7 +92,11 @@ fn run(seed: u64, mut start: impl FnMut(&[i32; SENSOR_COUNT], u8), mut learn: im
             start(&s, step.action as u8);
         } else {
             // The robot's decision loop passes b(s_t, a_t) in Q15 (behaviour.rs).
-            learn(step.action as u8, (step.behaviour_prob * 32768.0) as u16, &s);
+            learn(
+                step.action as u8,
+                (step.behaviour_prob * 32768.0) as u16,
+                &s,
+            );
         }
     }
 }
@@ -98,7 +109,8 @@ fn the_configured_horde_learns_the_compiled_hordes_weights_bit_for_bit() {
         let mut bank = HordeLearners::new(c, p).unwrap();
         assert_eq!(bank.horde_capacity(), Some((92, 108)));
         bank.apply_ranges(&calibration(&ranges)).unwrap();
-        bank.set_horde_shape(CONTROL_DEMONS, PREDICTION_DEMONS).unwrap();
+        bank.set_horde_shape(CONTROL_DEMONS, PREDICTION_DEMONS)
+            .unwrap();
         for (k, d) in wire_demons().into_iter().enumerate() {
             bank.set_demon(k, d).unwrap();
         }
@@ -127,7 +139,10 @@ fn the_configured_horde_learns_the_compiled_hordes_weights_bit_for_bit() {
             },
             |a, mu_q15, s| {
                 let b = Behaviour::<Fixed>::from_f64(f64::from(mu_q15) / 32768.0).unwrap();
-                horde_ref.borrow_mut().step(s, usize::from(a), b, false).unwrap();
+                horde_ref
+                    .borrow_mut()
+                    .step(s, usize::from(a), b, false)
+                    .unwrap();
                 bank_ref.borrow_mut().learn(a, mu_q15, &narrow(s));
             },
         );
@@ -140,8 +155,15 @@ fn the_configured_horde_learns_the_compiled_hordes_weights_bit_for_bit() {
         }
         for (j, slot) in prediction.iter().enumerate() {
             let crc = weights_crc(slot.learner.theta(), slot.learner.w());
-            assert_eq!(bank.weights_crc(CONTROL_DEMONS + j), crc, "prediction demon {j}");
-            assert!(slot.learner.theta().iter().any(|&t| t != 0), "demon {j} learned nothing");
+            assert_eq!(
+                bank.weights_crc(CONTROL_DEMONS + j),
+                crc,
+                "prediction demon {j}"
+            );
+            assert!(
+                slot.learner.theta().iter().any(|&t| t != 0),
+                "demon {j} learned nothing"
+            );
         }
         // A prediction demon has no policy to evaluate; its weights are shorter.
         assert!(bank.controls(91) && !bank.controls(92));
@@ -188,7 +210,11 @@ fn at_boot_and_after_a_reshape_the_thesis_demons_are_the_thesis_bank() {
             },
         );
         for k in 0..LEARNERS {
-            assert_eq!(bank.weights_crc(k), thesis.weights_crc(k), "thesis demon {k}");
+            assert_eq!(
+                bank.weights_crc(k),
+                thesis.weights_crc(k),
+                "thesis demon {k}"
+            );
         }
         assert_ne!(bank.weights_crc(15), weights_crc(&[0; 4100], &[]));
         assert_eq!(bank.status(15).updates, (STEPS - 1) as u64);
@@ -207,17 +233,35 @@ fn a_refused_configuration_leaves_the_horde_as_it_was() {
             bank.set_horde_shape(11, 0),
             Err(BankError::OutOfBudget(Argument::HordeShape))
         );
-        assert_eq!(bank.set_horde_shape(0, 4), Err(BankError::OutOfBudget(Argument::HordeShape)));
-        assert_eq!(bank.set_demon(13, DEFAULT_PREDICTION), Err(BankError::Invalid(Argument::Demon)));
+        assert_eq!(
+            bank.set_horde_shape(0, 4),
+            Err(BankError::OutOfBudget(Argument::HordeShape))
+        );
+        assert_eq!(
+            bank.set_demon(13, DEFAULT_PREDICTION),
+            Err(BankError::Invalid(Argument::Demon))
+        );
         // A control role in a prediction place, and the reverse.
-        assert_eq!(bank.set_demon(10, thesis_demon(2)), Err(BankError::Invalid(Argument::Demon)));
-        assert_eq!(bank.set_demon(3, DEFAULT_PREDICTION), Err(BankError::Invalid(Argument::Demon)));
+        assert_eq!(
+            bank.set_demon(10, thesis_demon(2)),
+            Err(BankError::Invalid(Argument::Demon))
+        );
+        assert_eq!(
+            bank.set_demon(3, DEFAULT_PREDICTION),
+            Err(BankError::Invalid(Argument::Demon))
+        );
         let mut long = DEFAULT_PREDICTION;
         long.gamma = 0.999;
-        assert_eq!(bank.set_demon(10, long), Err(BankError::Invalid(Argument::DemonTrace)));
+        assert_eq!(
+            bank.set_demon(10, long),
+            Err(BankError::Invalid(Argument::DemonTrace))
+        );
         let mut bad = thesis_demon(1);
         bad.lambda = 1.5;
-        assert_eq!(bank.set_demon(0, bad), Err(BankError::Invalid(Argument::Lambda)));
+        assert_eq!(
+            bank.set_demon(0, bad),
+            Err(BankError::Invalid(Argument::Lambda))
+        );
         assert_eq!((bank.config_hash(), bank.demon(10)), (hash, demon));
         assert_eq!(bank.horde_shape(), Some((10, 3)));
         // A change is a new configuration, and shrinking drops the demons past the shape.

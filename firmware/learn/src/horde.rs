@@ -261,18 +261,21 @@ where
             *sum = i64::from(r.min) + i64::from(r.max);
         }
         let coders = TileCoder::new(&tile_coder_config(tile_sensors, ranges, 3)).and_then(|c| {
-            Ok((c, TileCoder::new(&tile_coder_config(tile_sensors, ranges, 1))?))
+            Ok((
+                c,
+                TileCoder::new(&tile_coder_config(tile_sensors, ranges, 1))?,
+            ))
         });
         let (control_coder, prediction_coder) = match coders {
             Ok(coders) => coders,
             Err(e) => return Err((e, control_slots, prediction_slots)),
         };
         let control = control.map(|d| Ok(control_config(&d, range_of(ranges, d.sensor)?)));
-        if let Err(e) = configure_slots(control_slots.as_mut(), &control_coder, control, "control") {
+        if let Err(e) = configure_slots(control_slots.as_mut(), &control_coder, control, "control")
+        {
             return Err((e, control_slots, prediction_slots));
         }
-        let prediction =
-            prediction.map(|d| Ok(prediction_config(&d, range_of(ranges, d.sensor)?)));
+        let prediction = prediction.map(|d| Ok(prediction_config(&d, range_of(ranges, d.sensor)?)));
         if let Err(e) = configure_slots(
             prediction_slots.as_mut(),
             &prediction_coder,

@@ -5,7 +5,7 @@ from typing import Annotated
 
 import typer
 
-from critter import cli_common, commands, keys, mavlink, serve, trial
+from critter import bank_cli, cli_common, commands, keys, mavlink, serve, trial
 from critter.demo import cli as demo_cli
 from critter.mdp.cli import app as mdp_app
 from critter.studies.cli import register as register_studies
@@ -21,6 +21,7 @@ app = typer.Typer(
 app.add_typer(mdp_app, name="mdp")
 app.add_typer(keys.app, name="keys")
 commands.register(app)
+bank_cli.register(app)
 trial.register(app)
 mavlink.register(app)
 serve.register(app)

@@ -52,22 +52,41 @@ def faults_of(bits: int) -> list[str]:
     return [f.name.lower() for f in Fault if bits & f]
 
 
-def status_record(robot: Robot) -> dict:
+def status_record(robot: Robot, horde=None) -> dict:
+    """The status record; with the robot's `horde` (critter.horde.read_robot_horde) each
+    learner is named as its demon and the demons are grouped, sorted by progress."""
+    from critter.bank_cli import demon_names, group_demons
+
     s = robot.status()
+    names = demon_names(horde) if horde is not None else []
     learners = []
     for k in range(s.learners):
         ls = robot.learner_status(k)
-        learners.append(
-            {
-                "learner": k,
-                "steps": ls.steps,
-                "recent_abs_delta": ls.recent_abs_delta_q16 / Q16,
-                "saturations": ls.saturations,
-                "trace_len": ls.trace_len,
-                "weights_crc": ls.weights_crc,
-            }
-        )
-    return {
+        entry = {
+            "learner": k,
+            "steps": ls.steps,
+            "recent_abs_delta": ls.recent_abs_delta_q16 / Q16,
+            "saturations": ls.saturations,
+            "trace_len": ls.trace_len,
+            "weights_crc": ls.weights_crc,
+        }
+        if k < len(names):
+            entry.update(name=names[k]["name"], group=names[k]["group"])
+        learners.append(entry)
+        if k % 32 == 31:
+            robot.keepalive()
+    extra = {}
+    if horde is not None:
+        extra["horde"] = {
+            "control": len(horde.control),
+            "prediction": len(horde.prediction),
+            "groups": [
+                {k: v for k, v in g.items() if k != "members"}
+                | {"order": [m["learner"] for m in g["members"]]}
+                for g in group_demons(learners)
+            ],
+        }
+    return extra | {
         "firmware": {"version": robot.firmware_version, "config_hash": robot.config_hash},
         "mode": ModeKind(s.mode).name,
         "tick": s.tick,
@@ -111,6 +130,22 @@ def status_table(rec: dict) -> Table:
         + "; "
         + ", ".join(f"{k} {v}" for k, v in rec["counters"].items() if v),
     )
+    if "horde" in rec:
+        # A horde: a row per group, its demons sorted by progress (critter bank show lists
+        # every demon).
+        for col in ("group", "demons", "median steps", "median recent |δ|", "leading demons"):
+            t.add_column(col, justify="left" if col in ("group", "leading demons") else "right")
+        by_k = {ls["learner"]: ls for ls in rec["learners"]}
+        for g in rec["horde"]["groups"]:
+            lead = [by_k[k]["name"] for k in g["order"][:3]]
+            t.add_row(
+                g["group"],
+                str(g["demons"]),
+                str(g["median_steps"]),
+                f"{g['median_recent_abs_delta']:.4f}",
+                ", ".join(lead) + (" …" if g["demons"] > 3 else ""),
+            )
+        return t
     for col in ("learner", "steps", "recent |δ|", "saturations", "trace"):
         t.add_column(col, justify="right")
     for ls in rec["learners"]:
@@ -145,16 +180,19 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """The robot's mode, tick, faults, counters, learners and link statistics; a live view
         unless --once (Ctrl-C ends it)."""
+        from critter.horde import read_robot_horde
+
         with connect(link, key, baud) as robot:
+            horde = read_robot_horde(robot)
             if once or as_json:
-                rec = status_record(robot)
+                rec = status_record(robot, horde)
                 emit(as_json, rec, lambda: Console().print(status_table(rec)))
                 return
             try:
-                with Live(status_table(status_record(robot)), console=Console()) as live:
+                with Live(status_table(status_record(robot, horde)), console=Console()) as live:
                     while True:
                         robot.pump(period)
-                        live.update(status_table(status_record(robot)))
+                        live.update(status_table(status_record(robot, horde)))
             except KeyboardInterrupt:
                 return
 
@@ -481,7 +519,8 @@ def register(app: typer.Typer) -> None:
         "A horde of demons")."""
         if scalar not in ("fixed", "f64"):
             raise CritterError(f"--scalar {scalar!r}: use fixed or f64")
-        if bank_file is not None and is_horde(bank_file):
+        robot_horde = bank_file is None and logfiles.read_records(log_file)[1].horde is not None
+        if robot_horde or (bank_file is not None and is_horde(bank_file)):
             if compare is not None or checkpoints is not None:
                 raise CritterError(
                     "--compare and --checkpoints are for a bank's weights; a horde replay "
@@ -761,6 +800,15 @@ def print_learning(rec: dict) -> None:
         f"learned {rec['decisions']} decisions (asked {rec['requested']}) in "
         f"{rec['seconds']:.1f} s ({rec['decisions_per_second']:.1f}/s); robot {rec['mode']}"
     )
+    if len(rec["learners"]) > 16:
+        # A horde: one line for all (`critter status` and `critter bank show` group them).
+        steps = sorted(ls["steps"] for ls in rec["learners"])
+        saturations = sum(ls["saturations"] for ls in rec["learners"])
+        typer.echo(
+            f"  {len(steps)} learners: {steps[0]}..{steps[-1]} steps, {saturations} "
+            "saturations; `critter bank show` groups them by progress"
+        )
+        return
     for ls in rec["learners"]:
         typer.echo(
             f"  learner {ls['learner']}: {ls['steps']} steps, |δ| "
@@ -818,15 +866,22 @@ def print_replay(rec: dict) -> None:
 
 # ---------------------------------------------------------------------- horde replay
 def replay_horde_command(
-    log_file: Path, horde_file: Path, scalar: str, report: Path, *, quiet: bool
+    log_file: Path, horde_file: Path | None, scalar: str, report: Path, *, quiet: bool
 ) -> dict:
-    """`critter replay --bank horde.toml`: replay, score, write the report; the --json record."""
+    """`critter replay --bank horde.toml`: replay, score, write the report; the --json record.
+    Without a horde file, the horde the log's robot ran (its experiment's record)."""
     import json
 
     from critter import horde_replay
+    from critter.horde import horde_from_json
 
-    horde = read_horde(horde_file)
     records, experiment, _epoch = logfiles.read_records(log_file)
+    if horde_file is not None:
+        horde = read_horde(horde_file)
+    elif experiment.horde is not None:
+        horde = horde_from_json(experiment.horde)
+    else:
+        raise CritterError(f"{log_file} holds no horde: give one with --bank horde.toml")
     horde, skipped = horde_replay.usable(horde, records)
     with progress_bar(quiet) as bar:
         task = bar.add_task(f"replaying {len(horde)} demons", total=len(records))
@@ -838,7 +893,8 @@ def replay_horde_command(
             progress=lambda i, n: bar.update(task, completed=i),
         )
     results = horde_replay.score(run, records, experiment)
-    results.update(log=str(log_file), bank=str(horde_file), skipped=skipped)
+    bank = str(horde_file) if horde_file is not None else "the robot's (the log's record)"
+    results.update(log=str(log_file), bank=bank, skipped=skipped)
     report.mkdir(parents=True, exist_ok=True)
     curves = horde_replay.plot_curves(results, report / "curves.png")
     control = horde_replay.plot_control(results, report / "control.png")

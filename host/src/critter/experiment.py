@@ -44,11 +44,17 @@ class Experiment:
     learners: tuple[LearnerSpec, ...]
     # Raw calibrated [min, max] of every sensor, as the robot holds them.
     ranges: tuple[tuple[int, int], ...]
+    # A firmware with a configurable horde (`critter bank set`): its demons, as
+    # critter.horde.horde_to_json writes them; `learners` is then empty. None for the fixed
+    # thesis bank.
+    horde: dict | None = None
 
     def to_json(self) -> dict:
         d = asdict(self)
         d["learners"] = [asdict(s) for s in self.learners]
         d["ranges"] = [list(r) for r in self.ranges]
+        if self.horde is None:
+            del d["horde"]
         return d
 
     @classmethod
@@ -59,6 +65,7 @@ class Experiment:
                 firmware_version=str(d["firmware_version"]),
                 learners=tuple(LearnerSpec(**s) for s in d["learners"]),
                 ranges=tuple((int(lo), int(hi)) for lo, hi in d["ranges"]),
+                horde=d.get("horde"),
             )
         except (KeyError, TypeError, ValueError) as e:
             raise CritterError(
@@ -94,7 +101,20 @@ def firmware_rewards(raw, lo: int, hi: int) -> np.ndarray:
 
 
 def read_experiment(robot) -> Experiment:
-    """The robot's current experiment, parameter by parameter."""
+    """The robot's current experiment, parameter by parameter: its learners, or its horde's
+    demons if its firmware has one (critter.horde.read_robot_horde)."""
+    from critter.horde import horde_to_json, read_robot_horde
+
+    horde = read_robot_horde(robot)
+    if horde is not None:
+        ranges = robot.ranges(range(SENSOR_COUNT))
+        return Experiment(
+            config_hash=robot.config_hash,
+            firmware_version=robot.firmware_version,
+            learners=(),
+            ranges=tuple(ranges[s] for s in range(SENSOR_COUNT)),
+            horde=horde_to_json(horde),
+        )
     n = robot.status().learners
     learners = []
     for k in range(n):

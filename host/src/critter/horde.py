@@ -335,3 +335,145 @@ def _prediction(t: dict, place: str) -> list[PredictionDemon]:
         for s in sensors
         for g in gammas
     ]
+
+
+# ------------------------------------------------------------------ the robot's horde
+def to_wire(horde: Horde) -> list:
+    """The horde's demons as the robot takes them (Parameter.Demon's DemonConfig), in order:
+    the control demons, then the prediction demons."""
+    from critter_protocol.messages import DemonConfig, DemonRole, TraceKind
+
+    traces = {"accumulating": TraceKind.Accumulating, "replacing": TraceKind.Replacing}
+    out = []
+    for c in horde.control:
+        role = DemonRole.Maximize if c.goal == "maximize" else DemonRole.Minimize
+        out.append(
+            DemonConfig(role, c.sensor, c.gamma, c.lam, c.alpha_theta, c.alpha_w, traces[c.trace])
+        )
+    for p in horde.prediction:
+        role = DemonRole.PredictTd if p.algorithm == "td" else DemonRole.PredictGq
+        out.append(
+            DemonConfig(role, p.sensor, p.gamma, p.lam, p.alpha_theta, p.alpha_w, traces[p.trace])
+        )
+    return out
+
+
+def from_wire(configs: list) -> Horde:
+    """The robot's demons (DemonConfigs in its order) as a Horde; values as the f32 it holds."""
+    from critter_protocol.messages import DemonRole, TraceKind
+
+    traces = {TraceKind.Accumulating: "accumulating", TraceKind.Replacing: "replacing"}
+    control: list[ControlDemon] = []
+    prediction: list[PredictionDemon] = []
+    for c in configs:
+        role = DemonRole(c.role)
+        values = (f32(c.gamma), f32(c.lambda_), f32(c.alpha_theta), f32(c.alpha_w))
+        trace = traces[TraceKind(c.trace)]
+        if role in (DemonRole.Maximize, DemonRole.Minimize):
+            goal = "maximize" if role == DemonRole.Maximize else "minimize"
+            control.append(ControlDemon(int(c.sensor), goal, *values, trace))
+        else:
+            algorithm = "td" if role == DemonRole.PredictTd else "gq"
+            prediction.append(PredictionDemon(int(c.sensor), *values, algorithm, trace))
+    return Horde(tuple(control), tuple(prediction))
+
+
+def horde_to_json(horde: Horde) -> dict:
+    """The record a pulled log's experiment keeps of the robot's horde."""
+    from dataclasses import asdict
+
+    return {
+        "control": [asdict(d) for d in horde.control],
+        "prediction": [asdict(d) for d in horde.prediction],
+    }
+
+
+def horde_from_json(d: dict) -> Horde:
+    try:
+        return Horde(
+            tuple(ControlDemon(**c) for c in d["control"]),
+            tuple(PredictionDemon(**p) for p in d["prediction"]),
+        )
+    except (KeyError, TypeError) as e:
+        raise HordeError(
+            f"the file's horde record is incomplete ({e!r}): pull the log again"
+        ) from None
+
+
+def horde_toml(horde: Horde) -> str:
+    """The horde as a horde file, one table per demon (what `critter bank show --toml` writes,
+    and what `critter bank set` reads back)."""
+    lines = [f'format = "{HORDE_FORMAT}"', f"version = {HORDE_VERSION}", ""]
+    for c in horde.control:
+        lines += [
+            "[[control]]",
+            f'sensor = "{SENSOR_NAMES[c.sensor]}"',
+            f'goal = "{c.goal}"',
+            f"gamma = {c.gamma!r}",
+            f"lambda = {c.lam!r}",
+            f"alpha_theta = {c.alpha_theta!r}",
+            f"alpha_w = {c.alpha_w!r}",
+            f'trace = "{c.trace}"',
+            "",
+        ]
+    for p in horde.prediction:
+        lines += [
+            "[[prediction]]",
+            f'sensor = "{SENSOR_NAMES[p.sensor]}"',
+            f"gamma = {p.gamma!r}",
+            f"lambda = {p.lam!r}",
+            f"alpha_theta = {p.alpha_theta!r}",
+            *([f"alpha_w = {p.alpha_w!r}"] if p.algorithm == "gq" else []),
+            f'algorithm = "{p.algorithm}"',
+            f'trace = "{p.trace}"',
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def read_robot_horde(robot) -> Horde | None:
+    """The robot's horde, demon by demon, or None if its firmware has the fixed thesis bank."""
+    from critter_protocol.messages import ParameterId
+
+    shape = robot.optional_parameter(ParameterId.HordeShape())
+    if shape is None:
+        return None
+    configs = []
+    for k in range(shape.control + shape.prediction):
+        configs.append(robot.get_parameter(ParameterId.Demon(demon=k)).config)
+        if k % 32 == 31:
+            robot.keepalive()
+    return from_wire(configs)
+
+
+def set_robot_horde(robot, horde: Horde, progress=None) -> Horde:
+    """Configures the robot's horde (Idle only; a new experiment) and reads it back; returns
+    what the robot holds. HordeError if the firmware has no horde or its pool is too small."""
+    from critter_protocol.messages import Parameter, ParameterId
+
+    cap = robot.optional_parameter(ParameterId.HordeCapacity())
+    if cap is None:
+        raise HordeError(
+            "this firmware has the fixed thesis bank, not a horde: run a horde firmware "
+            '(critter-native --horde, or the critter-qemu-horde image; README, "A horde on '
+            'board")'
+        )
+    n_c, n_p = len(horde.control), len(horde.prediction)
+    if n_c > cap.control or n_p > cap.prediction:
+        raise HordeError(
+            f"the horde has {n_c} control and {n_p} prediction demons; the board's pool holds "
+            f"{cap.control} and {cap.prediction}: leave demons out of the horde file"
+        )
+    robot.set_parameter(Parameter.HordeShape(control=n_c, prediction=n_p))
+    wire = to_wire(horde)
+    for k, config in enumerate(wire):
+        robot.set_parameter(Parameter.Demon(demon=k, config=config))
+        if progress is not None:
+            progress(k + 1, len(wire))
+    held = read_robot_horde(robot)
+    if held != horde:
+        raise HordeError(
+            "the robot holds another horde than the one sent (a demon changed on the way?): "
+            "run `critter bank set` again"
+        )
+    return held

@@ -93,6 +93,12 @@ ARGUMENT_FIX = {
     Argument.LogOffset: "that part of the log is gone or not written yet: list it again",
     Argument.WeightsRange: "the weights do not fit this learner: pull them from the robot "
     "(`critter weights pull`) to see its size",
+    Argument.Demon: "the robot's horde has no such demon, or a control demon was given a "
+    "prediction's place (or the reverse): `critter bank show` lists its demons",
+    Argument.HordeShape: "the horde does not fit the board's pool: `critter bank show` gives its "
+    "capacity; leave demons out of the horde file",
+    Argument.DemonTrace: "a prediction demon's gamma * lambda keeps more trace entries alive than "
+    "its slot holds: lower its gamma or lambda",
 }
 
 
@@ -125,6 +131,11 @@ class LinkBusyError(CritterError):
     """The robot already has a host connection and closed this one (Error(LinkBusy))."""
 
 
+class UnknownParameterError(CritterError):
+    """The robot's firmware has no such parameter (Nack UnknownParameter): a horde parameter
+    on a firmware built with the fixed thesis bank, say."""
+
+
 @dataclass
 class LinkStats:
     frames: int = 0
@@ -136,6 +147,8 @@ class LinkStats:
 
 def _protocol_error(e: ProtocolError, link: str) -> CritterError:
     if isinstance(e, NackError):
+        if str(e.reason) == "UnknownParameter":
+            return UnknownParameterError(nack_message(str(e.reason), e.detail))
         return CritterError(nack_message(str(e.reason), e.detail))
     if isinstance(e, LinkTimeoutError):
         return CritterError(f"{e} (link {link})")
@@ -436,6 +449,15 @@ class Robot:
     def get_parameter(self, pid: ParameterId) -> Parameter:
         return self.command(Command.GetParameter(id=pid))
 
+    def optional_parameter(self, pid: ParameterId) -> Parameter | None:
+        """GetParameter, or None if the firmware has no such parameter (a horde's on the fixed
+        thesis bank): a probe, not counted as a refusal."""
+        try:
+            return self.get_parameter(pid)
+        except UnknownParameterError:
+            self.stats.nacks = max(0, self.stats.nacks - 1)
+            return None
+
     def set_parameter(self, parameter: Parameter) -> None:
         self.command(Command.SetParameter(parameter=parameter))
 
@@ -551,7 +573,9 @@ def answers_query(body: Command) -> Callable[[Any], bool] | None:
         return lambda p: (
             type(p).__name__ == type(pid).__name__
             and all(
-                getattr(p, f) == getattr(pid, f) for f in ("learner", "sensor") if hasattr(pid, f)
+                getattr(p, f) == getattr(pid, f)
+                for f in ("learner", "sensor", "demon")
+                if hasattr(pid, f)
             )
         )
     if isinstance(body, Command.ReadLog):

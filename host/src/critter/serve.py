@@ -54,7 +54,7 @@ from critter.cli_common import (
     motion_signals,
 )
 from critter.errors import CritterError
-from critter.robot import LinkStats, Robot
+from critter.robot import LinkStats, Robot, UnknownParameterError
 from critter.settings import resolve
 from critter_protocol.auth import unsigned_command
 from critter_protocol.messages import (
@@ -231,6 +231,8 @@ class ServedRobot(Robot):
                 if "error" in msg:
                     if msg.get("nack"):
                         self.stats.nacks += 1
+                    if msg.get("unknown_parameter"):
+                        raise UnknownParameterError(msg["error"])
                     raise CritterError(msg["error"])
                 return msg
             self._dispatch(msg)
@@ -684,6 +686,8 @@ class Server:
                 raise CritterError(f"serve does not know the request {op!r}")
         except CritterError as e:
             reply = {"id": rid, "error": str(e), "nack": self.robot.stats.nacks > nacks}
+            if isinstance(e, UnknownParameterError):
+                reply["unknown_parameter"] = True
         except Exception as e:  # a malformed frame from a client: answer, keep serving
             reply = {"id": rid, "error": f"bad request to serve: {type(e).__name__}: {e}"}
         self._announce_reconnect()

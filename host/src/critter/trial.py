@@ -14,6 +14,7 @@ from __future__ import annotations
 import enum
 import json
 import socket
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
@@ -113,6 +114,32 @@ class SimControl:
         self.sock.close()
 
 
+@dataclass(frozen=True)
+class Evaluated:
+    """What an evaluation of a learner scores: its reward sensor, maximized or minimized, and
+    its γ (for the average return)."""
+
+    sensor: int
+    gamma: float
+    minimize: bool = False
+
+    @property
+    def name(self) -> str:
+        return ("minimize " if self.minimize else "") + SENSOR_NAMES[self.sensor]
+
+
+def evaluated_learners(experiment: Experiment) -> list[Evaluated | None]:
+    """Per learner index, what its evaluation scores; None for a horde's prediction demons,
+    which have no policy to evaluate."""
+    if experiment.horde is None:
+        return [Evaluated(s.reward_sensor, s.gamma) for s in experiment.learners]
+    from critter.horde import horde_from_json
+
+    horde = horde_from_json(experiment.horde)
+    control = [Evaluated(c.sensor, c.gamma, c.goal == "minimize") for c in horde.control]
+    return [*control, *([None] * len(horde.prediction))]
+
+
 def wait_ticks(robot: Robot, ticks: int) -> None:
     start = robot.status().tick
     robot.wait_for(lambda s: s.tick >= start + ticks, 30.0, f"{ticks} ticks",
@@ -146,10 +173,18 @@ def evaluation_rewards(
             f"the step log holds {len(evaluated)} records of an evaluation of {steps} steps: "
             "something else drove the robot meanwhile; run the trial again"
         )
-    sensor = experiment.learners[learner].reward_sensor
+    target = evaluated_learners(experiment)[learner]
+    if target is None:
+        raise CritterError(f"learner {learner} is a prediction demon: it has no policy")
+    sensor = target.sensor
     # The firmware's own Q16 rewards, so that the sum is the robot's to the bit (f64 quotients
-    # would drift from it by up to 2⁻¹⁶ a step); r_n is then one Q16 reward in [0, 1].
-    logged = experiment.rewards(records.sensors[evaluated[1:], sensor], sensor)
+    # would drift from it by up to 2⁻¹⁶ a step); r_n is then one Q16 reward in [0, 1]. A
+    # minimizing demon's reward is the normalized mirrored reading lo + hi − raw.
+    raw = records.sensors[evaluated[1:], sensor].astype(np.int64)
+    if target.minimize:
+        lo, hi = experiment.range_of(sensor)
+        raw = lo + hi - raw
+    logged = experiment.rewards(raw, sensor)
     last = reward_sum - logged.sum()
     if not -1e-9 <= last <= 1 + 1e-9:
         raise CritterError(
@@ -192,6 +227,7 @@ def _run_trials(
     robot, experiment, results, total, learners, checkpoints, steps, orientations, trials,
     orient, headings, sim, spinner, quiet,
 ) -> list[dict]:  # fmt: skip
+    targets = evaluated_learners(experiment)
     with progress_bar(quiet) as bar:
         task = bar.add_task("evaluations", total=total)
         for path in checkpoints:
@@ -215,9 +251,16 @@ def _run_trials(
                             wait_ticks(robot, 10)
                         elif orient == Orient.manual:
                             console = Console(stderr=True)
-                            console.input(
-                                f"turn the robot to heading {heading:g}° and press Enter "
-                            )
+                            try:
+                                console.input(
+                                    f"turn the robot to heading {heading:g}° and press Enter "
+                                )
+                            except EOFError:
+                                raise CritterError(
+                                    "--orient manual waits for Enter at each heading, and "
+                                    "there is no input: run it at a terminal, or use "
+                                    "--orient sim (a simulator) or --orient spin"
+                                ) from None
                         log_from = robot.list_logs().logs[0].end
                         robot.set_mode(Mode.Evaluate(learner=k, steps=steps))
                         s = robot.wait_for(
@@ -232,7 +275,7 @@ def _run_trials(
                         rewards = evaluation_rewards(
                             robot, log_from, experiment, k, s.evaluation_steps_done, reward_sum
                         )
-                        gamma = experiment.learners[k].gamma
+                        gamma = targets[k].gamma
                         evaluations.append(
                             {
                                 "trial": t,
@@ -249,7 +292,7 @@ def _run_trials(
                 results.append(
                     {
                         "learner": k,
-                        "reward_sensor": SENSOR_NAMES[experiment.learners[k].reward_sensor],
+                        "reward_sensor": targets[k].name,
                         "checkpoint": None if path is None else str(path),
                         "decisions": decisions,
                         "evaluations": evaluations,
@@ -366,6 +409,7 @@ def register(app: typer.Typer) -> None:
         try:
             with connect(link, key, baud) as robot:
                 n = robot.status().learners
+                targets = evaluated_learners(read_experiment(robot))
                 picked = []
                 for name in learner:
                     if name.isdigit():
@@ -376,11 +420,18 @@ def register(app: typer.Typer) -> None:
                         picked.append(int(name))
                     else:
                         s = sensor_of(name)
-                        exp = read_experiment(robot)
-                        ks = [k for k, spec in enumerate(exp.learners) if spec.reward_sensor == s]
+                        ks = [k for k, t in enumerate(targets)
+                              if t is not None and t.sensor == s and not t.minimize]  # fmt: skip
                         if not ks:
                             raise CritterError(f"--learner {name}: no learner maximizes {name}")
                         picked += ks
+                for k in picked:
+                    if targets[k] is None:
+                        raise CritterError(
+                            f"--learner {k}: it is a prediction demon of the robot's horde, "
+                            "with no policy to evaluate; `critter bank show` lists the control "
+                            "demons"
+                        )
                 robot.stop_to_idle()
                 try:
                     results = run_trials(

@@ -353,11 +353,16 @@ impl HostPort {
                 }),
                 None => Err(Refusal::plain(NackReason::UnknownParameter)),
             },
-            ParameterId::Demon(k) => match (robot.bank.horde_shape(), robot.bank.demon(usize::from(k))) {
-                (None, _) => Err(Refusal::plain(NackReason::UnknownParameter)),
-                (Some(_), Some(config)) => Ok(Parameter::Demon { demon: k, config }),
-                (Some(_), None) => Err(Refusal::argument(NackReason::InvalidArgument, Argument::Demon)),
-            },
+            ParameterId::Demon(k) => {
+                match (robot.bank.horde_shape(), robot.bank.demon(usize::from(k))) {
+                    (None, _) => Err(Refusal::plain(NackReason::UnknownParameter)),
+                    (Some(_), Some(config)) => Ok(Parameter::Demon { demon: k, config }),
+                    (Some(_), None) => Err(Refusal::argument(
+                        NackReason::InvalidArgument,
+                        Argument::Demon,
+                    )),
+                }
+            }
         }
     }
 }

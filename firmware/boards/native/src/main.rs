@@ -2,8 +2,12 @@
 //! and the robot bus (SLCAN text) on TCP ports, for development and large simulated runs.
 //!
 //! ```text
-//! critter-native --host-port P --bus-port Q [--key-file F] [--bind ADDR]
+//! critter-native --host-port P --bus-port Q [--key-file F] [--bind ADDR] [--horde]
 //! ```
+//!
+//! `--horde` runs a horde the host configures (`critter bank set`) over a pool of 92 control
+//! and 108 prediction demon slots, the QEMU horde image's, in place of the fixed thesis bank;
+//! it boots holding the thesis bank's 8 learners as its control demons.
 //!
 //! Port 0 picks a free port; the ports in use are printed on the first line of stdout as
 //! `critter-native listening host=P bus=Q`. Each port serves one peer at a time: while one is
@@ -17,10 +21,17 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
+use core::mem::MaybeUninit;
+use core::ptr::addr_of_mut;
+
+use critter_app::bank::LearnerBank;
 use critter_app::firmware::Firmware;
+use critter_app::horde::{CONTROL_DEMONS, PREDICTION_DEMONS};
+use critter_app::horde_bank::HordeLearners;
 use critter_app::host_port::HostPort;
 use critter_app::robot::{Robot, RobotConfig};
 use critter_app::thesis_bank::{BankConfig, ThesisLearners};
+use critter_learn::horde::{ControlSlot, PredictionSlot};
 use critter_learn::ThesisBank;
 use critter_protocol::auth::{Key, NONCE_LEN};
 use critter_protocol::link::{encode_frame, MAX_WIRE_FRAME};
@@ -38,25 +49,60 @@ const LOG_BYTES: usize = 16 * 1024 * 1024;
 static BANK: ConstStaticCell<ThesisBank> = ConstStaticCell::new(ThesisBank::UNCONFIGURED);
 static LOG_MEMORY: ConstStaticCell<[u8; LOG_BYTES]> = ConstStaticCell::new([0; LOG_BYTES]);
 
+/// The horde's pool (`--horde`), written slot by slot before use ([`horde_pool`]).
+static mut CONTROL_POOL: MaybeUninit<[ControlSlot; CONTROL_DEMONS]> = MaybeUninit::uninit();
+static mut PREDICTION_POOL: MaybeUninit<[PredictionSlot; PREDICTION_DEMONS]> =
+    MaybeUninit::uninit();
+static POOL_TAKEN: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// The horde's slots, each written `UNCONFIGURED`; `None` on a second call.
+fn horde_pool() -> Option<(&'static mut [ControlSlot], &'static mut [PredictionSlot])> {
+    if POOL_TAKEN.swap(true, std::sync::atomic::Ordering::SeqCst) {
+        return None;
+    }
+    // SAFETY: the flag above lets this run once, so these are the only references ever made
+    // to the two statics; every slot is written whole (one at a time, never a whole array on
+    // the stack) before the references are made.
+    unsafe {
+        let control = addr_of_mut!(CONTROL_POOL).cast::<ControlSlot>();
+        for k in 0..CONTROL_DEMONS {
+            control.add(k).write(ControlSlot::UNCONFIGURED);
+        }
+        let prediction = addr_of_mut!(PREDICTION_POOL).cast::<PredictionSlot>();
+        for j in 0..PREDICTION_DEMONS {
+            prediction.add(j).write(PredictionSlot::UNCONFIGURED);
+        }
+        Some((
+            (*addr_of_mut!(CONTROL_POOL)).assume_init_mut(),
+            (*addr_of_mut!(PREDICTION_POOL)).assume_init_mut(),
+        ))
+    }
+}
+
 struct Args {
     host_port: u16,
     bus_port: u16,
     key_file: Option<PathBuf>,
     bind: IpAddr,
+    horde: bool,
 }
 
-const USAGE: &str = "usage: critter-native --host-port P --bus-port Q [--key-file F] [--bind ADDR]
+const USAGE: &str =
+    "usage: critter-native --host-port P --bus-port Q [--key-file F] [--bind ADDR] [--horde]
   --host-port P  TCP port of the host link (0 = any free port)
   --bus-port Q   TCP port of the robot bus, SLCAN text (0 = any free port)
   --key-file F   the robot's HMAC-SHA256 signing key (hex key file); default: the public
                  development key firmware/app/dev-key.txt
-  --bind ADDR    address to listen on (default 127.0.0.1)";
+  --bind ADDR    address to listen on (default 127.0.0.1)
+  --horde        a horde the host configures (critter bank set), 92 control and 108
+                 prediction demon slots, instead of the fixed thesis bank";
 
 fn parse_args() -> Result<Args, String> {
     let mut host_port = None;
     let mut bus_port = None;
     let mut key_file = None;
     let mut bind = IpAddr::V4(Ipv4Addr::LOCALHOST);
+    let mut horde = false;
     let mut args = std::env::args().skip(1);
     while let Some(flag) = args.next() {
         let mut value = |name: &str| {
@@ -83,6 +129,7 @@ fn parse_args() -> Result<Args, String> {
                     .parse()
                     .map_err(|_| format!("--bind {v}: not an IP address\n{USAGE}"))?;
             }
+            "--horde" => horde = true,
             "-h" | "--help" => return Err(USAGE.to_string()),
             other => return Err(format!("unknown argument {other}\n{USAGE}")),
         }
@@ -92,6 +139,7 @@ fn parse_args() -> Result<Args, String> {
         bus_port: bus_port.ok_or_else(|| format!("--bus-port is required\n{USAGE}"))?,
         key_file,
         bind,
+        horde,
     })
 }
 
@@ -146,7 +194,7 @@ fn main() -> ExitCode {
         return ExitCode::from(2);
     }
     let bind = |port| SocketAddr::new(args.bind, port);
-    let (mut host_io, mut bus_io) = match (
+    let (host_io, bus_io) = match (
         TcpPort::bind(bind(args.host_port), link_busy_frame()),
         TcpPort::bind(bind(args.bus_port), Vec::new()),
     ) {
@@ -161,14 +209,47 @@ fn main() -> ExitCode {
         return ExitCode::from(2);
     };
 
-    let learners = match ThesisLearners::new(BANK.take(), BankConfig::THESIS) {
-        Ok(l) => l,
-        Err(e) => {
-            eprintln!("error: the thesis bank does not configure: {e:?}");
-            return ExitCode::from(2);
-        }
-    };
     let start = Instant::now();
+    let hello = |addr: (u16, u16)| {
+        println!("critter-native listening host={} bus={}", addr.0, addr.1);
+    };
+    let ports = (host_addr.port(), bus_addr.port());
+    if args.horde {
+        let Some((control, prediction)) = horde_pool() else {
+            eprintln!("error: the horde's pool is taken");
+            return ExitCode::from(2);
+        };
+        let learners = match HordeLearners::new(control, prediction) {
+            Ok(l) => l,
+            Err(e) => {
+                eprintln!("error: the horde does not configure: {e:?}");
+                return ExitCode::from(2);
+            }
+        };
+        hello(ports);
+        serve(learners, key, boot_nonce, start, host_io, bus_io)
+    } else {
+        let learners = match ThesisLearners::new(BANK.take(), BankConfig::THESIS) {
+            Ok(l) => l,
+            Err(e) => {
+                eprintln!("error: the thesis bank does not configure: {e:?}");
+                return ExitCode::from(2);
+            }
+        };
+        hello(ports);
+        serve(learners, key, boot_nonce, start, host_io, bus_io)
+    }
+}
+
+/// The board's loop: the app over `learners` on the two ports, until the process ends.
+fn serve<B: LearnerBank>(
+    learners: B,
+    key: Key,
+    boot_nonce: [u8; NONCE_LEN],
+    start: Instant,
+    mut host_io: TcpPort,
+    mut bus_io: TcpPort,
+) -> ! {
     let now_ms = || start.elapsed().as_millis() as u64;
     let robot = Robot::new(
         learners,
@@ -177,11 +258,6 @@ fn main() -> ExitCode {
         now_ms(),
     );
     let mut fw = Firmware::new(robot, HostPort::new(key, boot_nonce));
-    println!(
-        "critter-native listening host={} bus={}",
-        host_addr.port(),
-        bus_addr.port()
-    );
 
     let mut idle_polls = 0u32;
     let mut busy_polls = 0u32;

@@ -1,0 +1,289 @@
+"""`critter bank`: the robot's horde of demons. `set` configures it from a horde file (a new
+experiment: zero weights, a new log epoch), `show` lists it, grouped, with each demon's progress,
+and `check` replays a pulled log's recorded horde offline and compares every demon's weights
+with the robot's, bit for bit (LearnerStatus's CRC-32, no weight pulled)."""
+
+from __future__ import annotations
+
+import zlib
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from critter import logs as logfiles
+from critter.cli_common import BaudOption, JsonOption, KeyOption, LinkOption, command, connect, emit
+from critter.errors import CritterError
+from critter.horde import (
+    Horde,
+    horde_from_json,
+    horde_toml,
+    read_horde,
+    read_robot_horde,
+    set_robot_horde,
+)
+from critter.robot import Robot
+from critter_protocol.messages import ModeKind, ParameterId
+
+Q16 = 65536.0
+
+
+def demon_names(horde: Horde) -> list[dict]:
+    """One entry per demon in the robot's order: its index, kind, group and name."""
+    out = []
+    for k, c in enumerate(horde.control):
+        group = f"{c.goal} (Greedy-GQ)"
+        out.append({"demon": k, "kind": "control", "group": group, "name": c.name})
+    for j, p in enumerate(horde.prediction):
+        group = f"predict γ={p.gamma:.3g} ({p.algorithm.upper()})"
+        out.append(
+            {"demon": len(horde.control) + j, "kind": "prediction", "group": group, "name": p.name}
+        )
+    return out
+
+
+def group_demons(rows: list[dict]) -> list[dict]:
+    """Rows with a "group" key, grouped in first-seen order, each group sorted by progress:
+    most updates first, then the smallest recent |δ| (a demon that has settled)."""
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(r["group"], []).append(r)
+    out = []
+    for name, members in groups.items():
+        members = sorted(members, key=lambda r: (-r["steps"], r["recent_abs_delta"], r["learner"]))
+        deltas = sorted(r["recent_abs_delta"] for r in members)
+        steps = sorted(r["steps"] for r in members)
+        out.append(
+            {
+                "group": name,
+                "demons": len(members),
+                "median_steps": steps[len(steps) // 2],
+                "median_recent_abs_delta": deltas[len(deltas) // 2],
+                "members": members,
+            }
+        )
+    return out
+
+
+def horde_status(robot: Robot, horde: Horde) -> dict:
+    """The horde's demons grouped (control by goal, predictions by time scale and algorithm),
+    each group sorted by progress (`group_demons`)."""
+    rows = []
+    for d in demon_names(horde):
+        ls = robot.learner_status(d["demon"])
+        rows.append(
+            {
+                **d,
+                "learner": d["demon"],
+                "steps": ls.steps,
+                "recent_abs_delta": ls.recent_abs_delta_q16 / Q16,
+                "saturations": ls.saturations,
+                "trace_len": ls.trace_len,
+                "weights_crc": ls.weights_crc,
+            }
+        )
+        if d["demon"] % 32 == 31:
+            robot.keepalive()
+    return {
+        "control": len(horde.control),
+        "prediction": len(horde.prediction),
+        "groups": group_demons(rows),
+    }
+
+
+def print_horde_status(rec: dict, limit: int) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    cap = rec.get("capacity")
+    caption = f"pool {cap[0]} control + {cap[1]} prediction slots" if cap else None
+    t = Table(
+        title=f"horde: {rec['control']} control and {rec['prediction']} prediction demons",
+        caption=caption,
+    )
+    for col, justify in (
+        ("group", "left"),
+        ("demon", "right"),
+        ("name", "left"),
+        ("steps", "right"),
+        ("recent |δ|", "right"),
+        ("trace", "right"),
+    ):
+        t.add_column(col, justify=justify)  # type: ignore[arg-type]
+    for g in rec["groups"]:
+        shown = g["members"][:limit]
+        for i, m in enumerate(shown):
+            label = f"{g['group']} ({g['demons']}, median |δ| {g['median_recent_abs_delta']:.4f})"
+            t.add_row(
+                label if i == 0 else "",
+                str(m["demon"]),
+                m["name"],
+                str(m["steps"]),
+                f"{m['recent_abs_delta']:.4f}",
+                str(m["trace_len"]),
+            )
+        if len(g["members"]) > limit:
+            t.add_row("", "…", f"{len(g['members']) - limit} more (--all)", "", "", "")
+    console.print(t)
+
+
+def check_log(robot: Robot, log_file: Path, scalar: str = "fixed", quiet: bool = False) -> dict:
+    """Replays the log's recorded horde and compares each demon's weights with the robot's."""
+    from critter import horde_replay
+    from critter.commands import progress_bar
+
+    records, experiment, epoch = logfiles.read_records(log_file)
+    if experiment.horde is None:
+        raise CritterError(
+            f"{log_file} was pulled from a firmware with the fixed thesis bank: check it with "
+            "`critter replay LOG --compare weights.npz` instead"
+        )
+    if experiment.config_hash != robot.config_hash:
+        raise CritterError(
+            f"{log_file} is of another experiment (configuration {experiment.config_hash:#010x}; "
+            f"the robot's is {robot.config_hash:#010x}): pull the robot's log again"
+        )
+    horde = horde_from_json(experiment.horde)
+    with progress_bar(quiet) as bar:
+        task = bar.add_task(f"replaying {len(horde)} demons", total=len(records))
+        run = horde_replay.replay_horde(
+            records,
+            experiment,
+            horde,
+            scalar="fixed",
+            progress=lambda i, n: bar.update(task, completed=i),
+        )
+    demons = []
+    banks = [
+        (run.control_bank, 0, len(horde.control)),
+        (run.prediction_bank, len(horde.control), len(horde.prediction)),
+    ]
+    for bank, first, n in banks:
+        for j in range(n):
+            theta, w = bank.theta_raw(j), bank.w_raw(j)
+            crc = zlib.crc32(theta.astype("<i4").tobytes() + w.astype("<i4").tobytes())
+            ls = robot.learner_status(first + j)
+            demons.append(
+                {
+                    "demon": first + j,
+                    "replay_crc": crc,
+                    "robot_crc": ls.weights_crc,
+                    "replay_steps": int(run.updates),
+                    "robot_steps": ls.steps,
+                    "identical": crc == ls.weights_crc,
+                }
+            )
+            if (first + j) % 32 == 31:
+                robot.keepalive()
+    names = demon_names(horde)
+    for d in demons:
+        d["name"] = names[d["demon"]]["name"]
+    same = sum(d["identical"] for d in demons)
+    return {
+        "log": str(log_file),
+        "epoch": epoch,
+        "decisions": int(run.updates),
+        "demons": len(demons),
+        "identical": same,
+        "all_identical": same == len(demons),
+        "differ": [d for d in demons if not d["identical"]],
+    }
+
+
+def register(app: typer.Typer) -> None:
+    bank_app = typer.Typer(help=__doc__)
+    app.add_typer(bank_app, name="bank")
+
+    @bank_app.command("set")
+    @command
+    def bank_set(
+        horde_file: Annotated[
+            Path, typer.Argument(help="A horde file (format critter-horde, version 1).")
+        ],
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """Configure the robot's horde from a horde file, in Idle: a new experiment (zero
+        weights, a new log epoch). The file is checked before the robot is touched; the robot
+        checks each demon again and names the value it refuses."""
+        horde = read_horde(horde_file)
+        with connect(link, key, baud) as robot:
+            mode = ModeKind(robot.status().mode)
+            if mode not in (ModeKind.Idle, ModeKind.Stopped):
+                raise CritterError(
+                    f"the robot is {mode.name}: run `critter idle`, then set the bank"
+                )
+            held = set_robot_horde(robot, horde)
+            rec = {
+                "file": str(horde_file),
+                "control": len(held.control),
+                "prediction": len(held.prediction),
+                "config_hash": robot.config_hash,
+            }
+        emit(
+            as_json,
+            rec,
+            lambda: typer.echo(
+                f"the robot's horde: {rec['control']} control and {rec['prediction']} "
+                f"prediction demons (configuration {rec['config_hash']:#010x}); a new "
+                "experiment: run `critter calibrate` or upload ranges, then `critter learn`"
+            ),
+        )
+
+    @bank_app.command("show")
+    @command
+    def bank_show(
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        toml_out: Annotated[
+            Path | None, typer.Option("--toml", help="Also write the horde as a horde file.")
+        ] = None,
+        show_all: Annotated[bool, typer.Option("--all", help="Every demon of each group.")] = False,
+        as_json: JsonOption = False,
+    ) -> None:
+        """The robot's horde: demons grouped (control by goal, predictions by time scale),
+        sorted by progress (most updates, then the smallest recent |δ|)."""
+        with connect(link, key, baud) as robot:
+            horde = read_robot_horde(robot)
+            if horde is None:
+                raise CritterError(
+                    "this firmware has the fixed thesis bank, not a horde: `critter status` "
+                    "lists its learners"
+                )
+            cap = robot.get_parameter(ParameterId.HordeCapacity())
+            rec = horde_status(robot, horde)
+            rec["capacity"] = [cap.control, cap.prediction]
+            rec["config_hash"] = robot.config_hash
+        if toml_out is not None:
+            toml_out.write_text(horde_toml(horde), encoding="utf-8")
+            rec["toml"] = str(toml_out)
+        emit(as_json, rec, lambda: print_horde_status(rec, 10_000 if show_all else 5))
+
+    @bank_app.command("check")
+    @command
+    def bank_check(
+        log_file: Annotated[Path, typer.Argument(help="A log from `critter logs pull`.")],
+        link: LinkOption = None,
+        key: KeyOption = None,
+        baud: BaudOption = None,
+        as_json: JsonOption = False,
+    ) -> None:
+        """Replay the log's recorded horde (fixed point, as the robot) and compare every
+        demon's weights with the robot's (CRC-32 of θ then w); exit 1 on any difference."""
+        with connect(link, key, baud) as robot:
+            rec = check_log(robot, log_file, quiet=as_json)
+        emit(
+            as_json,
+            rec,
+            lambda: typer.echo(
+                f"{rec['identical']} of {rec['demons']} demons identical to the robot's after "
+                f"{rec['decisions']} decisions"
+                + "".join(f"\n  differs: demon {d['demon']} {d['name']}" for d in rec["differ"])
+            ),
+        )
+        if not rec["all_identical"]:
+            raise typer.Exit(1)

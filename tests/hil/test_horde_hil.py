@@ -1,0 +1,177 @@
+"""A horde on the native firmware (`critter-native --horde`) with the simulator in lockstep,
+through the `critter` command line: `bank set` the 200 demons of host/hordes/horde.toml,
+calibrate, learn, pull the log; every demon's replay from the log equals the robot's weights
+(`bank check`), the 8 thesis demons inside equal the 8-learner thesis bank replayed from the
+same log, and `status` and `bank show` group the demons. Refusals leave the horde as it was.
+
+One firmware + simulator session serves the module; the tests run in file order."""
+
+from __future__ import annotations
+
+import json
+import zlib
+from pathlib import Path
+
+import jsonschema
+import pytest
+from typer.testing import CliRunner
+
+from critter.cli import app
+
+pytestmark = [pytest.mark.hil, pytest.mark.slow]
+
+ROOT = Path(__file__).resolve().parents[2]
+SCHEMAS = ROOT / "host" / "src" / "critter" / "schemas"
+HORDE = ROOT / "host" / "hordes" / "horde.toml"
+DECISIONS = 1_500
+SIM: dict = {}
+
+
+class Cli:
+    def __init__(self, env: dict[str, str]) -> None:
+        self.env = env
+        self.runner = CliRunner()
+
+    def __call__(self, *args: str, code: int = 0, schema: str | None = None):
+        result = self.runner.invoke(app, list(args), env=self.env)
+        assert result.exit_code == code, (args, result.output)
+        if code == 0 and "--json" in args:
+            out = json.loads(result.stdout)
+            if schema is not None:
+                jsonschema.validate(out, json.loads((SCHEMAS / f"{schema}.json").read_text()))
+            return out
+        return result
+
+
+def env_for(host_port: int, harness, work: Path) -> dict[str, str]:
+    return {
+        "CRITTER_LINK": f"tcp://127.0.0.1:{host_port}",
+        "CRITTER_KEY": str(harness.key_file),
+        "CRITTER_RUNS": str(work / "runs"),
+    }
+
+
+@pytest.fixture(scope="module")
+def session(native_binary, harness, tmp_path_factory):
+    proc, host_port, bus_port = harness.start_native(native_binary, "--horde")
+    control_port = harness.free_port()
+    sim = harness.start_sim(bus_port, control_port=control_port)
+    work = tmp_path_factory.mktemp("horde")
+    try:
+        harness.connect(control_port).close()  # the simulator is up
+        SIM["control"] = f"127.0.0.1:{control_port}"
+        yield Cli(env_for(host_port, harness, work)), work
+    finally:
+        harness.stop_process(sim)
+        harness.stop_process(proc)
+
+
+def test_the_thesis_firmware_says_it_has_no_horde(native_binary, harness, tmp_path) -> None:
+    proc, host_port, _bus = harness.start_native(native_binary)
+    try:
+        cli = Cli(env_for(host_port, harness, tmp_path))
+        cli("idle")
+        refused = cli("bank", "set", str(HORDE), code=2)
+        assert "fixed thesis bank" in refused.stderr and refused.stderr.count("\n") == 1
+        assert "fixed thesis bank" in cli("bank", "show", code=2).stderr
+        # Probing for a horde is not a refusal: status carries no horde and counts no Nack.
+        s = cli("status", "--once", "--json", schema="status")
+        assert "horde" not in s and s["link"]["nacks"] == 0 and len(s["learners"]) == 8
+    finally:
+        harness.stop_process(proc)
+
+
+def test_a_horde_that_does_not_fit_is_refused_and_changes_nothing(session) -> None:
+    cli, work = session
+    cli("idle")
+    before = cli("bank", "show", "--json", schema="bank_show")
+    assert (before["control"], before["prediction"], before["capacity"]) == (8, 0, [92, 108])
+    big = work / "big.toml"
+    big.write_text(HORDE.read_text() + '\n[[control]]\nsensor = "Light0"\ngoal = "maximize"\n'
+                   "gamma = 0.5\n")  # fmt: skip
+    assert "pool holds 92 and 108" in cli("bank", "set", str(big), code=2).stderr
+    # γλ whose trace outlives the prediction slot: the firmware refuses it and names it.
+    long = work / "long.toml"
+    long.write_text('format = "critter-horde"\nversion = 1\n[[prediction]]\nsensor = "Light0"\n'
+                    "gamma = 0.999\nlambda = 0.95\n")  # fmt: skip
+    refused = cli("bank", "set", str(long), code=2).stderr
+    assert "DemonTrace" in refused and "lower its gamma or lambda" in refused
+    after = cli("bank", "show", "--json")
+    # The shape was set before the refused demon; its demons are the defaults, not the file's.
+    assert after["prediction"] == 1 and after["config_hash"] != before["config_hash"]
+
+
+def test_set_learn_pull_and_every_demon_replays_bit_exact(session) -> None:
+    cli, work = session
+    done = cli("bank", "set", str(HORDE), "--json", schema="bank_set")
+    assert (done["control"], done["prediction"]) == (92, 108)
+    shown = cli("bank", "show", "--toml", str(work / "robot.toml"), "--json", schema="bank_show")
+    assert [g["group"] for g in shown["groups"]] == [
+        "maximize (Greedy-GQ)", "minimize (Greedy-GQ)",
+        "predict γ=0.8 (TD)", "predict γ=0.95 (TD)", "predict γ=0.99 (TD)",
+    ]  # fmt: skip
+    assert sum(g["demons"] for g in shown["groups"]) == 200
+    # What the robot holds, written back as a horde file, is the file that was sent.
+    from critter.horde import read_horde
+
+    assert read_horde(work / "robot.toml") == read_horde(HORDE)
+
+    cli("calibrate", "--json")
+    learned = cli("learn", "--decisions", str(DECISIONS), "--timeout", "300", "--json")
+    assert learned["decisions"] == DECISIONS and len(learned["learners"]) == 200
+    log = work / "horde.parquet"
+    cli("logs", "pull", str(log), "--json")
+    checked = cli("bank", "check", str(log), "--json", schema="bank_check")
+    assert checked["all_identical"] and checked["demons"] == 200, checked["differ"][:3]
+    assert checked["decisions"] == DECISIONS
+
+    # The 8 thesis demons are the 8-learner thesis bank, replayed from the same log.
+    from critter import logs as logfiles
+    from critter.experiment import Experiment, LearnerSpec
+    from critter.replay import replay
+    from critter_protocol.sensors import SENSOR_NAMES
+
+    records, experiment, _ = logfiles.read_records(log)
+    thesis = [SENSOR_NAMES.index(n) for n in ("WheelSpeed0", "MagX", "IrDistance0",
+              "IrDistance2", "IrDistance7", "IrDistance9", "IrBeacon0", "Thermal0")]  # fmt: skip
+    specs = tuple(LearnerSpec("greedy_gq", s, 0.98, 0.4, 0.1, 0.001, "accumulating")
+                  for s in thesis)  # fmt: skip
+    import numpy as np
+
+    f32 = lambda x: float(np.float32(x))  # noqa: E731
+    specs = tuple(
+        LearnerSpec(s.algorithm, s.reward_sensor, f32(s.gamma), f32(s.lam), f32(s.alpha_theta),
+                    f32(s.alpha_w), s.trace)
+        for s in specs
+    )  # fmt: skip
+    bank8 = Experiment(experiment.config_hash, experiment.firmware_version, specs,
+                       experiment.ranges)  # fmt: skip
+    bank, updates = replay(records, bank8, scalar="fixed")
+    assert updates == DECISIONS
+    s = cli("status", "--once", "--json", schema="status")
+    for k in range(8):
+        crc = zlib.crc32(bank.theta_raw(k).astype("<i4").tobytes()
+                         + bank.w_raw(k).astype("<i4").tobytes())  # fmt: skip
+        assert s["learners"][k]["weights_crc"] == crc, f"thesis demon {k}"
+    # status groups the demons, each group sorted by progress.
+    groups = s["horde"]["groups"]
+    assert [g["demons"] for g in groups] == [46, 46, 36, 36, 36]
+    assert all(s["learners"][k]["steps"] == DECISIONS for k in range(200))
+    deltas = [s["learners"][k]["recent_abs_delta"] for k in groups[2]["order"]]
+    assert deltas == sorted(deltas)
+
+    # The horde's own replay scores the predictions against the log's returns.
+    rep = cli("replay", str(log), "--report", str(work / "report"), "--json")
+    assert len(rep["prediction"]) == 108 and len(rep["control"]) == 92
+    assert (work / "report" / "curves.png").is_file()
+
+
+def test_a_prediction_demon_cannot_be_evaluated(session) -> None:
+    cli, _work = session
+    refused = cli("trial", "--learner", "150", "--trials", "1", "--orient", "manual", code=2)
+    assert "prediction demon" in refused.stderr and refused.stderr.count("\n") == 1
+    # A minimizing control demon is evaluated, its reward recomputed from the step log.
+    out = cli("trial", "--learner", "60", "--trials", "1", "--orientations", "1", "--steps",
+              "20", "--orient", "sim", "--sim-control", SIM["control"], "--json")  # fmt: skip
+    assert out["results"][0]["reward_sensor"].startswith("minimize ")
+    assert out["results"][0]["evaluations"][0]["avg_return"] is not None
