@@ -295,6 +295,15 @@ def qemu_image() -> Path:
 
 
 @pytest.fixture(scope="session")
+def qemu_horde_image() -> Path:
+    """The QEMU image with a horde the host configures (critter-qemu-horde), over Ethernet."""
+    if shutil.which("qemu-system-arm") is None:
+        pytest.skip("qemu-system-arm is not installed (make setup installs it)")
+    cargo_build(["-p", "critter-board-qemu", "--bin", "critter-qemu-horde", "--target", THUMB])
+    return target_dir() / THUMB / "release" / "critter-qemu-horde"
+
+
+@pytest.fixture(scope="session")
 def qemu_uart_image() -> Path:
     """The QEMU image over its UARTs (a board without Ethernet): start_qemu(..., "uart")."""
     if shutil.which("qemu-system-arm") is None:

@@ -46,3 +46,27 @@ def test_step_log_lives_in_its_own_region_and_holds_100k_decisions(elf: Path) ->
     # Every record holds all 46 raw sensors (critter_protocol.step_log).
     decisions = (end - start) // step_log.CHUNK_BYTES * step_log.RECORDS_PER_CHUNK
     assert decisions >= 100_000, decisions
+
+
+def test_the_horde_image_holds_its_pool_and_log_in_psram() -> None:
+    """critter-qemu-horde: the 200-demon pool (92 control slots of the thesis coder, 108
+    prediction slots of its one-action twin) after a 9 MiB step log, all inside the 16 MiB
+    PSRAM, and the on-chip budget kept for the rest."""
+    elf = firmware_memory.build("critter-qemu-horde")
+    report = firmware_memory.memory_report(elf)
+    assert report["on_chip_ram"] <= 512 * 1024, report
+    table = firmware_memory.section_table(elf)
+    log_at, log_size, _ = table[".log"]
+    pool_at, pool_size, _ = table[".horde"]
+    assert log_at == 0x2100_0000 and pool_at >= log_at + log_size
+    assert pool_at + pool_size <= 0x2100_0000 + 16 * 1024 * 1024
+    # The pool's size is the demons' slots: each control slot holds 2 × 6,156 weights and a
+    # trace of 128 entries, each prediction slot 2 × 2,050 weights and 702 entries.
+    symbols = firmware_memory.symbols(elf)
+    control = next(v for k, v in symbols.items() if "CONTROL_POOL" in k)[1]
+    prediction = next(v for k, v in symbols.items() if "PREDICTION_POOL" in k)[1]
+    assert control % 92 == 0 and prediction % 108 == 0
+    assert control // 92 > 2 * 6156 * 4 and prediction // 108 > 2 * 2050 * 4
+    assert control + prediction <= pool_size
+    decisions = log_size // step_log.CHUNK_BYTES * step_log.RECORDS_PER_CHUNK
+    assert decisions >= 90_000, decisions

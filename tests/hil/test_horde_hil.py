@@ -175,3 +175,26 @@ def test_a_prediction_demon_cannot_be_evaluated(session) -> None:
               "20", "--orient", "sim", "--sim-control", SIM["control"], "--json")  # fmt: skip
     assert out["results"][0]["reward_sensor"].startswith("minimize ")
     assert out["results"][0]["evaluations"][0]["avg_return"] is not None
+
+
+def test_the_qemu_horde_image_learns_what_its_log_replays(qemu_horde_image, harness, tmp_path):
+    """The same on the emulated Cortex-M4F: the 200 demons in PSRAM, learned on board."""
+    proc, host_port, bus_port = harness.start_qemu(qemu_horde_image)
+    sim = harness.start_sim(bus_port)
+    try:
+        cli = Cli(env_for(host_port, harness, tmp_path))
+        cli("idle")
+        before = cli("bank", "show", "--json")
+        assert before["capacity"] == [92, 108] and before["control"] == 8
+        done = cli("bank", "set", str(HORDE), "--json", schema="bank_set")
+        assert done["config_hash"] != before["config_hash"]
+        cli("calibrate", "--json")
+        learned = cli("learn", "--decisions", "300", "--timeout", "300", "--json")
+        assert learned["decisions"] == 300
+        log = tmp_path / "qemu-horde.parquet"
+        cli("logs", "pull", str(log), "--json")
+        checked = cli("bank", "check", str(log), "--json", schema="bank_check")
+        assert checked["all_identical"] and checked["demons"] == 200, checked["differ"][:3]
+    finally:
+        harness.stop_process(sim)
+        harness.stop_process(proc)

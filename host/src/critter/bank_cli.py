@@ -217,6 +217,8 @@ def register(app: typer.Typer) -> None:
                     f"the robot is {mode.name}: run `critter idle`, then set the bank"
                 )
             held = set_robot_horde(robot, horde)
+        # The configuration hash a new session's Hello reports (this session's is the old one).
+        with connect(link, key, baud) as robot:
             rec = {
                 "file": str(horde_file),
                 "control": len(held.control),

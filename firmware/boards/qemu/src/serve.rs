@@ -1,17 +1,24 @@
 //! The board's main loops: the app (`critter_app::firmware::Firmware`) over Ethernet
 //! ([`ethernet`], the `critter-qemu` image) or over the UARTs ([`uart`], `critter-qemu-uart`),
 //! with the thesis bank, the step log in PSRAM and the key of [`crate::key`] (the development
-//! key unless `--key-file` names another). The same loops with a
+//! key unless `--key-file` names another); over Ethernet with a horde the host configures in
+//! place of the thesis bank, its pool of demons in PSRAM beside a smaller log
+//! ([`ethernet_horde`], `critter-qemu-horde`). The same loops with a
 //! [`LoopMeter`] are the `critter-qemu-*-meter` images of `tests/bench/qemu_transport.py`.
 
 use core::cell::RefCell;
+use core::mem::MaybeUninit;
 use core::ptr::addr_of_mut;
 
+use critter_app::bank::LearnerBank;
 use critter_app::bus_port::{InPlace, SlcanPort};
 use critter_app::firmware::Firmware;
+use critter_app::horde::{CONTROL_DEMONS, PREDICTION_DEMONS};
+use critter_app::horde_bank::HordeLearners;
 use critter_app::host_port::HostPort;
 use critter_app::robot::{Robot, RobotConfig};
 use critter_app::thesis_bank::{BankConfig, ThesisLearners};
+use critter_learn::horde::{ControlSlot, PredictionSlot};
 use critter_learn::ThesisBank;
 use critter_protocol::link::{encode_frame, MAX_WIRE_FRAME};
 use critter_protocol::messages::{ErrorCode, ErrorReport, Frame, Message};
@@ -58,12 +65,9 @@ static STACK: static_cell::StaticCell<RefCell<NetStack<'static>>> = static_cell:
 
 type App = Firmware<'static, ThesisLearners<'static>>;
 
-/// The app with the thesis bank and the boot's key ([`crate::key`]), its clock started.
-fn app(clock: &SysTickClock, nonce: [u8; BOOT_NONCE_LEN]) -> App {
-    // SAFETY: the only reference ever made to the log region (this runs once: BANK.take()
-    // below ends the program on a second call).
-    let log_memory = unsafe { &mut *addr_of_mut!(LOG_MEMORY) };
-    let key = match boot_key(critter_app::DEV_KEY_TEXT) {
+/// The boot's key ([`crate::key`]), or the end of the program with a message naming the fix.
+fn key() -> critter_protocol::auth::Key {
+    match boot_key(critter_app::DEV_KEY_TEXT) {
         Ok(key) => key,
         Err(e) => {
             cortex_m_semihosting::heprintln!(
@@ -73,8 +77,70 @@ fn app(clock: &SysTickClock, nonce: [u8; BOOT_NONCE_LEN]) -> App {
             );
             exit(false)
         }
-    };
+    }
+}
+
+/// The app with the thesis bank and the boot's key, its clock started.
+fn app(clock: &SysTickClock, nonce: [u8; BOOT_NONCE_LEN]) -> App {
+    // SAFETY: the only reference ever made to the log region (this runs once: BANK.take()
+    // below ends the program on a second call).
+    let log_memory = unsafe { &mut *addr_of_mut!(LOG_MEMORY) };
+    let key = key();
     let Ok(learners) = ThesisLearners::new(BANK.take(), BankConfig::THESIS) else {
+        exit(false)
+    };
+    let robot = Robot::new(learners, log_memory, RobotConfig::default(), clock.now_ms());
+    Firmware::new(robot, HostPort::new(key, nonce))
+}
+
+/// The horde image's share of PSRAM for the step log: what the pool of demons leaves, 9 MiB
+/// (94,208 decisions with all 46 sensors, 2.6 hours at 10 Hz); `make bench` reports both from
+/// the ELF.
+const HORDE_LOG_BYTES: usize = 9 * 1024 * 1024;
+
+#[link_section = ".log"]
+static mut HORDE_LOG_MEMORY: [u8; HORDE_LOG_BYTES] = [0; HORDE_LOG_BYTES];
+
+type ControlPool = [ControlSlot; CONTROL_DEMONS];
+type PredictionPool = [PredictionSlot; PREDICTION_DEMONS];
+
+/// The pool of demon slots in PSRAM (memory.x's `.horde`), not zeroed at boot: [`horde_app`]
+/// writes every slot before it makes a reference to them.
+#[link_section = ".horde"]
+static mut CONTROL_POOL: MaybeUninit<ControlPool> = MaybeUninit::uninit();
+#[link_section = ".horde"]
+static mut PREDICTION_POOL: MaybeUninit<PredictionPool> = MaybeUninit::uninit();
+static HORDE_TAKEN: ConstStaticCell<()> = ConstStaticCell::new(());
+
+/// The horde image's app: a horde the host configures (`critter bank set`) over 92 control
+/// and 108 prediction slots in PSRAM, booting with the thesis bank's 8 learners.
+pub type HordeApp = Firmware<'static, HordeLearners<'static>>;
+
+fn horde_app(clock: &SysTickClock, nonce: [u8; BOOT_NONCE_LEN]) -> HordeApp {
+    // A second call would make second references to the statics below: end instead.
+    let Some(_) = HORDE_TAKEN.try_take() else {
+        exit(false)
+    };
+    // SAFETY: this runs once (above), so these are the only references ever made to the log
+    // region and the pool; each slot is written whole, one at a time (never a whole array on
+    // the stack), before the references to the arrays are made.
+    let (log_memory, control, prediction) = unsafe {
+        let c = addr_of_mut!(CONTROL_POOL).cast::<ControlSlot>();
+        for k in 0..CONTROL_DEMONS {
+            c.add(k).write(ControlSlot::UNCONFIGURED);
+        }
+        let p = addr_of_mut!(PREDICTION_POOL).cast::<PredictionSlot>();
+        for j in 0..PREDICTION_DEMONS {
+            p.add(j).write(PredictionSlot::UNCONFIGURED);
+        }
+        (
+            &mut *addr_of_mut!(HORDE_LOG_MEMORY),
+            (*addr_of_mut!(CONTROL_POOL)).assume_init_mut(),
+            (*addr_of_mut!(PREDICTION_POOL)).assume_init_mut(),
+        )
+    };
+    let key = key();
+    let Ok(learners) = HordeLearners::new(control, prediction) else {
         exit(false)
     };
     let robot = Robot::new(learners, log_memory, RobotConfig::default(), clock.now_ms());
@@ -91,7 +157,19 @@ fn start_clock() -> SysTickClock {
 /// Serves the robot bus on TCP port [`BUS_PORT`] and the host link on [`HOST_LINK_PORT`]
 /// of the LAN9118, as the native board does: a new bus peer starts a fresh SLCAN stream, a new
 /// host a fresh session, a second host is sent `Error(LinkBusy)` and closed.
-pub fn ethernet(mut meter: Option<&mut LoopMeter>) -> ! {
+pub fn ethernet(meter: Option<&mut LoopMeter>) -> ! {
+    ethernet_with(app, meter)
+}
+
+/// [`ethernet`] with the horde image's app ([`HordeApp`]): the `critter-qemu-horde` image.
+pub fn ethernet_horde(meter: Option<&mut LoopMeter>) -> ! {
+    ethernet_with(horde_app, meter)
+}
+
+fn ethernet_with<B: LearnerBank>(
+    make_app: fn(&SysTickClock, [u8; BOOT_NONCE_LEN]) -> Firmware<'static, B>,
+    mut meter: Option<&mut LoopMeter>,
+) -> ! {
     let clock = start_clock();
     let nonce = boot_nonce();
     // SAFETY: the LAN9118 of mps2-an386, driven by this one instance.
@@ -133,7 +211,7 @@ pub fn ethernet(mut meter: Option<&mut LoopMeter>) -> ! {
         REFUSER_RX_BUF.take(),
         REFUSER_TX_BUF.take(),
     );
-    let mut fw = app(&clock, nonce);
+    let mut fw = make_app(&clock, nonce);
     // SAFETY: the board's DefaultHandler serves the LAN9118's lines.
     unsafe { crate::lan9118::unmask_interrupt() };
     loop {
@@ -251,7 +329,7 @@ impl LoopMeter {
 
     /// Prints the totals through semihosting (QEMU's stdout) each [`REPORT_EVERY_TICKS`]
     /// robot ticks: `LOOP tick=... net_busy=... ...`.
-    fn report_every(&mut self, fw: &App) {
+    fn report_every<B: LearnerBank>(&mut self, fw: &Firmware<'static, B>) {
         let tick = fw.robot.last_tick();
         let due = match self.last_report {
             None => tick > 0,
