@@ -4,7 +4,7 @@
                                         so that the linker refuses a build that does not fit
      0x21000000 16 MiB  PSRAM        -> PSRAM, external RAM as a real board has it: the step
                                         log's own region (.log) first, then the horde's weights
-                                        (.horde, used by the horde bench image only) */
+                                        (.horde, used by the horde images only) */
 MEMORY
 {
   FLASH : ORIGIN = 0x00000000, LENGTH = 4M
@@ -28,7 +28,7 @@ SECTIONS
     __elog = .;
   } > PSRAM
 
-  /* The horde's demons (src/bin/horde_bench.rs): NOLOAD too; the image writes every slot
+  /* The horde's demons (src/bin/horde.rs, src/bin/horde_bench.rs): NOLOAD too; the image writes every slot
      before it makes a reference to it. After the log, so that the log never moves. */
   .horde (NOLOAD) : ALIGN(8)
   {
