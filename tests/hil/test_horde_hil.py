@@ -84,6 +84,9 @@ def test_the_thesis_firmware_says_it_has_no_horde(native_binary, harness, tmp_pa
 def test_a_horde_that_does_not_fit_is_refused_and_changes_nothing(session) -> None:
     cli, work = session
     cli("idle")
+    # `params get` lists the robot's other parameters; the demons are `bank show`'s.
+    got = cli("params", "get", "--json")["parameters"]
+    assert "safety_timeout" in got and not any(k.startswith("learner.") for k in got)
     before = cli("bank", "show", "--json", schema="bank_show")
     assert (before["control"], before["prediction"], before["capacity"]) == (8, 0, [92, 108])
     big = work / "big.toml"

@@ -225,10 +225,17 @@ def register(app: typer.Typer) -> None:
         baud: BaudOption = None,
         as_json: JsonOption = False,
     ) -> None:
-        """Read parameters (all of them without names)."""
+        """Read parameters (all of them without names; on a horde firmware all but the
+        demons, which `critter bank show` lists)."""
+        from critter_protocol.messages import ParameterId
+
         parsed = [params.parse_name(n) for n in names or []]
         with connect(link, key, baud) as robot:
             learners = robot.status().learners
+            if not parsed and robot.optional_parameter(ParameterId.HordeShape()) is not None:
+                # A horde's demons are not all learners of the thesis bank's kind: they are
+                # `critter bank show`'s; list the rest.
+                learners = 0
             for n in parsed:
                 if n.kind == "learner" and n.learner >= learners:
                     raise CritterError(f"{n}: the robot has learners 0..{learners - 1}")
