@@ -25,6 +25,10 @@ BENCHES: list[tuple[str, list[str]]] = [
         [sys.executable, "tests/bench/horde_bench.py"],
     ),
     (
+        "the production horde image: the whole firmware with 200 demons (QEMU -icount)",
+        [sys.executable, "tests/bench/horde_loop.py"],
+    ),
+    (
         "QEMU board transports: Ethernet vs UART vs native (lockstep ticks/s, instructions)",
         [sys.executable, "tests/bench/qemu_transport.py"],
     ),
