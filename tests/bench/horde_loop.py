@@ -79,6 +79,7 @@ def run(decisions: int) -> dict:
         while sim.poll() is None:
             robot.pump(0.2)
         learned = robot.learner_status(len(horde) - 1).steps
+        traces = [robot.learner_status(k).trace_len for k in range(len(horde))]
     finally:
         if sim is not None:
             hil.stop_process(sim)
@@ -104,6 +105,9 @@ def run(decisions: int) -> dict:
         "instructions_per_decision": round(per_tick * TICKS_PER_DECISION),
         "cpu_share": per_tick * TICKS_PER_S / CPU_HZ,
         "frames_per_tick": (d["rx_frames"] + d["tx_frames"]) / n,
+        # Trace lengths at the end (the bench image reports its stream's means).
+        "mean_control_trace": sum(traces[: len(horde.control)]) / len(horde.control),
+        "mean_prediction_trace": sum(traces[len(horde.control) :]) / len(horde.prediction),
     }
 
 
@@ -125,6 +129,8 @@ def main() -> int:
     print(f"  instructions per decision: {r['instructions_per_decision']:,}")
     print(f"  share of a 168 MHz Cortex-M4 at 100 ticks/s: {100 * r['cpu_share']:.2f}%")
     print(f"  Ethernet frames per tick: {r['frames_per_tick']:.2f}")
+    print(f"  mean trace entries at the end: control {r['mean_control_trace']:.1f}, "
+          f"prediction {r['mean_prediction_trace']:.1f}")  # fmt: skip
     return 0
 
 
