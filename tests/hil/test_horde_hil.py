@@ -119,7 +119,7 @@ def test_set_learn_pull_and_every_demon_replays_bit_exact(session) -> None:
 
     assert read_horde(work / "robot.toml") == read_horde(HORDE)
 
-    cli("calibrate", "--json")
+    cli("calibrate", "--out", str(work / "ranges.toml"), "--json")
     learned = cli("learn", "--decisions", str(DECISIONS), "--timeout", "300", "--json")
     assert learned["decisions"] == DECISIONS and len(learned["learners"]) == 200
     log = work / "horde.parquet"
@@ -163,6 +163,19 @@ def test_set_learn_pull_and_every_demon_replays_bit_exact(session) -> None:
     deltas = [s["learners"][k]["recent_abs_delta"] for k in groups[2]["order"]]
     assert deltas == sorted(deltas)
 
+    # A prediction demon's weights read back at their own size (2 × 2,050), as its CRC says.
+    from critter.robot import Robot
+    from critter.settings import resolve
+    from critter_protocol.messages import WeightVector
+
+    settings = resolve(cli.env["CRITTER_LINK"], Path(cli.env["CRITTER_KEY"]), None)
+    with Robot.connect(settings) as robot:
+        theta = robot.read_weights(150, WeightVector.Theta)
+        w = robot.read_weights(150, WeightVector.W)
+        assert len(theta) == len(w) == 2050
+        words = np.array(theta + w, dtype="<i4").tobytes()
+        assert zlib.crc32(words) == robot.learner_status(150).weights_crc
+
     # The horde's own replay scores the predictions against the log's returns.
     rep = cli("replay", str(log), "--report", str(work / "report"), "--json")
     assert len(rep["prediction"]) == 108 and len(rep["control"]) == 92
@@ -191,7 +204,7 @@ def test_the_qemu_horde_image_learns_what_its_log_replays(qemu_horde_image, harn
         assert before["capacity"] == [92, 108] and before["control"] == 8
         done = cli("bank", "set", str(HORDE), "--json", schema="bank_set")
         assert done["config_hash"] != before["config_hash"]
-        cli("calibrate", "--json")
+        cli("calibrate", "--out", str(tmp_path / "ranges.toml"), "--json")
         learned = cli("learn", "--decisions", "300", "--timeout", "300", "--json")
         assert learned["decisions"] == 300
         log = tmp_path / "qemu-horde.parquet"

@@ -120,6 +120,12 @@ pub trait LearnerBank {
     /// Weights are addressed as one i32 array per learner: theta then w.
     fn weights_len(&self) -> usize;
 
+    /// Learner `k`'s weights (θ then w), where learners differ in size (a horde's prediction
+    /// demons have fewer features than its control demons).
+    fn learner_weights_len(&self, _k: usize) -> usize {
+        self.weights_len()
+    }
+
     /// Copies learner `k`'s weights from `offset` into `out`; returns how many were copied.
     fn read_weights(&self, k: usize, offset: usize, out: &mut [i32]) -> usize;
 

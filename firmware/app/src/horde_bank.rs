@@ -17,7 +17,7 @@
 use critter_learn::bank::{BankSlot, THESIS_FEATURES};
 use critter_learn::horde::{
     ControlDemon, ControlSlot, FixedHorde, Goal, PredictionDemon, PredictionSlot, SensorRange,
-    PREDICTION_TRACE_CAPACITY,
+    PREDICTION_FEATURES, PREDICTION_TRACE_CAPACITY,
 };
 use critter_learn::learner::DEFAULT_TRACE_THRESHOLD;
 use critter_learn::numerics::WIDE_FRAC;
@@ -487,6 +487,14 @@ impl LearnerBank for HordeLearners<'_> {
 
     fn weights_len(&self) -> usize {
         2 * THESIS_FEATURES
+    }
+
+    fn learner_weights_len(&self, k: usize) -> usize {
+        if k < self.n_control {
+            2 * THESIS_FEATURES
+        } else {
+            2 * PREDICTION_FEATURES
+        }
     }
 
     fn read_weights(&self, k: usize, offset: usize, out: &mut [i32]) -> usize {

@@ -782,7 +782,7 @@ impl<'a, B: LearnerBank> Robot<'a, B> {
         if k >= self.bank.learners() {
             return Err(CommandError::InvalidArgument(Argument::Learner));
         }
-        if offset.saturating_add(values.len()) > self.bank.weights_len() {
+        if offset.saturating_add(values.len()) > self.bank.learner_weights_len(k) {
             return Err(CommandError::InvalidArgument(Argument::WeightsRange));
         }
         self.bank.write_weights(k, offset, values);

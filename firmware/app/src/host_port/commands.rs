@@ -170,7 +170,7 @@ impl HostPort {
                 len,
             } => read_weights(robot, learner, vector, offset, len),
             Command::WriteWeights(chunk) => {
-                let half = robot.bank.weights_len() / 2;
+                let half = robot.bank.learner_weights_len(usize::from(chunk.learner)) / 2;
                 let base = match chunk.vector {
                     WeightVector::Theta => 0,
                     WeightVector::W => half,
@@ -409,7 +409,7 @@ pub(super) fn read_weights<B: LearnerBank>(
     len: u16,
 ) -> Result<Message, Refusal> {
     let k = usize::from(learner);
-    let half = robot.bank.weights_len() / 2;
+    let half = robot.bank.learner_weights_len(k) / 2;
     if k >= robot.bank.learners() {
         return Err(Refusal::argument(
             NackReason::InvalidArgument,
