@@ -176,6 +176,10 @@ def test_set_learn_pull_and_every_demon_replays_bit_exact(session) -> None:
         words = np.array(theta + w, dtype="<i4").tobytes()
         assert zlib.crc32(words) == robot.learner_status(150).weights_crc
 
+    # A weights file holds a bank of one size: for a horde, `bank check` is the comparison.
+    refused = cli("weights", "pull", str(work / "horde.npz"), code=2).stderr
+    assert "critter bank check" in refused and refused.count("\n") == 1
+
     # The horde's own replay scores the predictions against the log's returns.
     rep = cli("replay", str(log), "--report", str(work / "report"), "--json")
     assert len(rep["prediction"]) == 108 and len(rep["control"]) == 92

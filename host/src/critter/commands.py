@@ -604,6 +604,12 @@ def progress_bar(quiet: bool, *extra) -> Progress:
 def pull_weights(robot: Robot) -> tuple[Weights, list[int]]:
     """Every learner's θ and w from the robot, each learner's CRC checked against the robot's."""
     experiment = read_experiment(robot)
+    if experiment.horde is not None:
+        raise CritterError(
+            "the robot runs a horde, whose demons' weights differ in size by kind: check them "
+            "against a replay of its log with `critter bank check LOG` (CRC-32 per demon), or "
+            "read one with critter.robot.Robot.read_weights"
+        )
     theta, w, crcs = [], [], []
     for k in range(len(experiment.learners)):
         theta.append(robot.read_weights(k, WeightVector.Theta))
