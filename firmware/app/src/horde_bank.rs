@@ -31,7 +31,7 @@ use critter_protocol::sensors::SENSOR_COUNT;
 use crate::bank::{BankError, LearnerBank, LearnerHealth, LearnerParams};
 use crate::behaviour::PROB_ONE_Q15;
 use crate::calibration::SensorRanges;
-use crate::thesis_bank::{weights_crc, BankConfig, LEARNERS};
+use crate::thesis_bank::{read_slot, weights_crc, write_slot, BankConfig, LEARNERS};
 
 /// Demons a horde may hold: learner indices travel as u8.
 pub const MAX_DEMONS: usize = u8::MAX as usize;
@@ -195,49 +195,6 @@ fn range_of(ranges: &SensorRanges, s: usize) -> SensorRange {
 
 fn widen(sensors: &[i16; SENSOR_COUNT]) -> [i32; SENSOR_COUNT] {
     sensors.map(i32::from)
-}
-
-fn read_slot<S: LearnerStorage<Fixed>>(
-    slot: &BankSlot<Fixed, S>,
-    offset: usize,
-    out: &mut [i32],
-) -> usize {
-    let (theta, w) = (slot.learner.theta(), slot.learner.w());
-    let mut n = 0;
-    for (i, o) in out.iter_mut().enumerate() {
-        let at = offset + i;
-        *o = match (
-            theta.get(at),
-            at.checked_sub(theta.len()).and_then(|j| w.get(j)),
-        ) {
-            (Some(t), _) => *t,
-            (None, Some(x)) => *x,
-            (None, None) => break,
-        };
-        n += 1;
-    }
-    n
-}
-
-fn write_slot<S: LearnerStorage<Fixed>>(
-    slot: &mut BankSlot<Fixed, S>,
-    offset: usize,
-    values: &[i32],
-) -> usize {
-    let (theta, w) = slot.learner.weights_mut();
-    let mut n = 0;
-    for (i, v) in values.iter().enumerate() {
-        let at = offset + i;
-        if let Some(t) = theta.get_mut(at) {
-            *t = *v;
-        } else if let Some(x) = at.checked_sub(theta.len()).and_then(|j| w.get_mut(j)) {
-            *x = *v;
-        } else {
-            break;
-        }
-        n += 1;
-    }
-    n
 }
 
 fn health<S: LearnerStorage<Fixed>>(slot: &BankSlot<Fixed, S>) -> LearnerHealth {

@@ -10,8 +10,8 @@
 
 use critter_learn::numerics::WIDE_FRAC;
 use critter_learn::{
-    BankLearnerConfig, Behaviour, BehaviourMode, Fixed, LearnerConfig, LearnerKind, RewardSource,
-    TargetPolicy, ThesisBank, TileCoderConfig, TileInput, TraceKind,
+    BankLearnerConfig, BankSlot, Behaviour, BehaviourMode, Fixed, LearnerConfig, LearnerKind,
+    LearnerStorage, RewardSource, TargetPolicy, ThesisBank, TileCoderConfig, TileInput, TraceKind,
 };
 use critter_protocol::messages::Argument;
 use critter_protocol::sensors::SENSOR_COUNT;
@@ -124,6 +124,51 @@ pub fn weights_crc(theta: &[i32], w: &[i32]) -> u32 {
         digest.update(&word.to_le_bytes());
     }
     digest.finalize()
+}
+
+/// Copies a slot's weights (θ then w, one array) from `offset` into `out`; returns how many.
+pub(crate) fn read_slot<S: LearnerStorage<Fixed>>(
+    slot: &BankSlot<Fixed, S>,
+    offset: usize,
+    out: &mut [i32],
+) -> usize {
+    let (theta, w) = (slot.learner.theta(), slot.learner.w());
+    let mut n = 0;
+    for (i, o) in out.iter_mut().enumerate() {
+        let at = offset + i;
+        *o = match (
+            theta.get(at),
+            at.checked_sub(theta.len()).and_then(|j| w.get(j)),
+        ) {
+            (Some(t), _) => *t,
+            (None, Some(x)) => *x,
+            (None, None) => break,
+        };
+        n += 1;
+    }
+    n
+}
+
+/// Writes a slot's weights (θ then w, one array) at `offset`; returns how many were written.
+pub(crate) fn write_slot<S: LearnerStorage<Fixed>>(
+    slot: &mut BankSlot<Fixed, S>,
+    offset: usize,
+    values: &[i32],
+) -> usize {
+    let (theta, w) = slot.learner.weights_mut();
+    let mut n = 0;
+    for (i, v) in values.iter().enumerate() {
+        let at = offset + i;
+        if let Some(t) = theta.get_mut(at) {
+            *t = *v;
+        } else if let Some(x) = at.checked_sub(theta.len()).and_then(|j| w.get_mut(j)) {
+            *x = *v;
+        } else {
+            break;
+        }
+        n += 1;
+    }
+    n
 }
 
 /// The thesis bank in static memory, with its configuration.
@@ -324,44 +369,17 @@ impl LearnerBank for ThesisLearners<'_> {
     }
 
     fn read_weights(&self, k: usize, offset: usize, out: &mut [i32]) -> usize {
-        let Some(slot) = self.bank.slots().get(k) else {
-            return 0;
-        };
-        let (theta, w) = (slot.learner.theta(), slot.learner.w());
-        let mut n = 0;
-        for (i, o) in out.iter_mut().enumerate() {
-            let at = offset + i;
-            *o = match (
-                theta.get(at),
-                at.checked_sub(theta.len()).and_then(|j| w.get(j)),
-            ) {
-                (Some(t), _) => *t,
-                (None, Some(x)) => *x,
-                (None, None) => break,
-            };
-            n += 1;
-        }
-        n
+        self.bank
+            .slots()
+            .get(k)
+            .map_or(0, |slot| read_slot(slot, offset, out))
     }
 
     fn write_weights(&mut self, k: usize, offset: usize, values: &[i32]) -> usize {
-        let Some(slot) = self.bank.slots_mut().get_mut(k) else {
-            return 0;
-        };
-        let (theta, w) = slot.learner.weights_mut();
-        let mut n = 0;
-        for (i, v) in values.iter().enumerate() {
-            let at = offset + i;
-            if let Some(t) = theta.get_mut(at) {
-                *t = *v;
-            } else if let Some(x) = at.checked_sub(theta.len()).and_then(|j| w.get_mut(j)) {
-                *x = *v;
-            } else {
-                break;
-            }
-            n += 1;
-        }
-        n
+        self.bank
+            .slots_mut()
+            .get_mut(k)
+            .map_or(0, |slot| write_slot(slot, offset, values))
     }
 
     fn status(&self, k: usize) -> LearnerHealth {
