@@ -95,7 +95,15 @@ impl<N: Numerics> LearnerStorage<N> for VecStorage<N> {
 
 const NEXTING_FEATURES: usize = 6065;
 const NEXTING_ACTIVE: usize = 457;
-const NEXTING_LEARNERS: usize = 2000;
+const NEXTING_LEARNERS_DEFAULT: usize = 2000;
+
+/// The number of nexting learners: 2000, or `CRITTER_NEXTING_LEARNERS` (fewer for callgrind).
+fn nexting_learners() -> usize {
+    std::env::var("CRITTER_NEXTING_LEARNERS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(NEXTING_LEARNERS_DEFAULT)
+}
 const NEXTING_STEPS: usize = 200;
 
 /// Active features of a slowly changing observation: 6065 features in 457 groups of 13 or 14,
@@ -137,7 +145,7 @@ fn nexting_features(steps: usize) -> Vec<Vec<u32>> {
 fn nexting_run<N: Numerics>(kind: LearnerKind, features: &[Vec<u32>]) -> (f64, f64, u64) {
     let mut target = [0.0; MAX_ACTIONS];
     target[0] = 1.0;
-    let mut learners: Vec<Learner<N, VecStorage<N>>> = (0..NEXTING_LEARNERS)
+    let mut learners: Vec<Learner<N, VecStorage<N>>> = (0..nexting_learners())
         .map(|k| {
             let cfg = LearnerConfig {
                 kind,
@@ -186,7 +194,7 @@ fn nexting_run<N: Numerics>(kind: LearnerKind, features: &[Vec<u32>]) -> (f64, f
         if t >= NEXTING_STEPS / 4 {
             per_step.push(elapsed * 1e3);
         }
-        trace_len = learners.iter().map(|l| l.trace().len()).sum::<usize>() / NEXTING_LEARNERS;
+        trace_len = learners.iter().map(|l| l.trace().len()).sum::<usize>() / learners.len();
     }
     let mut digest = 0xcbf2_9ce4_8422_2325u64;
     for learner in &learners {
@@ -283,8 +291,9 @@ fn nexting() {
         .collect();
     let features = nexting_features(NEXTING_STEPS);
     println!(
-        "nexting scale: {NEXTING_LEARNERS} learners, {NEXTING_FEATURES} features, {NEXTING_ACTIVE} \
-         active, λ 0.7, {NEXTING_STEPS} steps (median of the last 150)"
+        "nexting scale: {} learners, {NEXTING_FEATURES} features, {NEXTING_ACTIVE} \
+         active, λ 0.7, {NEXTING_STEPS} steps (median of the last 150)",
+        nexting_learners()
     );
     println!("  learner  scalar   ms per step   mean trace length   vs reference   weights digest");
     for &(kind, name) in &kinds {
