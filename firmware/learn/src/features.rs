@@ -75,6 +75,33 @@ impl<'a, N: Numerics> FeatureView<'a, N> {
         }
         Ok(())
     }
+
+    /// [`FeatureView::check`] for views of any length, as [`crate::Learner::update`] takes
+    /// them (hundreds of indices at nexting scale): a long view that [`ascending_below`] passes
+    /// is valid; any other is walked in order by `check`, which names the first bad index.
+    #[inline(always)]
+    pub(crate) fn check_any_length(&self, n_state_features: usize) -> Result<(), StepError> {
+        if self.index.len() > SHORT_VIEW && ascending_below(self.index, n_state_features) {
+            return Ok(());
+        }
+        self.check(n_state_features)
+    }
+}
+
+/// Views longer than this are checked by [`ascending_below`] first; a tile coder's few
+/// indices (the thesis coder's 7) go straight to the walk in order.
+const SHORT_VIEW: usize = 32;
+
+/// Whether `index` is strictly ascending and below `n`, out of line: strictly ascending indices
+/// are all below the last, so one comparison per pair, without a branch (the loop
+/// vectorizes), and one bound.
+#[inline(never)]
+fn ascending_below(index: &[u32], n: usize) -> bool {
+    let ascending = index
+        .iter()
+        .zip(index.iter().skip(1))
+        .fold(true, |ok, (&a, &b)| ok & (a < b));
+    ascending && index.last().is_some_and(|&last| (last as usize) < n)
 }
 
 /// An owned binary sparse feature vector with room for `K` active features (what the tile coder
@@ -115,5 +142,40 @@ impl<const K: usize> StateFeatures<K> {
     /// A view for the learner.
     pub fn view<N: Numerics>(&self) -> FeatureView<'_, N> {
         FeatureView::binary(self.indices())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::numerics::{Dither, F64};
+    use std::vec::Vec;
+
+    /// `check_any_length` gives the error (or none) of `check`'s walk in order, for views short
+    /// and long, valid, out of range, unsorted or repeated anywhere, empty or of one index.
+    #[test]
+    fn check_equals_the_walk_in_order() {
+        let mut rng = Dither::from_seed(21);
+        let (mut bad, mut good, mut long_good) = (0, 0, 0);
+        for round in 0..4000 {
+            let len = (rng.next_u32() % 80) as usize;
+            let mut index: Vec<u32> = (0..len).map(|_| rng.next_u32() % 200).collect();
+            if round % 2 == 0 {
+                index.sort_unstable();
+                index.dedup();
+            }
+            let n = [100, 150, 200, 1000][round % 4];
+            let view = FeatureView::<F64>::binary(&index);
+            let expected = view.check(n);
+            assert_eq!(view.check_any_length(n), expected, "{index:?} < {n}");
+            if expected.is_ok() {
+                good += 1;
+                long_good += usize::from(index.len() > SHORT_VIEW);
+            } else {
+                bad += 1;
+            }
+        }
+        assert!(good > 500 && bad > 500, "{good} {bad}");
+        assert!(long_good > 100, "{long_good}");
     }
 }

@@ -448,9 +448,9 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
                 n_actions,
             });
         }
-        tr.x_t.check(n_state)?;
+        tr.x_t.check_any_length(n_state)?;
         if !tr.terminal {
-            tr.x_tp1.check(n_state)?;
+            tr.x_tp1.check_any_length(n_state)?;
         }
         Ok(self.update_checked(tr))
     }
