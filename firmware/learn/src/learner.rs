@@ -452,7 +452,7 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
         if !tr.terminal {
             tr.x_tp1.check_any_length(n_state)?;
         }
-        Ok(self.update_checked(tr))
+        Ok(self.update_checked::<true>(tr))
     }
 
     /// [`Learner::update`] for a caller that has checked both feature views against
@@ -467,12 +467,15 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
         if n_state_features != self.n_state_features || tr.a_t >= self.n_actions {
             return self.update(tr);
         }
-        Ok(self.update_checked(tr))
+        Ok(self.update_checked::<false>(tr))
     }
 
-    /// The update itself: `tr.a_t` and the feature views are valid.
+    /// The update itself: `tr.a_t` and the feature views are valid. With `LARGE`, a large
+    /// merge does the pass over e_t as it writes e_t ([`Learner::merge_and_pass`]): the path
+    /// of a learner updated on its own, as at nexting scale; the bank's learners (a tile
+    /// coder's few features, short traces) keep the update without it.
     #[inline(always)]
-    fn update_checked(&mut self, tr: &Transition<'_, N>) -> N::Wide {
+    fn update_checked<const LARGE: bool>(&mut self, tr: &Transition<'_, N>) -> N::Wide {
         let n_state = self.n_state_features;
         let n_actions = self.n_actions;
         let kind = self.config.kind;
@@ -564,32 +567,54 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             start: &mut trace_start,
             len: &mut trace_len,
         };
-        let evicted = trace.decay_and_add(
-            N::scale_from_wide(decay_t),
-            decay_t == N::WIDE_ZERO,
-            c.threshold,
-            block_t,
-            &tr.x_t,
-            weight_t,
-            trace_kind,
-            arith,
-        );
-
-        // One pass over e_t: θ += α_θ δ_t e_t (Figure 3.1, first term of θ); for GQ also wᵀe_t
-        // (each w_j read before it moves, so with w_t) and w += α_w δ_t e_t.
-        let alpha_delta = N::wide_mul(c.alpha_theta, delta_t, &mut arith.saturations);
-        let s_theta = N::scale_from_wide(alpha_delta);
-        let mut w_dot_e = N::WIDE_ZERO;
-        if gradient_correction {
-            let aw_delta = N::wide_mul(c.alpha_w, delta_t, &mut arith.saturations);
-            let pass = N::gq_pass(
-                s_theta,
-                N::scale_from_wide(aw_delta),
-                aw_delta != N::WIDE_ZERO,
+        let evicted;
+        let mut w_dot_e;
+        if LARGE && N::PASS_IN_MERGE && trace.is_large_merge(decay_t == N::WIDE_ZERO, tr.x_t.len())
+        {
+            // A large merge (nexting scale): the merge and the pass below in one loop.
+            evicted = 0;
+            w_dot_e = Self::merge_and_pass(
+                &mut trace,
+                theta,
+                w,
+                c,
+                decay_t,
+                delta_t,
+                block_t,
+                &tr.x_t,
+                weight_t,
+                trace_kind,
+                gradient_correction,
+                arith,
             );
-            w_dot_e = N::gq_trace_pass(theta, w, trace.entries(), &pass, arith);
-        } else if alpha_delta != N::WIDE_ZERO {
-            N::td_trace_pass(theta, trace.entries(), s_theta, arith);
+        } else {
+            evicted = trace.decay_and_add(
+                N::scale_from_wide(decay_t),
+                decay_t == N::WIDE_ZERO,
+                c.threshold,
+                block_t,
+                &tr.x_t,
+                weight_t,
+                trace_kind,
+                arith,
+            );
+
+            // One pass over e_t: θ += α_θ δ_t e_t (Figure 3.1, first term of θ); for GQ also
+            // wᵀe_t (each w_j read before it moves, so with w_t) and w += α_w δ_t e_t.
+            let alpha_delta = N::wide_mul(c.alpha_theta, delta_t, &mut arith.saturations);
+            let s_theta = N::scale_from_wide(alpha_delta);
+            w_dot_e = N::WIDE_ZERO;
+            if gradient_correction {
+                let aw_delta = N::wide_mul(c.alpha_w, delta_t, &mut arith.saturations);
+                let pass = N::gq_pass(
+                    s_theta,
+                    N::scale_from_wide(aw_delta),
+                    aw_delta != N::WIDE_ZERO,
+                );
+                w_dot_e = N::gq_trace_pass(theta, w, trace.entries(), &pass, arith);
+            } else if alpha_delta != N::WIDE_ZERO {
+                N::td_trace_pass(theta, trace.entries(), s_theta, arith);
+            }
         }
         if gradient_correction {
             // θ −= α_θ γ_{t+1} (1 − λ) (wᵀe_t) φ̄_{t+1} (Figure 3.1, second term of θ).
@@ -639,6 +664,95 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             self.episode_start = false;
         }
         delta_t
+    }
+
+    /// The merge of φ_t into the trace and the pass over e_t of [`Learner::update`] for a
+    /// large merge ([`TraceView::is_large_merge`]): in one loop
+    /// ([`TraceView::decay_and_add_applying`]) when the pass moves θ, θ += α_θ δ_t e_t, and for
+    /// GQ(λ) when [`Numerics::GQ_PASS_IN_MERGE`], wᵀe_t and w += α_w δ_t e_t; otherwise the
+    /// merge, then the pass. Returns wᵀe_t (zero for TD(λ)). The words, counters and rounding
+    /// sequence are those of the merge and the pass apart.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
+    fn merge_and_pass(
+        trace: &mut TraceView<'_, N>,
+        theta: &mut [N::Theta],
+        w: &mut [N::W],
+        c: &Coefficients<N>,
+        decay_t: N::Wide,
+        delta_t: N::Wide,
+        block_t: u32,
+        x_t: &FeatureView<'_, N>,
+        weight_t: Option<N::Scale>,
+        trace_kind: TraceKind,
+        gradient_correction: bool,
+        arith: &mut Arith,
+    ) -> N::Wide {
+        let (decay, zero) = (N::scale_from_wide(decay_t), decay_t == N::WIDE_ZERO);
+        let threshold = c.threshold;
+        let alpha_delta = N::wide_mul(c.alpha_theta, delta_t, &mut arith.saturations);
+        let s_theta = N::scale_from_wide(alpha_delta);
+        let mut w_dot_e = N::WIDE_ZERO;
+        if gradient_correction {
+            let aw_delta = N::wide_mul(c.alpha_w, delta_t, &mut arith.saturations);
+            let pass = N::gq_pass(
+                s_theta,
+                N::scale_from_wide(aw_delta),
+                aw_delta != N::WIDE_ZERO,
+            );
+            // θ and w cut to one length: one bound check per entry covers both.
+            let n = theta.len().min(w.len());
+            let (theta_n, w_n) = (&mut theta[..n], &mut w[..n]);
+            let sum = &mut w_dot_e;
+            let merged = N::GQ_PASS_IN_MERGE
+                && trace.decay_and_add_applying(
+                    decay,
+                    zero,
+                    threshold,
+                    block_t,
+                    x_t,
+                    weight_t,
+                    trace_kind,
+                    arith,
+                    #[inline(always)]
+                    move |j, e, arith| {
+                        let j = j as usize;
+                        let term = N::gq_entry(&pass, &mut theta_n[j], &mut w_n[j], e, arith);
+                        *sum = N::wide_add(*sum, term, &mut arith.saturations);
+                    },
+                );
+            if !merged {
+                trace.decay_and_add(
+                    decay, zero, threshold, block_t, x_t, weight_t, trace_kind, arith,
+                );
+                w_dot_e = N::gq_trace_pass(theta, w, trace.entries(), &pass, arith);
+            }
+            return w_dot_e;
+        }
+        let pass = N::td_pass(s_theta);
+        let theta_all = &mut *theta;
+        let merged = alpha_delta != N::WIDE_ZERO
+            && trace.decay_and_add_applying(
+                decay,
+                zero,
+                threshold,
+                block_t,
+                x_t,
+                weight_t,
+                trace_kind,
+                arith,
+                #[inline(always)]
+                move |j, e, arith| N::td_entry(&pass, &mut theta_all[j as usize], e, arith),
+            );
+        if !merged {
+            trace.decay_and_add(
+                decay, zero, threshold, block_t, x_t, weight_t, trace_kind, arith,
+            );
+            if alpha_delta != N::WIDE_ZERO {
+                N::td_trace_pass(theta, trace.entries(), s_theta, arith);
+            }
+        }
+        w_dot_e
     }
 
     /// Q(s, a) = θᵀφ(s, a) for every action (entries past `n_actions` are zero).
@@ -893,5 +1007,130 @@ pub(crate) fn check_non_negative(name: &'static str, value: f64) -> Result<(), C
             value,
             allowed: "[0, ∞) (finite)",
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::numerics::{Dither, Fixed, F64};
+    use std::boxed::Box;
+    use std::vec::Vec;
+
+    const STATE: usize = 1000;
+    const ACTIONS: usize = 2;
+    const GROUPS: usize = 80;
+
+    /// A learner updated on its own (`update`, whose large merges do the pass over e_t in the
+    /// same loop) and one updated as the bank does it (merge, then pass) give the same δ_t,
+    /// words, traces, counters and rounding state at every step: TD(λ), TD(λ)-IS, GQ(λ) and
+    /// Greedy-GQ(λ), accumulating and replacing traces, binary and valued features, episodes
+    /// that end, in f64 and fixed point.
+    #[test]
+    fn merge_and_pass_equal_apart() {
+        for seed in 0..8u64 {
+            let large_f64 = compare::<F64>(seed);
+            let large_fixed = compare::<Fixed>(seed);
+            assert!(
+                large_f64 > 30 && large_fixed > 30,
+                "{large_f64} {large_fixed}"
+            );
+        }
+    }
+
+    /// Runs 300 steps of a nexting-like stream (80 groups of 12 or 13 state features, one active
+    /// in each, moving to a neighbour at random) through both learners; returns how many steps
+    /// had a trace long enough for a large merge.
+    fn compare<N: Numerics>(seed: u64) -> usize {
+        let kinds = [
+            LearnerKind::OffPolicyTd,
+            LearnerKind::TdIs,
+            LearnerKind::Gq,
+            LearnerKind::GreedyGq,
+        ];
+        let kind = kinds[seed as usize % 4];
+        let config = LearnerConfig {
+            kind,
+            target: TargetPolicy::Fixed({
+                let mut p = [0.0; MAX_ACTIONS];
+                (p[0], p[1]) = (0.7, 0.3);
+                p
+            }),
+            behaviour: BehaviourMode::Given,
+            trace: [TraceKind::Accumulating, TraceKind::Replacing][(seed as usize / 4) % 2],
+            gamma: 0.97,
+            lambda: 0.8,
+            alpha_theta: 0.1 / GROUPS as f64,
+            alpha_w: 0.01 / GROUPS as f64,
+            trace_threshold: DEFAULT_TRACE_THRESHOLD,
+            seed,
+        };
+        type Storage<N> = ArrayStorage<N, { STATE * ACTIONS }, { STATE * ACTIONS }>;
+        let mut a: Box<Learner<N, Storage<N>>> = Box::new(Learner::UNCONFIGURED);
+        a.configure(&config, STATE, ACTIONS).unwrap();
+        let mut b = a.clone();
+        let mut rng = Dither::from_seed(seed + 100);
+        let start = |g: usize| g * STATE / GROUPS;
+        let size = |g: usize| start(g + 1) - start(g);
+        let mut cell: Vec<usize> = (0..GROUPS)
+            .map(|g| rng.next_u32() as usize % size(g))
+            .collect();
+        let mut sat = Saturations::default();
+        let features = |cell: &[usize]| -> Vec<u32> {
+            cell.iter()
+                .enumerate()
+                .map(|(g, &c)| (start(g) + c) as u32)
+                .collect()
+        };
+        let mut x_t = features(&cell);
+        let mut large = 0;
+        for step in 0..300 {
+            for (g, c) in cell.iter_mut().enumerate() {
+                let u = rng.next_u32();
+                if u % 10 < 3 {
+                    *c = if u & 1024 == 0 {
+                        (*c + 1) % size(g)
+                    } else {
+                        (*c + size(g) - 1) % size(g)
+                    };
+                }
+            }
+            let x_tp1 = features(&cell);
+            let values: Vec<N::Trace> = (0..GROUPS)
+                .map(|_| N::trace_from_f64(0.25 + (rng.next_u32() % 1000) as f64 / 800.0, &mut sat))
+                .collect();
+            let valued = seed % 3 == 1;
+            let view = |index| {
+                if valued {
+                    FeatureView::valued(index, &values).unwrap()
+                } else {
+                    FeatureView::binary(index)
+                }
+            };
+            let tr = Transition {
+                x_t: view(&x_t),
+                a_t: usize::from(rng.next_u32().is_multiple_of(3)),
+                r_tp1: N::wide_from_f64((rng.next_u32() % 100) as f64 / 100.0, &mut sat),
+                x_tp1: view(&x_tp1),
+                terminal: step % 97 == 96,
+                behaviour: Behaviour::from_f64([0.5, 0.8, 1.0][step % 3]).unwrap(),
+            };
+            large += usize::from(a.trace().len() > 2 * (GROUPS + 1));
+            let delta_a = a.update(&tr).unwrap();
+            let delta_b = b.update_checked::<false>(&tr);
+            let case = (N::NAME, seed, step);
+            assert_eq!(delta_a, delta_b, "{case:?}");
+            let entries = |l: &Learner<N, Storage<N>>| -> Vec<(u32, N::Trace)> {
+                l.trace().iter().map(|e| (e.index, e.value)).collect()
+            };
+            assert_eq!(entries(&a), entries(&b), "{case:?}");
+            assert_eq!(a.digest(), b.digest(), "{case:?}");
+            assert_eq!(a.saturations(), b.saturations(), "{case:?}");
+            assert_eq!(a.rounding_state(), b.rounding_state(), "{case:?}");
+            assert_eq!(a.arith.dither, b.arith.dither, "{case:?}");
+            assert_eq!(a.counters(), b.counters(), "{case:?}");
+            x_t = x_tp1;
+        }
+        large
     }
 }

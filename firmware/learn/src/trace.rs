@@ -19,6 +19,13 @@ const RUN_LOOP_MIN_ENTRIES_PER_INDEX: usize = 4;
 const LARGE_MERGE_MIN_INDICES: usize = 64;
 const LARGE_MERGE_MIN_ENTRIES_PER_INDEX: usize = 2;
 
+/// Whether a merge of k indices of φ_t into n old entries is a large one
+/// ([`TraceView::merge_large`]).
+#[inline(always)]
+fn is_large_merge(n: usize, k: usize) -> bool {
+    k >= LARGE_MERGE_MIN_INDICES && n > LARGE_MERGE_MIN_ENTRIES_PER_INDEX * (k + 1)
+}
+
 /// One trace entry.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TraceEntry<N: Numerics> {
@@ -88,10 +95,11 @@ impl<N: Numerics> TraceView<'_, N> {
             let one = |_: usize, _: &mut Arith| N::TRACE_ONE;
             let entry = |j: usize, arith: &mut Arith| entering(x, weight, j, arith);
             let (d, t, b) = (decay, threshold, block);
-            if k >= LARGE_MERGE_MIN_INDICES && n > LARGE_MERGE_MIN_ENTRIES_PER_INDEX * (k + 1) {
+            if is_large_merge(n, k) {
+                let none = |_: u32, _: N::Trace, _: &mut Arith| {};
                 match (weight, x.value) {
-                    (None, None) => self.merge_large(n, d, t, b, x.index, kind, arith, one),
-                    _ => self.merge_large(n, d, t, b, x.index, kind, arith, entry),
+                    (None, None) => self.merge_large(n, d, t, b, x.index, kind, arith, one, none),
+                    _ => self.merge_large(n, d, t, b, x.index, kind, arith, entry, none),
                 }
                 return 0;
             }
@@ -112,6 +120,49 @@ impl<N: Numerics> TraceView<'_, N> {
         } else {
             self.decay_and_add_full(decay, zero, threshold, block, x, weight, kind, arith)
         }
+    }
+
+    /// [`TraceView::decay_and_add`] when it takes [`TraceView::merge_large`] (the old trace and
+    /// φ_t fit in the slots, with many old entries per index of φ_t: nexting scale), with
+    /// `apply(index, value, arith)` called on every entry of e_t, in order, as the merge writes
+    /// it: the pass over e_t that follows the merge, in the same loop, so that each entry is read
+    /// once. Returns false, having changed nothing, when the merge is not a large one
+    /// ([`TraceView::is_large_merge`]).
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    pub fn decay_and_add_applying(
+        &mut self,
+        decay: N::Scale,
+        zero: bool,
+        threshold: N::Trace,
+        block: u32,
+        x: &FeatureView<'_, N>,
+        weight: Option<N::Scale>,
+        kind: TraceKind,
+        arith: &mut Arith,
+        apply: impl FnMut(u32, N::Trace, &mut Arith),
+    ) -> bool {
+        let k = x.index.len();
+        if !self.is_large_merge(zero, k) {
+            return false;
+        }
+        let n = if zero { 0 } else { *self.len };
+        let one = |_: usize, _: &mut Arith| N::TRACE_ONE;
+        let entry = |j: usize, arith: &mut Arith| entering(x, weight, j, arith);
+        let (d, t, b) = (decay, threshold, block);
+        match (weight, x.value) {
+            (None, None) => self.merge_large(n, d, t, b, x.index, kind, arith, one, apply),
+            _ => self.merge_large(n, d, t, b, x.index, kind, arith, entry, apply),
+        }
+        true
+    }
+
+    /// Whether [`TraceView::decay_and_add`] of k indices of φ_t (after a decay that is zero or
+    /// not) takes [`TraceView::merge_large`].
+    #[inline(always)]
+    pub fn is_large_merge(&self, zero: bool, k: usize) -> bool {
+        let n = if zero { 0 } else { *self.len };
+        n + k <= self.slots.len() && is_large_merge(n, k)
     }
 
     /// Where the n old entries start once k new ones fit before them: where they are, or, with
@@ -225,6 +276,7 @@ impl<N: Numerics> TraceView<'_, N> {
         kind: TraceKind,
         arith: &mut Arith,
         value: impl Fn(usize, &mut Arith) -> N::Trace,
+        mut apply: impl FnMut(u32, N::Trace, &mut Arith),
     ) {
         let k = index.len();
         let base = self.room_before(n, k);
@@ -233,7 +285,8 @@ impl<N: Numerics> TraceView<'_, N> {
         // only for each index of φ_t the trace does not hold.
         let slots = &mut self.slots[..base + n];
         let (mut r, mut out) = (base, first);
-        let kept = |v: N::Trace| !(v == N::TRACE_ZERO) & !N::trace_below(v, threshold);
+        let floor = N::trace_floor(threshold);
+        let kept = |v: N::Trace| N::trace_kept(v, floor);
         for (j, &i) in index.iter().enumerate() {
             let key = block + i;
             // The old entries before φ_t's next index.
@@ -244,11 +297,14 @@ impl<N: Numerics> TraceView<'_, N> {
                 r += 1;
                 let mut v = e.value;
                 N::trace_scale(&mut v, decay, arith);
-                slots[out] = TraceEntry {
-                    index: e.index,
-                    value: v,
-                };
-                out += usize::from(kept(v));
+                if kept(v) {
+                    slots[out] = TraceEntry {
+                        index: e.index,
+                        value: v,
+                    };
+                    out += 1;
+                    apply(e.index, v, arith);
+                }
             }
             let mut entry = TraceEntry {
                 index: key,
@@ -267,6 +323,7 @@ impl<N: Numerics> TraceView<'_, N> {
                 }
             }
             slots[out] = entry;
+            apply(entry.index, entry.value, arith);
             out += 1;
         }
         // The old entries after φ_t's last index.
@@ -274,11 +331,14 @@ impl<N: Numerics> TraceView<'_, N> {
             r += 1;
             let mut v = e.value;
             N::trace_scale(&mut v, decay, arith);
-            slots[out] = TraceEntry {
-                index: e.index,
-                value: v,
-            };
-            out += usize::from(kept(v));
+            if kept(v) {
+                slots[out] = TraceEntry {
+                    index: e.index,
+                    value: v,
+                };
+                out += 1;
+                apply(e.index, v, arith);
+            }
         }
         *self.start = first;
         *self.len = out - first;

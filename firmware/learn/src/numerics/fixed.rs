@@ -63,6 +63,16 @@ impl FixedGqPass {
     }
 }
 
+/// The factor of one TD(λ) θ pass in fixed point ([`Numerics::td_pass`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FixedTdPass {
+    s: BlockScale,
+    /// The update drops 31 to 79 bits, so the shift is hoisted and no product can leave i32
+    /// (as in [`Numerics::td_trace_pass`]); otherwise each entry goes through the primitive.
+    hoisted: bool,
+    pre: u32,
+}
+
 /// The robot's fixed point (formats in the module documentation).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Fixed;
@@ -173,8 +183,11 @@ impl Numerics for Fixed {
     type Wide = i64;
     type Scale = BlockScale;
     type GqPass = FixedGqPass;
+    type TdPass = FixedTdPass;
 
     const NAME: &'static str = "fixed";
+    const GQ_PASS_IN_MERGE: bool = false;
+    const PASS_IN_MERGE: bool = true;
     const THETA_ZERO: i32 = 0;
     const W_ZERO: i32 = 0;
     const TRACE_ZERO: i32 = 0;
@@ -442,6 +455,25 @@ impl Numerics for Fixed {
         *e = sat_add_i32(*e, v, &mut sat.trace);
     }
     #[inline(always)]
+    fn td_pass(s: BlockScale) -> FixedTdPass {
+        let drop = (s.frac + TRACE_FRAC) as i32 - THETA_FRAC as i32;
+        FixedTdPass {
+            s,
+            hoisted: (31..16 + 64).contains(&drop),
+            pre: (drop - 16).max(0) as u32,
+        }
+    }
+    #[inline(always)]
+    fn td_entry(pass: &FixedTdPass, theta: &mut i32, e: i32, arith: &mut Arith) {
+        if !pass.hoisted {
+            return Fixed::theta_add_scaled(theta, pass.s, e, arith);
+        }
+        // `td_trace_pass`'s step.
+        let u = arith.dither.rounding_bits() as i64;
+        let d = (((pass.s.mantissa as i64 * e as i64) >> pass.pre) + u) >> 16;
+        *theta = sat_add_i32(*theta, d as i32, &mut arith.saturations.theta);
+    }
+    #[inline(always)]
     fn gq_pass(s_theta: BlockScale, s_w: BlockScale, move_w: bool) -> FixedGqPass {
         let drop_theta = (s_theta.frac + TRACE_FRAC) as i32 - THETA_FRAC as i32;
         let drop_w = (s_w.frac + TRACE_FRAC) as i32 - W_FRAC as i32;
@@ -574,6 +606,15 @@ impl Numerics for Fixed {
     #[inline(always)]
     fn trace_below(e: i32, threshold: i32) -> bool {
         e.unsigned_abs() < threshold.unsigned_abs()
+    }
+    #[inline(always)]
+    fn trace_floor(threshold: i32) -> i32 {
+        // |i32::MIN| does not fit i32; as u32 bits it compares as 2³¹ in `trace_kept`.
+        threshold.unsigned_abs().max(1) as i32
+    }
+    #[inline(always)]
+    fn trace_kept(e: i32, floor: i32) -> bool {
+        e.unsigned_abs() >= floor as u32
     }
     #[inline(always)]
     fn trace_max(a: i32, b: i32) -> i32 {

@@ -72,7 +72,9 @@ mod dither;
 mod fixed;
 
 pub use dither::Dither;
-pub use fixed::{BlockScale, Fixed, FixedGqPass, THETA_FRAC, TRACE_FRAC, WIDE_FRAC, W_FRAC};
+pub use fixed::{
+    BlockScale, Fixed, FixedGqPass, FixedTdPass, THETA_FRAC, TRACE_FRAC, WIDE_FRAC, W_FRAC,
+};
 
 /// How many times a value hit the limit of its format, per role. Counters saturate at `u32::MAX`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -151,9 +153,19 @@ pub trait Numerics: Copy + Debug + Default + 'static {
     type Scale: Copy + Debug;
     /// The factors of one GQ(λ) trace pass, prepared by [`Numerics::gq_pass`].
     type GqPass: Copy + Debug;
+    /// The factor of one TD(λ) θ pass, prepared by [`Numerics::td_pass`].
+    type TdPass: Copy + Debug;
 
     /// A short name: "f64" or "fixed".
     const NAME: &'static str;
+    /// Whether a large trace merge (nexting scale) does the GQ(λ) pass over e_t as it writes
+    /// it, or leaves it to [`Numerics::gq_trace_pass`] after the merge. Both give the same
+    /// words; which is faster depends on the registers the fused loop needs (Fixed's keeps the
+    /// rounding sequence and the counters in registers only in its own loop).
+    const GQ_PASS_IN_MERGE: bool;
+    /// Whether a large trace merge does any pass over e_t as it writes it (TD(λ)'s θ pass, and
+    /// GQ(λ)'s if [`Numerics::GQ_PASS_IN_MERGE`]).
+    const PASS_IN_MERGE: bool;
     /// θ = 0.
     const THETA_ZERO: Self::Theta;
     /// w = 0.
@@ -292,6 +304,14 @@ pub trait Numerics: Copy + Debug + Default + 'static {
         arith: &mut Arith,
     ) -> Self::Wide;
 
+    /// The factor of one θ pass of TD(λ) over e_t (θ += s·e_t), prepared once per update for
+    /// [`Numerics::td_entry`].
+    fn td_pass(s: Self::Scale) -> Self::TdPass;
+    /// One entry of the θ pass of TD(λ): θ_j += s·e_j exactly as
+    /// [`Numerics::theta_add_scaled`] does it (words, counters and generator state; a number
+    /// system may hoist work into [`Numerics::TdPass`]).
+    fn td_entry(pass: &Self::TdPass, theta: &mut Self::Theta, e: Self::Trace, arith: &mut Arith);
+
     /// The pass of GQ(λ) over e_t (Figure 3.1): [`Numerics::gq_entry`] on every entry in
     /// order, returning wᵀe_t. A number system may override it with a tighter loop; the result
     /// must equal this one bit for bit.
@@ -347,6 +367,13 @@ pub trait Numerics: Copy + Debug + Default + 'static {
     fn w_bits(x: Self::W) -> u64;
     /// |e| < threshold.
     fn trace_below(e: Self::Trace, threshold: Self::Trace) -> bool;
+    /// The floor of [`Numerics::trace_kept`] for a drop threshold: |threshold|, or the smallest
+    /// magnitude above zero if that is larger.
+    fn trace_floor(threshold: Self::Trace) -> Self::Trace;
+    /// Whether a decayed entry stays in the trace: `e ≠ 0` and not
+    /// [`Numerics::trace_below`] the threshold, in one comparison with its
+    /// [`Numerics::trace_floor`].
+    fn trace_kept(e: Self::Trace, floor: Self::Trace) -> bool;
     /// The larger of the two.
     fn trace_max(a: Self::Trace, b: Self::Trace) -> Self::Trace;
 }
@@ -362,8 +389,11 @@ impl Numerics for F64 {
     type Wide = f64;
     type Scale = f64;
     type GqPass = (f64, f64, bool);
+    type TdPass = f64;
 
     const NAME: &'static str = "f64";
+    const GQ_PASS_IN_MERGE: bool = true;
+    const PASS_IN_MERGE: bool = true;
     const THETA_ZERO: f64 = 0.0;
     const W_ZERO: f64 = 0.0;
     const TRACE_ZERO: f64 = 0.0;
@@ -522,6 +552,25 @@ impl Numerics for F64 {
     #[inline(always)]
     fn trace_below(e: f64, threshold: f64) -> bool {
         e.abs() < threshold.abs()
+    }
+    #[inline(always)]
+    fn trace_floor(threshold: f64) -> f64 {
+        // The smallest subnormal: |e| is below it only for e = ±0.
+        threshold.abs().max(f64::from_bits(1))
+    }
+    // Negated on purpose: a NaN is not below the floor, so it is kept, as by the pair of tests.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    #[inline(always)]
+    fn trace_kept(e: f64, floor: f64) -> bool {
+        !(e.abs() < floor)
+    }
+    #[inline(always)]
+    fn td_pass(s: f64) -> f64 {
+        s
+    }
+    #[inline(always)]
+    fn td_entry(s: &f64, theta: &mut f64, e: f64, _: &mut Arith) {
+        *theta += s * e;
     }
     #[inline(always)]
     fn gq_pass(s_theta: f64, s_w: f64, move_w: bool) -> (f64, f64, bool) {
@@ -708,6 +757,41 @@ mod tests {
     use super::*;
     use rand_xoshiro::rand_core::{Rng, SeedableRng};
     use rand_xoshiro::Xoshiro128PlusPlus;
+
+    /// `trace_kept` with `trace_floor` keeps exactly the entries that are not zero and not
+    /// below the threshold, in both number systems, at the edges (zero, ±0, subnormals, NaN,
+    /// i32::MIN, thresholds of zero and at the limits).
+    #[test]
+    fn trace_kept_is_nonzero_and_not_below() {
+        let values = [
+            0.0,
+            -0.0,
+            f64::from_bits(1),
+            -f64::from_bits(1),
+            1e-300,
+            1.0 / 65536.0,
+            -1.0 / 65536.0,
+            0.5,
+            -3.0,
+            f64::INFINITY,
+            f64::NAN,
+        ];
+        for &threshold in &[0.0, -0.0, f64::from_bits(1), 1.0 / 65536.0, 0.5, 2.0] {
+            let floor = F64::trace_floor(threshold);
+            for &e in &values {
+                let expected = !(e == 0.0 || F64::trace_below(e, threshold));
+                assert_eq!(F64::trace_kept(e, floor), expected, "{e} {threshold}");
+            }
+        }
+        let values = [0, 1, -1, 255, 256, -256, 257, i32::MAX, i32::MIN, i32::MIN + 1];
+        for &threshold in &[0, 1, -1, 256, -256, i32::MAX, i32::MIN] {
+            let floor = Fixed::trace_floor(threshold);
+            for &e in &values {
+                let expected = !(e == 0 || Fixed::trace_below(e, threshold));
+                assert_eq!(Fixed::trace_kept(e, floor), expected, "{e} {threshold}");
+            }
+        }
+    }
 
     #[test]
     fn dither_is_xoshiro128plusplus_seeded_by_splitmix() {
