@@ -463,11 +463,7 @@ impl Numerics for F64 {
     }
     #[inline(always)]
     fn dot_theta_binary(theta: &[f64], index: &[u32], offset: usize) -> f64 {
-        let mut sum = 0.0;
-        for &i in index {
-            sum += theta[offset + i as usize];
-        }
-        sum
+        f64_sum_at(&theta[offset..], index)
     }
     #[inline(always)]
     fn q_binary(
@@ -478,7 +474,7 @@ impl Numerics for F64 {
     ) -> [f64; crate::MAX_ACTIONS] {
         let mut sum = [0.0; crate::MAX_ACTIONS];
         match n_actions {
-            1 => sum_blocks::<f64, f64, 1>(theta, index, n_state, &mut sum),
+            1 => sum[0] = f64_sum_at(&theta[..n_state], index),
             2 => sum_blocks::<f64, f64, 2>(theta, index, n_state, &mut sum),
             3 => sum_blocks::<f64, f64, 3>(theta, index, n_state, &mut sum),
             4 => sum_blocks::<f64, f64, 4>(theta, index, n_state, &mut sum),
@@ -526,6 +522,34 @@ impl Numerics for F64 {
     #[inline(always)]
     fn theta_add_scaled(theta: &mut f64, s: f64, v: f64, _: &mut Arith) {
         *theta += s * v;
+    }
+    #[inline(always)]
+    fn theta_add_scaled_features(
+        theta: &mut [f64],
+        offset: usize,
+        x: &crate::features::FeatureView<'_, F64>,
+        s: f64,
+        arith: &mut Arith,
+    ) {
+        match x.value {
+            // s·1 = s exactly.
+            None => f64_add_at(&mut theta[offset..], x.index, s),
+            Some(v) => {
+                for (&index, &v) in x.index.iter().zip(v) {
+                    F64::theta_add_scaled(&mut theta[offset + index as usize], s, v, arith);
+                }
+            }
+        }
+    }
+    #[inline(always)]
+    fn w_add_scaled_features(
+        w: &mut [f64],
+        offset: usize,
+        x: &crate::features::FeatureView<'_, F64>,
+        s: f64,
+        arith: &mut Arith,
+    ) {
+        F64::theta_add_scaled_features(w, offset, x, s, arith);
     }
     #[inline(always)]
     fn w_add_scaled(w: &mut f64, s: f64, v: f64, _: &mut Arith) {
@@ -625,6 +649,40 @@ impl Numerics for F64 {
         } else {
             a
         }
+    }
+}
+
+/// Σᵢ block[iᵢ] in index order (as one loop adding them would), four indices a round: the
+/// binary dot products and Q of f64 over hundreds of features (nexting scale), where the
+/// loop's own count and test were a third of its instructions.
+#[inline(always)]
+fn f64_sum_at(block: &[f64], index: &[u32]) -> f64 {
+    let mut sum = 0.0;
+    let mut quads = index.chunks_exact(4);
+    for q in &mut quads {
+        sum += block[q[0] as usize];
+        sum += block[q[1] as usize];
+        sum += block[q[2] as usize];
+        sum += block[q[3] as usize];
+    }
+    for &i in quads.remainder() {
+        sum += block[i as usize];
+    }
+    sum
+}
+
+/// block[iᵢ] += s for every index, four a round (as [`f64_sum_at`]).
+#[inline(always)]
+fn f64_add_at(block: &mut [f64], index: &[u32], s: f64) {
+    let mut quads = index.chunks_exact(4);
+    for q in &mut quads {
+        block[q[0] as usize] += s;
+        block[q[1] as usize] += s;
+        block[q[2] as usize] += s;
+        block[q[3] as usize] += s;
+    }
+    for &i in quads.remainder() {
+        block[i as usize] += s;
     }
 }
 
@@ -783,13 +841,53 @@ mod tests {
                 assert_eq!(F64::trace_kept(e, floor), expected, "{e} {threshold}");
             }
         }
-        let values = [0, 1, -1, 255, 256, -256, 257, i32::MAX, i32::MIN, i32::MIN + 1];
+        let values = [
+            0,
+            1,
+            -1,
+            255,
+            256,
+            -256,
+            257,
+            i32::MAX,
+            i32::MIN,
+            i32::MIN + 1,
+        ];
         for &threshold in &[0, 1, -1, 256, -256, i32::MAX, i32::MIN] {
             let floor = Fixed::trace_floor(threshold);
             for &e in &values {
                 let expected = !(e == 0 || Fixed::trace_below(e, threshold));
                 assert_eq!(Fixed::trace_kept(e, floor), expected, "{e} {threshold}");
             }
+        }
+    }
+
+    /// F64's four-a-round sums and adds store the words of one loop over the indices, for
+    /// every length up to a few rounds (the remainders included).
+    #[test]
+    fn f64_sums_and_adds_by_four_equal_one_loop() {
+        let mut rng = Dither::from_seed(17);
+        let block: std::vec::Vec<f64> = (0..300)
+            .map(|_| (rng.next_u32() as f64 - 2e9) * 1e-7)
+            .collect();
+        for len in 0..40 {
+            let mut index: std::vec::Vec<u32> = (0..len).map(|_| rng.next_u32() % 300).collect();
+            index.sort_unstable();
+            index.dedup();
+            let mut sum = 0.0;
+            for &i in &index {
+                sum += block[i as usize];
+            }
+            assert_eq!(f64_sum_at(&block, &index).to_bits(), sum.to_bits(), "{len}");
+            let s = (rng.next_u32() as f64 - 2e9) * 1e-12;
+            let (mut a, mut b) = (block.clone(), block.clone());
+            f64_add_at(&mut a, &index, s);
+            let x = crate::features::FeatureView::<F64>::binary(&index);
+            for (j, &i) in index.iter().enumerate() {
+                F64::theta_add_scaled(&mut b[i as usize], s, x.value_at(j), &mut Arith::new(0));
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<std::vec::Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "{len}");
         }
     }
 
