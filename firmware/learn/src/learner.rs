@@ -703,9 +703,8 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             // θ and w cut to one length: one bound check per entry covers both.
             let n = theta.len().min(w.len());
             let (theta_n, w_n) = (&mut theta[..n], &mut w[..n]);
-            let sum = &mut w_dot_e;
-            let merged = N::GQ_PASS_IN_MERGE
-                && trace.decay_and_add_applying(
+            let merged = if N::GQ_PASS_IN_MERGE {
+                trace.decay_and_add_applying(
                     decay,
                     zero,
                     threshold,
@@ -715,13 +714,18 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
                     trace_kind,
                     arith,
                     #[inline(always)]
-                    move |j, e, arith| {
+                    move |j, e, arith, sum| {
                         let j = j as usize;
                         let term = N::gq_entry(&pass, &mut theta_n[j], &mut w_n[j], e, arith);
                         *sum = N::wide_add(*sum, term, &mut arith.saturations);
                     },
-                );
-            if !merged {
+                )
+            } else {
+                None
+            };
+            if let Some(sum) = merged {
+                w_dot_e = sum;
+            } else {
                 trace.decay_and_add(
                     decay, zero, threshold, block_t, x_t, weight_t, trace_kind, arith,
                 );
@@ -732,18 +736,20 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
         let pass = N::td_pass(s_theta);
         let theta_all = &mut *theta;
         let merged = alpha_delta != N::WIDE_ZERO
-            && trace.decay_and_add_applying(
-                decay,
-                zero,
-                threshold,
-                block_t,
-                x_t,
-                weight_t,
-                trace_kind,
-                arith,
-                #[inline(always)]
-                move |j, e, arith| N::td_entry(&pass, &mut theta_all[j as usize], e, arith),
-            );
+            && trace
+                .decay_and_add_applying(
+                    decay,
+                    zero,
+                    threshold,
+                    block_t,
+                    x_t,
+                    weight_t,
+                    trace_kind,
+                    arith,
+                    #[inline(always)]
+                    move |j, e, arith, _| N::td_entry(&pass, &mut theta_all[j as usize], e, arith),
+                )
+                .is_some();
         if !merged {
             trace.decay_and_add(
                 decay, zero, threshold, block_t, x_t, weight_t, trace_kind, arith,

@@ -96,11 +96,11 @@ impl<N: Numerics> TraceView<'_, N> {
             let entry = |j: usize, arith: &mut Arith| entering(x, weight, j, arith);
             let (d, t, b) = (decay, threshold, block);
             if is_large_merge(n, k) {
-                let none = |_: u32, _: N::Trace, _: &mut Arith| {};
+                let none = |_: u32, _: N::Trace, _: &mut Arith, _: &mut N::Wide| {};
                 match (weight, x.value) {
                     (None, None) => self.merge_large(n, d, t, b, x.index, kind, arith, one, none),
                     _ => self.merge_large(n, d, t, b, x.index, kind, arith, entry, none),
-                }
+                };
                 return 0;
             }
             match (weight, x.value, runs) {
@@ -126,7 +126,9 @@ impl<N: Numerics> TraceView<'_, N> {
     /// φ_t fit in the slots, with many old entries per index of φ_t: nexting scale), with
     /// `apply(index, value, arith)` called on every entry of e_t, in order, as the merge writes
     /// it: the pass over e_t that follows the merge, in the same loop, so that each entry is read
-    /// once. Returns false, having changed nothing, when the merge is not a large one
+    /// once. `apply` also gets a sum that the merge keeps for it (in a register, where a sum
+    /// of the caller's would go through memory at every entry), zero at the start, returned at
+    /// the end; None, having changed nothing, when the merge is not a large one
     /// ([`TraceView::is_large_merge`]).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
@@ -140,21 +142,20 @@ impl<N: Numerics> TraceView<'_, N> {
         weight: Option<N::Scale>,
         kind: TraceKind,
         arith: &mut Arith,
-        apply: impl FnMut(u32, N::Trace, &mut Arith),
-    ) -> bool {
+        apply: impl FnMut(u32, N::Trace, &mut Arith, &mut N::Wide),
+    ) -> Option<N::Wide> {
         let k = x.index.len();
         if !self.is_large_merge(zero, k) {
-            return false;
+            return None;
         }
         let n = if zero { 0 } else { *self.len };
         let one = |_: usize, _: &mut Arith| N::TRACE_ONE;
         let entry = |j: usize, arith: &mut Arith| entering(x, weight, j, arith);
         let (d, t, b) = (decay, threshold, block);
-        match (weight, x.value) {
+        Some(match (weight, x.value) {
             (None, None) => self.merge_large(n, d, t, b, x.index, kind, arith, one, apply),
             _ => self.merge_large(n, d, t, b, x.index, kind, arith, entry, apply),
-        }
-        true
+        })
     }
 
     /// Whether [`TraceView::decay_and_add`] of k indices of φ_t (after a decay that is zero or
@@ -276,8 +277,9 @@ impl<N: Numerics> TraceView<'_, N> {
         kind: TraceKind,
         arith: &mut Arith,
         value: impl Fn(usize, &mut Arith) -> N::Trace,
-        mut apply: impl FnMut(u32, N::Trace, &mut Arith),
-    ) {
+        mut apply: impl FnMut(u32, N::Trace, &mut Arith, &mut N::Wide),
+    ) -> N::Wide {
+        let mut sum = N::WIDE_ZERO;
         let k = index.len();
         let base = self.room_before(n, k);
         let first = base - k;
@@ -303,7 +305,7 @@ impl<N: Numerics> TraceView<'_, N> {
                         value: v,
                     };
                     out += 1;
-                    apply(e.index, v, arith);
+                    apply(e.index, v, arith, &mut sum);
                 }
             }
             let mut entry = TraceEntry {
@@ -323,7 +325,7 @@ impl<N: Numerics> TraceView<'_, N> {
                 }
             }
             slots[out] = entry;
-            apply(entry.index, entry.value, arith);
+            apply(entry.index, entry.value, arith, &mut sum);
             out += 1;
         }
         // The old entries after φ_t's last index.
@@ -337,11 +339,12 @@ impl<N: Numerics> TraceView<'_, N> {
                     value: v,
                 };
                 out += 1;
-                apply(e.index, v, arith);
+                apply(e.index, v, arith, &mut sum);
             }
         }
         *self.start = first;
         *self.len = out - first;
+        sum
     }
 
     /// [`TraceView::decay_and_add`] for any trace length: a forward pass that decays, drops
