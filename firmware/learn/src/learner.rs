@@ -569,8 +569,7 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
         };
         let evicted;
         let mut w_dot_e;
-        if LARGE && N::PASS_IN_MERGE && trace.is_large_merge(decay_t == N::WIDE_ZERO, tr.x_t.len())
-        {
+        if LARGE && trace.is_large_merge(decay_t == N::WIDE_ZERO, tr.x_t.len()) {
             // A large merge (nexting scale): the merge and the pass below in one loop.
             evicted = 0;
             w_dot_e = Self::merge_and_pass(

@@ -187,7 +187,6 @@ impl Numerics for Fixed {
 
     const NAME: &'static str = "fixed";
     const GQ_PASS_IN_MERGE: bool = false;
-    const PASS_IN_MERGE: bool = true;
     const THETA_ZERO: i32 = 0;
     const W_ZERO: i32 = 0;
     const TRACE_ZERO: i32 = 0;

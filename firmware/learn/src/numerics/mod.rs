@@ -163,9 +163,6 @@ pub trait Numerics: Copy + Debug + Default + 'static {
     /// words; which is faster depends on the registers the fused loop needs (Fixed's keeps the
     /// rounding sequence and the counters in registers only in its own loop).
     const GQ_PASS_IN_MERGE: bool;
-    /// Whether a large trace merge does any pass over e_t as it writes it (TD(λ)'s θ pass, and
-    /// GQ(λ)'s if [`Numerics::GQ_PASS_IN_MERGE`]).
-    const PASS_IN_MERGE: bool;
     /// θ = 0.
     const THETA_ZERO: Self::Theta;
     /// w = 0.
@@ -393,7 +390,6 @@ impl Numerics for F64 {
 
     const NAME: &'static str = "f64";
     const GQ_PASS_IN_MERGE: bool = true;
-    const PASS_IN_MERGE: bool = true;
     const THETA_ZERO: f64 = 0.0;
     const W_ZERO: f64 = 0.0;
     const TRACE_ZERO: f64 = 0.0;
