@@ -72,7 +72,9 @@ mod dither;
 mod fixed;
 
 pub use dither::Dither;
-pub use fixed::{BlockScale, Fixed, FixedGqPass, THETA_FRAC, TRACE_FRAC, WIDE_FRAC, W_FRAC};
+pub use fixed::{
+    BlockScale, Fixed, FixedGqPass, FixedTdPass, THETA_FRAC, TRACE_FRAC, WIDE_FRAC, W_FRAC,
+};
 
 /// How many times a value hit the limit of its format, per role. Counters saturate at `u32::MAX`.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -151,9 +153,16 @@ pub trait Numerics: Copy + Debug + Default + 'static {
     type Scale: Copy + Debug;
     /// The factors of one GQ(λ) trace pass, prepared by [`Numerics::gq_pass`].
     type GqPass: Copy + Debug;
+    /// The factor of one TD(λ) θ pass, prepared by [`Numerics::td_pass`].
+    type TdPass: Copy + Debug;
 
     /// A short name: "f64" or "fixed".
     const NAME: &'static str;
+    /// Whether a large trace merge (nexting scale) does the GQ(λ) pass over e_t as it writes
+    /// it, or leaves it to [`Numerics::gq_trace_pass`] after the merge. Both give the same
+    /// words; which is faster depends on the registers the fused loop needs (Fixed's keeps the
+    /// rounding sequence and the counters in registers only in its own loop).
+    const GQ_PASS_IN_MERGE: bool;
     /// θ = 0.
     const THETA_ZERO: Self::Theta;
     /// w = 0.
@@ -292,6 +301,14 @@ pub trait Numerics: Copy + Debug + Default + 'static {
         arith: &mut Arith,
     ) -> Self::Wide;
 
+    /// The factor of one θ pass of TD(λ) over e_t (θ += s·e_t), prepared once per update for
+    /// [`Numerics::td_entry`].
+    fn td_pass(s: Self::Scale) -> Self::TdPass;
+    /// One entry of the θ pass of TD(λ): θ_j += s·e_j exactly as
+    /// [`Numerics::theta_add_scaled`] does it (words, counters and generator state; a number
+    /// system may hoist work into [`Numerics::TdPass`]).
+    fn td_entry(pass: &Self::TdPass, theta: &mut Self::Theta, e: Self::Trace, arith: &mut Arith);
+
     /// The pass of GQ(λ) over e_t (Figure 3.1): [`Numerics::gq_entry`] on every entry in
     /// order, returning wᵀe_t. A number system may override it with a tighter loop; the result
     /// must equal this one bit for bit.
@@ -347,6 +364,13 @@ pub trait Numerics: Copy + Debug + Default + 'static {
     fn w_bits(x: Self::W) -> u64;
     /// |e| < threshold.
     fn trace_below(e: Self::Trace, threshold: Self::Trace) -> bool;
+    /// The floor of [`Numerics::trace_kept`] for a drop threshold: |threshold|, or the smallest
+    /// magnitude above zero if that is larger.
+    fn trace_floor(threshold: Self::Trace) -> Self::Trace;
+    /// Whether a decayed entry stays in the trace: `e ≠ 0` and not
+    /// [`Numerics::trace_below`] the threshold, in one comparison with its
+    /// [`Numerics::trace_floor`].
+    fn trace_kept(e: Self::Trace, floor: Self::Trace) -> bool;
     /// The larger of the two.
     fn trace_max(a: Self::Trace, b: Self::Trace) -> Self::Trace;
 }
@@ -362,8 +386,10 @@ impl Numerics for F64 {
     type Wide = f64;
     type Scale = f64;
     type GqPass = (f64, f64, bool);
+    type TdPass = f64;
 
     const NAME: &'static str = "f64";
+    const GQ_PASS_IN_MERGE: bool = true;
     const THETA_ZERO: f64 = 0.0;
     const W_ZERO: f64 = 0.0;
     const TRACE_ZERO: f64 = 0.0;
@@ -433,11 +459,7 @@ impl Numerics for F64 {
     }
     #[inline(always)]
     fn dot_theta_binary(theta: &[f64], index: &[u32], offset: usize) -> f64 {
-        let mut sum = 0.0;
-        for &i in index {
-            sum += theta[offset + i as usize];
-        }
-        sum
+        f64_sum_at(&theta[offset..], index)
     }
     #[inline(always)]
     fn q_binary(
@@ -448,7 +470,7 @@ impl Numerics for F64 {
     ) -> [f64; crate::MAX_ACTIONS] {
         let mut sum = [0.0; crate::MAX_ACTIONS];
         match n_actions {
-            1 => sum_blocks::<f64, f64, 1>(theta, index, n_state, &mut sum),
+            1 => sum[0] = f64_sum_at(&theta[..n_state], index),
             2 => sum_blocks::<f64, f64, 2>(theta, index, n_state, &mut sum),
             3 => sum_blocks::<f64, f64, 3>(theta, index, n_state, &mut sum),
             4 => sum_blocks::<f64, f64, 4>(theta, index, n_state, &mut sum),
@@ -498,6 +520,34 @@ impl Numerics for F64 {
         *theta += s * v;
     }
     #[inline(always)]
+    fn theta_add_scaled_features(
+        theta: &mut [f64],
+        offset: usize,
+        x: &crate::features::FeatureView<'_, F64>,
+        s: f64,
+        arith: &mut Arith,
+    ) {
+        match x.value {
+            // s·1 = s exactly.
+            None => f64_add_at(&mut theta[offset..], x.index, s),
+            Some(v) => {
+                for (&index, &v) in x.index.iter().zip(v) {
+                    F64::theta_add_scaled(&mut theta[offset + index as usize], s, v, arith);
+                }
+            }
+        }
+    }
+    #[inline(always)]
+    fn w_add_scaled_features(
+        w: &mut [f64],
+        offset: usize,
+        x: &crate::features::FeatureView<'_, F64>,
+        s: f64,
+        arith: &mut Arith,
+    ) {
+        F64::theta_add_scaled_features(w, offset, x, s, arith);
+    }
+    #[inline(always)]
     fn w_add_scaled(w: &mut f64, s: f64, v: f64, _: &mut Arith) {
         *w += s * v;
     }
@@ -522,6 +572,25 @@ impl Numerics for F64 {
     #[inline(always)]
     fn trace_below(e: f64, threshold: f64) -> bool {
         e.abs() < threshold.abs()
+    }
+    #[inline(always)]
+    fn trace_floor(threshold: f64) -> f64 {
+        // The smallest subnormal: |e| is below it only for e = ±0.
+        threshold.abs().max(f64::from_bits(1))
+    }
+    // Negated on purpose: a NaN is not below the floor, so it is kept, as by the pair of tests.
+    #[allow(clippy::neg_cmp_op_on_partial_ord)]
+    #[inline(always)]
+    fn trace_kept(e: f64, floor: f64) -> bool {
+        !(e.abs() < floor)
+    }
+    #[inline(always)]
+    fn td_pass(s: f64) -> f64 {
+        s
+    }
+    #[inline(always)]
+    fn td_entry(s: &f64, theta: &mut f64, e: f64, _: &mut Arith) {
+        *theta += s * e;
     }
     #[inline(always)]
     fn gq_pass(s_theta: f64, s_w: f64, move_w: bool) -> (f64, f64, bool) {
@@ -576,6 +645,40 @@ impl Numerics for F64 {
         } else {
             a
         }
+    }
+}
+
+/// Σᵢ block[iᵢ] in index order (as one loop adding them would), four indices a round: the
+/// binary dot products and Q of f64 over hundreds of features (nexting scale), where the
+/// loop's own count and test were a third of its instructions.
+#[inline(always)]
+fn f64_sum_at(block: &[f64], index: &[u32]) -> f64 {
+    let mut sum = 0.0;
+    let mut quads = index.chunks_exact(4);
+    for q in &mut quads {
+        sum += block[q[0] as usize];
+        sum += block[q[1] as usize];
+        sum += block[q[2] as usize];
+        sum += block[q[3] as usize];
+    }
+    for &i in quads.remainder() {
+        sum += block[i as usize];
+    }
+    sum
+}
+
+/// block[iᵢ] += s for every index, four a round (as [`f64_sum_at`]).
+#[inline(always)]
+fn f64_add_at(block: &mut [f64], index: &[u32], s: f64) {
+    let mut quads = index.chunks_exact(4);
+    for q in &mut quads {
+        block[q[0] as usize] += s;
+        block[q[1] as usize] += s;
+        block[q[2] as usize] += s;
+        block[q[3] as usize] += s;
+    }
+    for &i in quads.remainder() {
+        block[i as usize] += s;
     }
 }
 
@@ -708,6 +811,81 @@ mod tests {
     use super::*;
     use rand_xoshiro::rand_core::{Rng, SeedableRng};
     use rand_xoshiro::Xoshiro128PlusPlus;
+
+    /// `trace_kept` with `trace_floor` keeps exactly the entries that are not zero and not
+    /// below the threshold, in both number systems, at the edges (zero, ±0, subnormals, NaN,
+    /// i32::MIN, thresholds of zero and at the limits).
+    #[test]
+    fn trace_kept_is_nonzero_and_not_below() {
+        let values = [
+            0.0,
+            -0.0,
+            f64::from_bits(1),
+            -f64::from_bits(1),
+            1e-300,
+            1.0 / 65536.0,
+            -1.0 / 65536.0,
+            0.5,
+            -3.0,
+            f64::INFINITY,
+            f64::NAN,
+        ];
+        for &threshold in &[0.0, -0.0, f64::from_bits(1), 1.0 / 65536.0, 0.5, 2.0] {
+            let floor = F64::trace_floor(threshold);
+            for &e in &values {
+                let expected = !(e == 0.0 || F64::trace_below(e, threshold));
+                assert_eq!(F64::trace_kept(e, floor), expected, "{e} {threshold}");
+            }
+        }
+        let values = [
+            0,
+            1,
+            -1,
+            255,
+            256,
+            -256,
+            257,
+            i32::MAX,
+            i32::MIN,
+            i32::MIN + 1,
+        ];
+        for &threshold in &[0, 1, -1, 256, -256, i32::MAX, i32::MIN] {
+            let floor = Fixed::trace_floor(threshold);
+            for &e in &values {
+                let expected = !(e == 0 || Fixed::trace_below(e, threshold));
+                assert_eq!(Fixed::trace_kept(e, floor), expected, "{e} {threshold}");
+            }
+        }
+    }
+
+    /// F64's four-a-round sums and adds store the words of one loop over the indices, for
+    /// every length up to a few rounds (the remainders included).
+    #[test]
+    fn f64_sums_and_adds_by_four_equal_one_loop() {
+        let mut rng = Dither::from_seed(17);
+        let block: std::vec::Vec<f64> = (0..300)
+            .map(|_| (rng.next_u32() as f64 - 2e9) * 1e-7)
+            .collect();
+        for len in 0..40 {
+            let mut index: std::vec::Vec<u32> = (0..len).map(|_| rng.next_u32() % 300).collect();
+            index.sort_unstable();
+            index.dedup();
+            let mut sum = 0.0;
+            for &i in &index {
+                sum += block[i as usize];
+            }
+            assert_eq!(f64_sum_at(&block, &index).to_bits(), sum.to_bits(), "{len}");
+            let s = (rng.next_u32() as f64 - 2e9) * 1e-12;
+            let (mut a, mut b) = (block.clone(), block.clone());
+            f64_add_at(&mut a, &index, s);
+            let x = crate::features::FeatureView::<F64>::binary(&index);
+            for (j, &i) in index.iter().enumerate() {
+                F64::theta_add_scaled(&mut b[i as usize], s, x.value_at(j), &mut Arith::new(0));
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<std::vec::Vec<_>>();
+            assert_eq!(bits(&a), bits(&b), "{len}");
+        }
+    }
 
     #[test]
     fn dither_is_xoshiro128plusplus_seeded_by_splitmix() {
