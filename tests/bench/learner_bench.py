@@ -147,26 +147,42 @@ def side_by_side(new: Path, old: Path) -> None:
         )
 
 
-def instructions(executable: Path, scalar: str) -> float | None:
+def callgrind_total(executable: Path, *args: str, env: dict[str, str] | None = None) -> int | None:
+    """Instructions the whole run of `executable args` executes, counted by callgrind."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "callgrind.out"
         subprocess.run(
-            [
-                "valgrind",
-                "--tool=callgrind",
-                f"--callgrind-out-file={out}",
-                str(executable),
-                "thesis",
-                scalar,
-            ],
+            ["valgrind", "--tool=callgrind", f"--callgrind-out-file={out}", str(executable),
+             *args],
             cwd=ROOT,
             capture_output=True,
             check=True,
-        )
+            env=None if env is None else {**os.environ, **env},
+        )  # fmt: skip
         summary = re.search(r"^summary:\s+(\d+)", out.read_text(), re.MULTILINE)
-    if summary is None:
+    return None if summary is None else int(summary.group(1))
+
+
+def instructions(executable: Path, scalar: str) -> float | None:
+    total = callgrind_total(executable, "thesis", scalar)
+    if total is None:
         return None
-    return int(summary.group(1)) / (THESIS_STEPS_IN_BENCH * REPEATS_IN_BENCH * LEARNERS)
+    return total / (THESIS_STEPS_IN_BENCH * REPEATS_IN_BENCH * LEARNERS)
+
+
+# Nexting scale under callgrind: few learners (the instructions per learner-step do not depend
+# on their number; their cache misses, which callgrind does not count, do).
+NEXTING_LEARNERS_IN_CALLGRIND = 20
+NEXTING_STEPS_IN_BENCH = 200
+
+
+def nexting_instructions(executable: Path, kind: str, scalar: str) -> float | None:
+    """Instructions per nexting learner-step, set-up included."""
+    env = {"CRITTER_NEXTING_LEARNERS": str(NEXTING_LEARNERS_IN_CALLGRIND)}
+    total = callgrind_total(executable, "nexting", kind, scalar, env=env)
+    if total is None:
+        return None
+    return total / (NEXTING_LEARNERS_IN_CALLGRIND * NEXTING_STEPS_IN_BENCH)
 
 
 def callgrind_instructions(executable: Path, baseline: Path | None) -> None:
@@ -189,6 +205,25 @@ def callgrind_instructions(executable: Path, baseline: Path | None) -> None:
             continue
         old = instructions(baseline, scalar)
         print(f"  {scalar:<6} {old or float('nan'):>10.0f} {new:>8.0f}")
+    print(
+        f"instructions per learner-step at nexting scale (callgrind, "
+        f"{NEXTING_LEARNERS_IN_CALLGRIND} learners × {NEXTING_STEPS_IN_BENCH} steps, set-up "
+        "included; machine load does not move them):"
+    )
+    if baseline is not None:
+        print(f"  learner  scalar {BASELINE:>9}      this    ratio")
+    for kind in ("td", "gq"):
+        for scalar in ("f64", "fixed"):
+            new = nexting_instructions(executable, kind, scalar)
+            if new is None:
+                print(f"  {kind} {scalar}: no callgrind summary")
+                continue
+            if baseline is None:
+                print(f"  {kind:<8} {scalar:<6} {new:>10.0f}")
+                continue
+            old = nexting_instructions(baseline, kind, scalar)
+            ratio = (old or float("nan")) / new
+            print(f"  {kind:<8} {scalar:<6} {old or float('nan'):>9.0f} {new:>9.0f} {ratio:>7.2f}×")
 
 
 def python_replay() -> None:
