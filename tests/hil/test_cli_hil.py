@@ -226,14 +226,18 @@ def test_every_run_wrote_a_run_directory(session) -> None:
 
 
 def test_a_lossy_link_pulls_the_same_log(session) -> None:
-    """Through a relay that cuts the stream into 1-64-byte chunks, drops 5% and corrupts 1% of
+    """Through a relay that cuts the stream into 1-64-byte chunks, drops 2% and corrupts 1% of
     them and cuts the connection for 2 s once, the pull gives the same bytes: lost commands and
-    answers are sent again (re-signed), and the cut link is reopened."""
+    answers are sent again (re-signed), and the cut link is reopened. (About one exchange in
+    seven loses a chunk; each waits out the answer timeout, so the rate sets the test's time:
+    at 5% it took 5 minutes of CI.)"""
     _cli, work, _port, env = session
     from critter.fault_proxy import FaultProxy
 
     host_port = int(env["CRITTER_LINK"].rsplit(":", 1)[1])
-    proxy = FaultProxy(("127.0.0.1", host_port), seed=7, cut_after_bytes=15_000).start()
+    proxy = FaultProxy(
+        ("127.0.0.1", host_port), seed=7, drop=0.02, corrupt=0.01, cut_after_bytes=15_000
+    ).start()
     # A short wait for each answer keeps the test quick; 0.15 s ran out nine times in a row once
     # on a loaded 2-core CI machine (a query gives up after nine tries), so 0.3 s.
     lossy = Cli({**env, "CRITTER_LINK": f"tcp://127.0.0.1:{proxy.port}", "CRITTER_TIMEOUT": "0.3"})
@@ -241,7 +245,8 @@ def test_a_lossy_link_pulls_the_same_log(session) -> None:
         pulled = lossy("logs", "pull", str(work / "lossy.parquet"), "--json")
     finally:
         proxy.stop()
-    assert proxy.counts.dropped > 0 and proxy.counts.corrupted > 0 and proxy.counts.cuts == 1
+    # Many losses, not a lucky few: each one is a command or an answer sent again.
+    assert proxy.counts.dropped > 100 and proxy.counts.corrupted > 50 and proxy.counts.cuts == 1
     assert proxy.counts.connections >= 2, "the cut connection was reopened"
     assert pulled["resumed_from"] == 0
     assert (work / "lossy.parquet").read_bytes() == (work / "log.parquet").read_bytes()
