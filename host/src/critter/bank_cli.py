@@ -25,8 +25,6 @@ from critter.horde import (
 from critter.robot import Robot
 from critter_protocol.messages import ModeKind, ParameterId
 
-Q16 = 65536.0
-
 
 def demon_names(horde: Horde) -> list[dict]:
     """One entry per demon in the robot's order: its index, kind, group and name."""
@@ -68,22 +66,10 @@ def group_demons(rows: list[dict]) -> list[dict]:
 def horde_status(robot: Robot, horde: Horde) -> dict:
     """The horde's demons grouped (control by goal, predictions by time scale and algorithm),
     each group sorted by progress (`group_demons`)."""
-    rows = []
-    for d in demon_names(horde):
-        ls = robot.learner_status(d["demon"])
-        rows.append(
-            {
-                **d,
-                "learner": d["demon"],
-                "steps": ls.steps,
-                "recent_abs_delta": ls.recent_abs_delta_q16 / Q16,
-                "saturations": ls.saturations,
-                "trace_len": ls.trace_len,
-                "weights_crc": ls.weights_crc,
-            }
-        )
-        if d["demon"] % 32 == 31:
-            robot.keepalive()
+    from critter.commands import learner_rows
+
+    names = demon_names(horde)
+    rows = [d | r for d, r in zip(names, learner_rows(robot, len(names)), strict=True)]
     return {
         "control": len(horde.control),
         "prediction": len(horde.prediction),

@@ -52,6 +52,26 @@ def faults_of(bits: int) -> list[str]:
     return [f.name.lower() for f in Fault if bits & f]
 
 
+def learner_rows(robot: Robot, count: int) -> list[dict]:
+    """LearnerStatus of learners 0..count as records, keeping the link alive on a long list."""
+    rows = []
+    for k in range(count):
+        ls = robot.learner_status(k)
+        rows.append(
+            {
+                "learner": k,
+                "steps": ls.steps,
+                "recent_abs_delta": ls.recent_abs_delta_q16 / Q16,
+                "saturations": ls.saturations,
+                "trace_len": ls.trace_len,
+                "weights_crc": ls.weights_crc,
+            }
+        )
+        if k % 32 == 31:
+            robot.keepalive()
+    return rows
+
+
 def status_record(robot: Robot, horde=None) -> dict:
     """The status record; with the robot's `horde` (critter.horde.read_robot_horde) each
     learner is named as its demon and the demons are grouped, sorted by progress."""
@@ -59,22 +79,9 @@ def status_record(robot: Robot, horde=None) -> dict:
 
     s = robot.status()
     names = demon_names(horde) if horde is not None else []
-    learners = []
-    for k in range(s.learners):
-        ls = robot.learner_status(k)
-        entry = {
-            "learner": k,
-            "steps": ls.steps,
-            "recent_abs_delta": ls.recent_abs_delta_q16 / Q16,
-            "saturations": ls.saturations,
-            "trace_len": ls.trace_len,
-            "weights_crc": ls.weights_crc,
-        }
-        if k < len(names):
-            entry.update(name=names[k]["name"], group=names[k]["group"])
-        learners.append(entry)
-        if k % 32 == 31:
-            robot.keepalive()
+    learners = learner_rows(robot, s.learners)
+    for entry, d in zip(learners, names, strict=False):
+        entry.update(name=d["name"], group=d["group"])
     extra = {}
     if horde is not None:
         extra["horde"] = {
@@ -526,14 +533,17 @@ def register(app: typer.Typer) -> None:
         "A horde of demons")."""
         if scalar not in ("fixed", "f64"):
             raise CritterError(f"--scalar {scalar!r}: use fixed or f64")
-        robot_horde = bank_file is None and logfiles.read_records(log_file)[1].horde is not None
+        records, experiment, _epoch = logfiles.read_records(log_file)
+        robot_horde = bank_file is None and experiment.horde is not None
         if robot_horde or (bank_file is not None and is_horde(bank_file)):
             if compare is not None or checkpoints is not None:
                 raise CritterError(
                     "--compare and --checkpoints are for a bank's weights; a horde replay "
                     "writes a report (--report): leave them out"
                 )
-            rec = replay_horde_command(log_file, bank_file, scalar, report, quiet=as_json)
+            rec = replay_horde_command(
+                log_file, records, experiment, bank_file, scalar, report, quiet=as_json
+            )
             emit(as_json, rec, lambda: print_horde(rec))
             return
         if bank_file is not None and compare is not None:
@@ -543,7 +553,6 @@ def register(app: typer.Typer) -> None:
             )
         marks = parse_checkpoints(checkpoints)
         against = Weights.load(compare) if compare is not None else None
-        records, experiment, _epoch = logfiles.read_records(log_file)
         if bank_file is not None:
             experiment = read_bank(bank_file, experiment)
         saved = []
@@ -879,7 +888,14 @@ def print_replay(rec: dict) -> None:
 
 # ---------------------------------------------------------------------- horde replay
 def replay_horde_command(
-    log_file: Path, horde_file: Path | None, scalar: str, report: Path, *, quiet: bool
+    log_file: Path,
+    records,
+    experiment,
+    horde_file: Path | None,
+    scalar: str,
+    report: Path,
+    *,
+    quiet: bool,
 ) -> dict:
     """`critter replay --bank horde.toml`: replay, score, write the report; the --json record.
     Without a horde file, the horde the log's robot ran (its experiment's record)."""
@@ -888,7 +904,6 @@ def replay_horde_command(
     from critter import horde_replay
     from critter.horde import horde_from_json
 
-    records, experiment, _epoch = logfiles.read_records(log_file)
     if horde_file is not None:
         horde = read_horde(horde_file)
     elif experiment.horde is not None:
