@@ -2,8 +2,9 @@
 //! 8-learner thesis bank, its minimizing demons' rewards against 1 − the maximizing ones', and
 //! its prediction demons against linear TD(λ) written out densely in f64.
 
+mod common;
+use common::{calibration, narrow, with_big_stack};
 use critter_app::bank::LearnerBank;
-use critter_app::calibration::SensorRanges;
 use critter_app::horde::{
     synthetic_ranges, synthetic_sensors, CONTROL, CONTROL_DEMONS, PREDICTION, PREDICTION_DEMONS,
     TILE_SENSORS,
@@ -23,29 +24,6 @@ use critter_protocol::sensors::SENSOR_COUNT;
 const STEPS: usize = 3000;
 /// An episode starts again here (as after an evaluation on the robot).
 const RESTART_AT: usize = 1700;
-
-/// Runs `f` on a thread with a large stack: a slot is built on the stack before it is cloned.
-fn with_big_stack<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
-    std::thread::Builder::new()
-        .stack_size(64 << 20)
-        .spawn(f)
-        .unwrap()
-        .join()
-        .unwrap()
-}
-
-fn calibration(ranges: &[SensorRange; SENSOR_COUNT]) -> SensorRanges {
-    let mut out = SensorRanges::FULL;
-    for (s, r) in ranges.iter().enumerate() {
-        out.min[s] = r.min as i16;
-        out.max[s] = r.max as i16;
-    }
-    out
-}
-
-fn narrow(s: &[i32; SENSOR_COUNT]) -> [i16; SENSOR_COUNT] {
-    s.map(|v| v as i16)
-}
 
 type VecHorde = FixedHorde<Vec<ControlSlot>, Vec<PredictionSlot>>;
 

@@ -3,17 +3,16 @@
 //! what the compiled-in horde of the bench image learns, and its first 8 what the robot's
 //! thesis bank learns, bit for bit; refusals leave the horde as it was.
 
+mod common;
+use common::{calibration, narrow, with_big_stack};
 use critter_app::bank::{BankError, LearnerBank};
-use critter_app::calibration::SensorRanges;
 use critter_app::horde::{
     synthetic_ranges, synthetic_sensors, CONTROL, CONTROL_DEMONS, NEXTING_GAMMAS, PREDICTION,
     PREDICTION_DEMONS, TILE_SENSORS,
 };
 use critter_app::horde_bank::{thesis_demon, HordeLearners, DEFAULT_PREDICTION};
 use critter_app::thesis_bank::{weights_crc, BankConfig, ThesisLearners, LEARNERS};
-use critter_learn::horde::{
-    ControlSlot, FixedHorde, Goal, HordeLayout, PredictionSlot, SensorRange,
-};
+use critter_learn::horde::{ControlSlot, FixedHorde, Goal, HordeLayout, PredictionSlot};
 use critter_learn::synthetic::SyntheticThesisStream;
 use critter_learn::{Behaviour, Fixed, ThesisBank};
 use critter_protocol::messages::{Argument, DemonConfig, DemonRole, TraceKind};
@@ -21,28 +20,6 @@ use critter_protocol::sensors::SENSOR_COUNT;
 
 const STEPS: usize = 1200;
 const RESTART_AT: usize = 700;
-
-fn with_big_stack<T: Send + 'static>(f: impl FnOnce() -> T + Send + 'static) -> T {
-    std::thread::Builder::new()
-        .stack_size(64 << 20)
-        .spawn(f)
-        .unwrap()
-        .join()
-        .unwrap()
-}
-
-fn calibration(ranges: &[SensorRange; SENSOR_COUNT]) -> SensorRanges {
-    let mut out = SensorRanges::FULL;
-    for (s, r) in ranges.iter().enumerate() {
-        out.min[s] = r.min as i16;
-        out.max[s] = r.max as i16;
-    }
-    out
-}
-
-fn narrow(s: &[i32; SENSOR_COUNT]) -> [i16; SENSOR_COUNT] {
-    s.map(|v| v as i16)
-}
 
 /// The compiled-in horde's demons as the host sends them (f32, before the division by the 6
 /// active features).
