@@ -15,41 +15,19 @@ figures per tick and per decision give the whole firmware's share of a 168 MHz C
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[2]
-THUMB = "thumbv7em-none-eabihf"
-CPU_HZ = 168_000_000
-TICKS_PER_S = 100
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import qemu_transport as qt  # the loop meter's helpers and the HIL harness
+
+ROOT = qt.ROOT
+hil = qt.hil
 TICKS_PER_DECISION = 10
-INSTRUCTIONS_PER_COUNT = 40
 CALIBRATION_TICKS = 1500
 # The γ = 0.99, λ = 0.9 traces fill after 117 decisions: measure after 150.
 WARMUP_DECISIONS = 150
-REPORT_EVERY_TICKS = 250
-
-
-def load(name: str, path: Path):
-    spec = importlib.util.spec_from_file_location(name, path)
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-hil = load("hil_conftest", ROOT / "tests" / "hil" / "conftest.py")
-
-
-def loop_rows(out: str) -> list[dict[str, int]]:
-    return [
-        {k: int(v) for k, v in (f.split("=") for f in line.split()[1:])}
-        for line in out.splitlines()
-        if line.startswith("LOOP ")
-    ]
 
 
 def run(decisions: int) -> dict:
@@ -57,8 +35,8 @@ def run(decisions: int) -> dict:
     from critter_protocol.messages import Command, Mode, ModeKind, Parameter
 
     hil.cargo_build(["-p", "critter-board-qemu", "--bin", "critter-qemu-horde-meter",
-                     "--target", THUMB])  # fmt: skip
-    image = hil.target_dir() / THUMB / "release" / "critter-qemu-horde-meter"
+                     "--target", qt.THUMB])  # fmt: skip
+    image = hil.target_dir() / qt.THUMB / "release" / "critter-qemu-horde-meter"
     horde = read_horde(ROOT / "host" / "hordes" / "horde.toml")
     ticks = CALIBRATION_TICKS + 200 + decisions * TICKS_PER_DECISION
     proc, host_port, bus_port = hil.start_qemu(image, "eth")
@@ -84,7 +62,7 @@ def run(decisions: int) -> dict:
         if sim is not None:
             hil.stop_process(sim)
         hil.stop_process(proc)
-    rows = loop_rows(proc.stdout.read() if proc.stdout else "")
+    rows = qt.loop_rows(proc.stdout.read() if proc.stdout else "")
     start_tick = learn_from + (WARMUP_DECISIONS + 1) * TICKS_PER_DECISION
     measured = [r for r in rows if r["tick"] >= start_tick]
     if len(measured) < 2:
@@ -92,8 +70,8 @@ def run(decisions: int) -> dict:
     first, last = measured[0], measured[-1]
     d = {k: last[k] - first[k] for k in first}
     n = d["tick"]
-    net = d["net_busy"] * INSTRUCTIONS_PER_COUNT / n
-    app = d["app_busy"] * INSTRUCTIONS_PER_COUNT / n
+    net = d["net_busy"] * qt.INSTRUCTIONS_PER_COUNT / n
+    app = d["app_busy"] * qt.INSTRUCTIONS_PER_COUNT / n
     per_tick = net + app
     return {
         "demons": len(horde),
@@ -103,7 +81,7 @@ def run(decisions: int) -> dict:
         "network_per_tick": round(net),
         "app_per_tick": round(app),
         "instructions_per_decision": round(per_tick * TICKS_PER_DECISION),
-        "cpu_share": per_tick * TICKS_PER_S / CPU_HZ,
+        "cpu_share": per_tick * qt.ROBOT_TICKS_PER_S / qt.M4_HZ,
         "frames_per_tick": (d["rx_frames"] + d["tx_frames"]) / n,
         # Trace lengths at the end (the bench image reports its stream's means).
         "mean_control_trace": sum(traces[: len(horde.control)]) / len(horde.control),

@@ -99,12 +99,18 @@ def lockstep(board: str, images: dict[str, Path], ticks: int, meter: bool = Fals
     return summary["ticks_per_s"], board_out
 
 
+def loop_rows(board_out: str) -> list[dict[str, int]]:
+    """The meter image's `LOOP key=value ...` reports, in order."""
+    return [
+        {k: int(v) for k, v in (f.split("=") for f in line.split()[1:])}
+        for line in board_out.splitlines()
+        if line.startswith("LOOP ")
+    ]
+
+
 def meter_per_tick(board_out: str) -> dict[str, float]:
     """Per-tick figures between the first and the last LOOP report."""
-    rows = []
-    for line in board_out.splitlines():
-        if line.startswith("LOOP "):
-            rows.append({k: int(v) for k, v in (f.split("=") for f in line.split()[1:])})
+    rows = loop_rows(board_out)
     # The first report comes at the first tick, then one every 250 ticks.
     first, last = rows[0], rows[-1]
     if last["tick"] <= first["tick"]:

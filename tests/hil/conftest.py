@@ -286,30 +286,29 @@ def native_binary() -> Path:
     return target_dir() / "release" / "critter-native"
 
 
-@pytest.fixture(scope="session")
-def qemu_image() -> Path:
+def qemu_build(binary: str) -> Path:
+    """The release build of one QEMU image; the test is skipped where QEMU is missing."""
     if shutil.which("qemu-system-arm") is None:
         pytest.skip("qemu-system-arm is not installed (make setup installs it)")
-    cargo_build(["-p", "critter-board-qemu", "--bin", "critter-qemu", "--target", THUMB])
-    return target_dir() / THUMB / "release" / "critter-qemu"
+    cargo_build(["-p", "critter-board-qemu", "--bin", binary, "--target", THUMB])
+    return target_dir() / THUMB / "release" / binary
+
+
+@pytest.fixture(scope="session")
+def qemu_image() -> Path:
+    return qemu_build("critter-qemu")
 
 
 @pytest.fixture(scope="session")
 def qemu_horde_image() -> Path:
     """The QEMU image with a horde the host configures (critter-qemu-horde), over Ethernet."""
-    if shutil.which("qemu-system-arm") is None:
-        pytest.skip("qemu-system-arm is not installed (make setup installs it)")
-    cargo_build(["-p", "critter-board-qemu", "--bin", "critter-qemu-horde", "--target", THUMB])
-    return target_dir() / THUMB / "release" / "critter-qemu-horde"
+    return qemu_build("critter-qemu-horde")
 
 
 @pytest.fixture(scope="session")
 def qemu_uart_image() -> Path:
     """The QEMU image over its UARTs (a board without Ethernet): start_qemu(..., "uart")."""
-    if shutil.which("qemu-system-arm") is None:
-        pytest.skip("qemu-system-arm is not installed (make setup installs it)")
-    cargo_build(["-p", "critter-board-qemu", "--bin", "critter-qemu-uart", "--target", THUMB])
-    return target_dir() / THUMB / "release" / "critter-qemu-uart"
+    return qemu_build("critter-qemu-uart")
 
 
 def start_native(binary: Path, *extra: str) -> tuple[subprocess.Popen, int, int]:
