@@ -4,7 +4,7 @@
 
 use crate::calibration::SensorRanges;
 use critter_learn::{LearnerKind, TraceKind};
-use critter_protocol::messages::{Argument, DemonConfig};
+use critter_protocol::messages::{Argument, DemonConfig, TraceKind as WireTrace};
 use critter_protocol::sensors::SENSOR_COUNT;
 
 /// Most actions an action set may have: the learner core's limit. A bank's state-action
@@ -22,6 +22,22 @@ pub enum BankError {
     OutOfBudget(Argument),
     /// This bank has no horde to configure (the fixed thesis bank).
     Unsupported,
+}
+
+/// A trace kind as the wire carries it, as the learner core's.
+pub(crate) fn trace_from_wire(t: WireTrace) -> TraceKind {
+    match t {
+        WireTrace::Accumulating => TraceKind::Accumulating,
+        WireTrace::Replacing => TraceKind::Replacing,
+    }
+}
+
+/// The learner core's trace kind as the wire carries it.
+pub(crate) fn trace_to_wire(t: TraceKind) -> WireTrace {
+    match t {
+        TraceKind::Accumulating => WireTrace::Accumulating,
+        TraceKind::Replacing => WireTrace::Replacing,
+    }
 }
 
 /// One learner's parameters as the host sets them. Step sizes are given before the division

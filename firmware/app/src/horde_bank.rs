@@ -28,7 +28,9 @@ use critter_learn::{
 use critter_protocol::messages::{Argument, DemonConfig, DemonRole, TraceKind as WireTrace};
 use critter_protocol::sensors::SENSOR_COUNT;
 
-use crate::bank::{BankError, LearnerBank, LearnerHealth, LearnerParams};
+use crate::bank::{
+    trace_from_wire, trace_to_wire, BankError, LearnerBank, LearnerHealth, LearnerParams,
+};
 use crate::behaviour::PROB_ONE_Q15;
 use crate::calibration::SensorRanges;
 use crate::thesis_bank::{read_slot, weights_crc, write_slot, BankConfig, LEARNERS};
@@ -124,13 +126,6 @@ fn trace_steps(gamma: f64, lambda: f64, trace: TraceKind) -> Option<usize> {
     Some(steps)
 }
 
-fn trace_of(t: WireTrace) -> TraceKind {
-    match t {
-        WireTrace::Accumulating => TraceKind::Accumulating,
-        WireTrace::Replacing => TraceKind::Replacing,
-    }
-}
-
 /// The first argument of `c` out of range for a demon in a control (or prediction) place.
 pub fn check_demon(c: &DemonConfig, control_place: bool) -> Result<(), Argument> {
     let unit = |x: f32| (0.0..=1.0).contains(&x);
@@ -155,7 +150,11 @@ pub fn check_demon(c: &DemonConfig, control_place: bool) -> Result<(), Argument>
         return Err(Argument::AlphaW);
     }
     if !control_place {
-        let steps = trace_steps(f64::from(c.gamma), f64::from(c.lambda), trace_of(c.trace));
+        let steps = trace_steps(
+            f64::from(c.gamma),
+            f64::from(c.lambda),
+            trace_from_wire(c.trace),
+        );
         // Each step adds the 6 active features.
         if steps.is_none_or(|n| n * ACTIVE as usize > PREDICTION_TRACE_CAPACITY) {
             return Err(Argument::DemonTrace);
@@ -174,7 +173,7 @@ fn learner_config(c: &DemonConfig, seed: u64) -> LearnerConfig {
         },
         target: TargetPolicy::Greedy,
         behaviour: BehaviourMode::AssumedOne,
-        trace: trace_of(c.trace),
+        trace: trace_from_wire(c.trace),
         gamma: f64::from(c.gamma),
         lambda: f64::from(c.lambda),
         alpha_theta: f64::from(c.alpha_theta) / ACTIVE,
@@ -541,7 +540,7 @@ impl LearnerBank for HordeLearners<'_> {
             lambda: f64::from(d.lambda),
             alpha_theta: f64::from(d.alpha_theta),
             alpha_w: f64::from(d.alpha_w),
-            trace: trace_of(d.trace),
+            trace: trace_from_wire(d.trace),
         })
     }
 
@@ -561,10 +560,7 @@ impl LearnerBank for HordeLearners<'_> {
             lambda: p.lambda as f32,
             alpha_theta: p.alpha_theta as f32,
             alpha_w: p.alpha_w as f32,
-            trace: match p.trace {
-                TraceKind::Accumulating => WireTrace::Accumulating,
-                TraceKind::Replacing => WireTrace::Replacing,
-            },
+            trace: trace_to_wire(p.trace),
         };
         self.set_demon(k, config)
     }

@@ -4,16 +4,16 @@
 use critter_protocol::messages::Argument;
 use critter_protocol::messages::{
     fault, Algorithm as WireAlgorithm, LearnerConfig as WireLearnerConfig, ModeKind, NackDetail,
-    NackReason, TraceKind as WireTrace,
+    NackReason,
 };
 
-use crate::bank::LearnerParams;
+use crate::bank::{trace_from_wire, trace_to_wire, LearnerParams};
 use crate::robot::{CommandError, Mode};
 use crate::safety::{
     FAULT_BAD_COMMAND, FAULT_BUS_QUIET, FAULT_BUS_SILENCE, FAULT_HOST_SILENCE, FAULT_MOTOR_FLAGGED,
     FAULT_MOTOR_STATUS_MISSING, FAULT_SAMPLE_INCOMPLETE,
 };
-use critter_learn::{LearnerKind, TraceKind};
+use critter_learn::LearnerKind;
 
 /// A refusal as a Nack carries it: the reason, and which mode, argument or faults.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -107,10 +107,7 @@ pub(super) fn params_from_wire(c: &WireLearnerConfig) -> LearnerParams {
         lambda: f64::from(c.lambda),
         alpha_theta: f64::from(c.alpha_theta),
         alpha_w: f64::from(c.alpha_w),
-        trace: match c.trace {
-            WireTrace::Accumulating => TraceKind::Accumulating,
-            WireTrace::Replacing => TraceKind::Replacing,
-        },
+        trace: trace_from_wire(c.trace),
     }
 }
 
@@ -127,9 +124,6 @@ pub(super) fn params_to_wire(p: &LearnerParams) -> WireLearnerConfig {
         lambda: p.lambda as f32,
         alpha_theta: p.alpha_theta as f32,
         alpha_w: p.alpha_w as f32,
-        trace: match p.trace {
-            TraceKind::Replacing => WireTrace::Replacing,
-            TraceKind::Accumulating => WireTrace::Accumulating,
-        },
+        trace: trace_to_wire(p.trace),
     }
 }
