@@ -464,8 +464,9 @@ impl LearnerBank for HordeLearners<'_> {
                 .map_or(0, |s| read_slot(s, offset, out))
         } else {
             let slots = h.prediction().slots();
-            let slot = k.checked_sub(self.n_control).and_then(|j| slots.get(j));
-            slot.map_or(0, |s| read_slot(s, offset, out))
+            slots
+                .get(k - self.n_control)
+                .map_or(0, |s| read_slot(s, offset, out))
         }
     }
 
@@ -481,8 +482,9 @@ impl LearnerBank for HordeLearners<'_> {
                 .map_or(0, |s| write_slot(s, offset, values))
         } else {
             let slots = h.prediction_mut().slots_mut();
-            let slot = k.checked_sub(n_c).and_then(|j| slots.get_mut(j));
-            slot.map_or(0, |s| write_slot(s, offset, values))
+            slots
+                .get_mut(k - n_c)
+                .map_or(0, |s| write_slot(s, offset, values))
         }
     }
 
@@ -494,9 +496,7 @@ impl LearnerBank for HordeLearners<'_> {
             h.control().slots().get(k).map(health)
         } else {
             let slots = h.prediction().slots();
-            k.checked_sub(self.n_control)
-                .and_then(|j| slots.get(j))
-                .map(health)
+            slots.get(k - self.n_control).map(health)
         }
         .unwrap_or_default();
         health.step_errors = self.step_errors;
@@ -520,8 +520,8 @@ impl LearnerBank for HordeLearners<'_> {
                 .map_or(0, |s| crc((s.learner.theta(), s.learner.w())))
         } else {
             let slots = h.prediction().slots();
-            k.checked_sub(self.n_control)
-                .and_then(|j| slots.get(j))
+            slots
+                .get(k - self.n_control)
                 .map_or(0, |s| crc((s.learner.theta(), s.learner.w())))
         }
     }
