@@ -5,7 +5,6 @@ with the robot's, bit for bit (LearnerStatus's CRC-32, no weight pulled)."""
 
 from __future__ import annotations
 
-import zlib
 from pathlib import Path
 from typing import Annotated
 
@@ -23,6 +22,7 @@ from critter.horde import (
     set_robot_horde,
 )
 from critter.robot import Robot
+from critter.weights import weights_crc
 from critter_protocol.messages import ModeKind, ParameterId
 
 
@@ -114,7 +114,7 @@ def print_horde_status(rec: dict, limit: int) -> None:
     console.print(t)
 
 
-def check_log(robot: Robot, log_file: Path, scalar: str = "fixed", quiet: bool = False) -> dict:
+def check_log(robot: Robot, log_file: Path, quiet: bool = False) -> dict:
     """Replays the log's recorded horde and compares each demon's weights with the robot's."""
     from critter import horde_replay
     from critter.commands import progress_bar
@@ -147,8 +147,7 @@ def check_log(robot: Robot, log_file: Path, scalar: str = "fixed", quiet: bool =
     ]
     for bank, first, n in banks:
         for j in range(n):
-            theta, w = bank.theta_raw(j), bank.w_raw(j)
-            crc = zlib.crc32(theta.astype("<i4").tobytes() + w.astype("<i4").tobytes())
+            crc = weights_crc(bank.theta_raw(j), bank.w_raw(j))
             ls = robot.learner_status(first + j)
             demons.append(
                 {

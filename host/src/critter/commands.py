@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import time
 import tomllib
-import zlib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated
@@ -37,7 +36,7 @@ from critter.horde import is_horde, read_horde
 from critter.replay import replay as replay_log
 from critter.replay import weights_of
 from critter.robot import Robot
-from critter.weights import Weights, q_formats
+from critter.weights import Weights, q_formats, weights_crc
 from critter_protocol.messages import Fault, Mode, ModeKind, Status, WeightVector
 from critter_protocol.sensors import SENSOR_COUNT, SENSOR_NAMES
 
@@ -627,7 +626,7 @@ def pull_weights(robot: Robot) -> tuple[Weights, list[int]]:
     steps = robot.learner_status(0).steps
     theta_a, w_a = np.array(theta, np.int32), np.array(w, np.int32)
     for k, crc in enumerate(crcs):
-        got = zlib.crc32(theta_a[k].astype("<i4").tobytes() + w_a[k].astype("<i4").tobytes())
+        got = weights_crc(theta_a[k], w_a[k])
         if got != crc:
             raise CritterError(
                 f"learner {k}'s weights changed during the pull (CRC {got:#010x}, robot "

@@ -10,6 +10,7 @@ A NumPy .npz archive (no pickles) with
 from __future__ import annotations
 
 import json
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +21,12 @@ from critter.experiment import Experiment
 
 WEIGHTS_FORMAT = "critter-weights"
 WEIGHTS_VERSION = 1
+
+
+def weights_crc(theta: np.ndarray, w: np.ndarray) -> int:
+    """One learner's weights CRC as the robot's LearnerStatus reports it: CRC-32 of θ's then
+    w's raw words, little-endian int32."""
+    return zlib.crc32(theta.astype("<i4").tobytes() + w.astype("<i4").tobytes())
 
 
 def q_formats() -> dict[str, list[int]]:
