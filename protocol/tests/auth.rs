@@ -261,6 +261,19 @@ fn key_files_parse_or_name_the_fix() {
         Key::parse(&format!("{KEY_HEX}\n{KEY_HEX}")),
         Err(KeyError::ExtraLine)
     ));
+    // The cases the Python parser is held to as well (protocol/tests/test_auth.py).
+    assert!(matches!(
+        Key::parse(&format!("# comment\x0b{KEY_HEX}")),
+        Err(KeyError::Missing)
+    ));
+    assert!(matches!(
+        Key::parse(&format!("\x1c{KEY_HEX}")),
+        Err(KeyError::NotHex { position: 0 })
+    ));
+    assert!(matches!(
+        Key::parse(&format!("{KEY_HEX}\r{KEY_HEX}")),
+        Err(KeyError::NotHex { position: 64 })
+    ));
     let dir = std::env::temp_dir().join(format!("critter-key-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("robot.key");

@@ -219,6 +219,11 @@ def test_key_files(tmp_path):
         ("abcd", "4 hex digits"),
         (KEY_HEX[:62] + "zz", "position 62"),
         (f"{KEY_HEX}\n{KEY_HEX}", "more than one"),
+        # Lines end at "\n" only and only white space is trimmed, as in Rust's Key::parse: a
+        # vertical tab leaves the key inside the comment, a file separator is not white space.
+        (f"# comment\x0b{KEY_HEX}", "holds no key"),
+        (f"\x1c{KEY_HEX}", "position 0"),
+        (f"{KEY_HEX}\r{KEY_HEX}", "position 64"),
     ]:
         with pytest.raises(errors.KeyFileError, match=fragment):
             Key.parse(text)

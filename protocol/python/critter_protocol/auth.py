@@ -51,6 +51,12 @@ from critter_protocol.messages import (
 KEY_LEN = 32
 
 
+# The characters with Unicode's White_Space property (Rust's `char::is_whitespace`).
+_WHITE_SPACE = "\t\n\x0b\x0c\r \x85\xa0\u1680" + "".join(map(chr, range(0x2000, 0x200B))) + (
+    "\u2028\u2029\u202f\u205f\u3000"
+)
+
+
 class Key:
     """A per-robot signing key. Its repr never shows the key."""
 
@@ -76,7 +82,10 @@ class Key:
 
     @classmethod
     def parse(cls, text: str) -> Key:
-        lines = [ln.strip() for ln in text.splitlines()]
+        # As Rust's `str::lines` and `str::trim` split and trim, so that both accept the same
+        # files: lines end at "\n" (a "\r" before it is dropped), and only Unicode White_Space
+        # is trimmed (str.splitlines and str.strip take more, \x1c to \x1f among them).
+        lines = [ln.removesuffix("\r").strip(_WHITE_SPACE) for ln in text.split("\n")]
         lines = [ln for ln in lines if ln and not ln.startswith("#")]
         if not lines:
             raise KeyFileError("key file holds no key: write one line of 64 hex digits (32 bytes)")
