@@ -179,6 +179,50 @@ def test_bad_inputs_are_value_errors_that_name_the_fix():
     assert learner.saturations == {"theta": 0, "w": 0, "trace": 0, "wide": 0}
 
 
+def test_sizes_and_values_from_python_are_checked_before_use():
+    # A bad parameter is named before any storage is taken, however large the storage asked.
+    with pytest.raises(ValueError, match="gamma"):
+        cl.Learner(10, 3, gamma=2.0, lam=0.5, alpha_theta=0.1, trace_capacity=2**40)
+    # A storage that cannot be allocated is a MemoryError, the interpreter still running.
+    for capacity in (2**40, 2**62):
+        with pytest.raises(MemoryError, match="trace_capacity"):
+            cl.Learner(10, 3, gamma=0.9, lam=0.5, alpha_theta=0.1, trace_capacity=capacity)
+    with pytest.raises(ValueError, match="more than 2³² − 1"):
+        cl.Learner(2**32, 2, gamma=0.9, lam=0.5, alpha_theta=0.1)
+    with pytest.raises(ValueError, match="at least one state feature"):
+        cl.Learner(0, 2, gamma=0.9, lam=0.5, alpha_theta=0.1)
+    coder = cl.TileCoder([(0, 0, 100)], bins=4, tilings=2, n_actions=3)
+    with pytest.raises(ValueError, match="gamma"):
+        cl.Bank(coder, [{"reward": (0, 0, 100), "gamma": 3.0, "lam": 0.4, "alpha_theta": 0.1}],
+                trace_capacity=2**40)
+    with pytest.raises(ValueError, match='unknown key "trace_treshold"'):
+        cl.Bank(coder, [{"reward": (0, 0, 100), "gamma": 0.9, "lam": 0.4, "alpha_theta": 0.1,
+                         "trace_treshold": 0.01}])
+
+    learner = cl.Learner(10, 1, gamma=0.9, lam=0.5, alpha_theta=0.1)
+    before = learner.theta.copy()
+    for kwargs, fragment in [
+        ({"x_t_values": [1.0]}, "x_t_values has 1 entries for 3 feature indices"),
+        ({"x_t_values": [1.0, 1.0, 1.0, 1.0]}, "x_t_values has 4 entries"),
+        ({"x_tp1_values": [1.0, float("inf")]}, "x_tp1_values holds inf"),
+        ({"r_tp1": float("nan")}, r"r_tp1\[0\] = NaN"),
+        ({"x_t": [0, 1.7, 2]}, "not a whole number"),
+    ]:
+        args = {"x_t": [0, 1, 2], "a_t": 0, "r_tp1": 0.5, "x_tp1": [3, 4]} | kwargs
+        with pytest.raises(ValueError, match=fragment):
+            learner.step(**args)
+    np.testing.assert_array_equal(learner.theta, before)
+    learner.step([0, 1.0, 2], 0, 0.5, [3, 4])  # a float that is a whole number is an index
+
+    x = np.array([[0, 1], [1, 2], [2, 3]])
+    with pytest.raises(ValueError, match="record_at holds step 5, past the batch's 3"):
+        learner.run(x, [0, 0, 0], [1.0, 1.0, 1.0], x, record_at=[1, 5])
+    # One row of θ per entry of record_at, a repeated step included.
+    _, thetas = learner.run(x, [0, 0, 0], [1.0, 1.0, 1.0], x, record_at=[1, 1, 2])
+    assert thetas.shape == (3, 10)
+    np.testing.assert_array_equal(thetas[0], thetas[1])
+
+
 def test_module_constants():
     assert cl.SENSOR_COUNT == 46
     assert cl.__version__

@@ -11,7 +11,7 @@ pub(crate) fn build_bank<N: Numerics>(
     let n_actions = coder.n_actions();
     let mut slots = Vec::with_capacity(learners.len());
     for cfg in learners {
-        let storage = VecStorage::new(n_state * n_actions, trace_capacity);
+        let storage = VecStorage::for_learner(&cfg.learner, n_state, n_actions, trace_capacity)?;
         let learner =
             Learner::new(&cfg.learner, n_state, n_actions, storage).map_err(value_error)?;
         slots.push(BankSlot::new(learner, cfg.reward).map_err(value_error)?);
@@ -57,7 +57,29 @@ pub(crate) fn learner_configs_from_dicts(
     n_actions: usize,
 ) -> PyResult<Vec<BankLearnerConfig>> {
     let mut out = Vec::new();
+    const KEYS: [&str; 10] = [
+        "reward",
+        "kind",
+        "gamma",
+        "lam",
+        "alpha_theta",
+        "alpha_w",
+        "target",
+        "behaviour",
+        "trace",
+        "trace_threshold",
+    ];
     for (k, d) in learners.iter().enumerate() {
+        // A misspelt key would otherwise leave its parameter at the default without a word.
+        for key in d.keys() {
+            let name: String = key.str()?.extract()?;
+            if !KEYS.contains(&name.as_str()) && name != "seed" {
+                return Err(PyValueError::new_err(format!(
+                    "learner {k} has an unknown key {name:?}; the keys are {}, seed",
+                    KEYS.join(", ")
+                )));
+            }
+        }
         let get = |key: &str| d.get_item(key);
         let reward: (u16, i32, i32) = get("reward")?
             .ok_or_else(|| {

@@ -31,6 +31,7 @@ pub(crate) fn array1_i64<'py>(
     obj: &Bound<'py, PyAny>,
     name: &str,
 ) -> PyResult<Vec<i64>> {
+    refuse_fractions(py, obj, name)?;
     let arr = as_numpy(py, obj, "int64")?;
     let arr: PyReadonlyArray1<i64> = arr
         .extract()
@@ -62,6 +63,29 @@ pub(crate) fn array1_bool<'py>(
     Ok(arr.as_slice()?.to_vec())
 }
 
+/// An error for a float array-like with a value that is not a whole number (an index of 1.7,
+/// say), which numpy's cast to int64 would cut to 1 without a word.
+fn refuse_fractions<'py>(py: Python<'py>, obj: &Bound<'py, PyAny>, name: &str) -> PyResult<()> {
+    let np = py.import("numpy")?;
+    let arr = np.call_method1("asarray", (obj,))?;
+    let kind: String = arr.getattr("dtype")?.getattr("kind")?.extract()?;
+    if kind != "f" && kind != "c" {
+        return Ok(());
+    }
+    let whole: bool = np
+        .call_method1(
+            "all",
+            (np.call_method1("equal", (&arr, np.call_method1("trunc", (&arr,))?))?,),
+        )?
+        .extract()?;
+    if whole {
+        return Ok(());
+    }
+    Err(PyValueError::new_err(format!(
+        "{name} holds a value that is not a whole number; pass integers"
+    )))
+}
+
 /// A 2-D array as (rows, columns, row-major values).
 pub(crate) fn array2<'py, T: numpy::Element + Copy>(
     py: Python<'py>,
@@ -69,6 +93,9 @@ pub(crate) fn array2<'py, T: numpy::Element + Copy>(
     dtype: &str,
     name: &str,
 ) -> PyResult<(usize, usize, Vec<T>)> {
+    if dtype == "int64" {
+        refuse_fractions(py, obj, name)?;
+    }
     let arr = as_numpy(py, obj, dtype)?;
     let arr: PyReadonlyArray2<T> = arr
         .extract()

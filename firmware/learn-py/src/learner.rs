@@ -160,19 +160,20 @@ pub(crate) fn run_batch<N: Numerics>(
             .update(&tr)
             .map_err(|e| PyValueError::new_err(format!("step {t}: {e}")))?;
         deltas.push(N::wide_to_f64(delta));
-        let now = match record {
-            Record::Never => false,
-            Record::Every(k) => (t + 1) % k == 0,
+        // One row of θ per entry of record_at that names this step (a repeated step, a
+        // repeated row).
+        let rows = match record {
+            Record::Never => 0,
+            Record::Every(k) => usize::from((t + 1) % k == 0),
             Record::At(steps) => {
-                let mut hit = false;
+                let first = next_record;
                 while next_record < steps.len() && steps[next_record] == t {
-                    hit = true;
                     next_record += 1;
                 }
-                hit
+                next_record - first
             }
         };
-        if now {
+        for _ in 0..rows {
             thetas.extend(learner.theta().iter().map(|&x| N::theta_to_f64(x)));
         }
     }
@@ -225,28 +226,16 @@ impl PyLearner {
             seed,
             n_actions,
         )?;
-        let n = n_state_features.checked_mul(n_actions).ok_or_else(|| {
-            PyValueError::new_err("n_state_features * n_actions overflows; use fewer features")
-        })?;
+        let (c, n_s, n_a, cap) = (&p.config, n_state_features, n_actions, trace_capacity);
         let inner = if scalar_is_fixed(scalar)? {
             AnyLearner::Fixed(
-                Learner::new(
-                    &p.config,
-                    n_state_features,
-                    n_actions,
-                    VecStorage::new(n, trace_capacity),
-                )
-                .map_err(value_error)?,
+                Learner::new(c, n_s, n_a, VecStorage::for_learner(c, n_s, n_a, cap)?)
+                    .map_err(value_error)?,
             )
         } else {
             AnyLearner::F64(
-                Learner::new(
-                    &p.config,
-                    n_state_features,
-                    n_actions,
-                    VecStorage::new(n, trace_capacity),
-                )
-                .map_err(value_error)?,
+                Learner::new(c, n_s, n_a, VecStorage::for_learner(c, n_s, n_a, cap)?)
+                    .map_err(value_error)?,
             )
         };
         Ok(PyLearner {
@@ -387,6 +376,15 @@ impl PyLearner {
             )));
         }
         check_batch(&batch)?;
+        if let Record::At(steps) = &record {
+            if let Some(&last) = steps.last().filter(|&&t| t >= rows) {
+                return Err(PyValueError::new_err(format!(
+                    "record_at holds step {last}, past the batch's {rows} transitions; \
+                     give steps from 0 to {}",
+                    rows.saturating_sub(1)
+                )));
+            }
+        }
         let n = with_scalar!(&self.inner, l, N => l.n_features());
         let (deltas, thetas) =
             with_scalar!(&mut self.inner, l, N => run_batch::<N>(l, &batch, &record))?;
@@ -558,6 +556,29 @@ pub(crate) fn check_batch(b: &Batch) -> PyResult<()> {
                 "{name} has {len} entries for {n} transitions; pass one per transition"
             )));
         }
+    }
+    for (name, values, k) in [
+        ("x_t_values", &b.x_t_values, b.x_t.0),
+        ("x_tp1_values", &b.x_tp1_values, b.x_tp1.0),
+    ] {
+        let Some(values) = values else { continue };
+        if values.len() != n * k {
+            return Err(PyValueError::new_err(format!(
+                "{name} has {} entries for {} feature indices; give one value per index",
+                values.len(),
+                n * k
+            )));
+        }
+        if let Some(v) = values.iter().find(|v| !v.is_finite()) {
+            return Err(PyValueError::new_err(format!(
+                "{name} holds {v}; feature values must be finite"
+            )));
+        }
+    }
+    if let Some((t, r)) = b.r_tp1.iter().enumerate().find(|(_, r)| !r.is_finite()) {
+        return Err(PyValueError::new_err(format!(
+            "r_tp1[{t}] = {r}; rewards must be finite"
+        )));
     }
     Ok(())
 }

@@ -16,7 +16,7 @@ use numpy::ndarray::Array2;
 use numpy::{
     IntoPyArray, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods,
 };
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyMemoryError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -29,13 +29,54 @@ struct VecStorage<N: Numerics> {
 }
 
 impl<N: Numerics> VecStorage<N> {
-    fn new(n_features: usize, trace_capacity: usize) -> Self {
-        VecStorage {
-            theta: vec![N::THETA_ZERO; n_features],
-            w: vec![N::W_ZERO; n_features],
-            trace: vec![TraceEntry::EMPTY; trace_capacity],
-        }
+    /// θ and w of `n_features` entries and `trace_capacity` trace slots, or a MemoryError
+    /// naming the size when the allocation is refused (a size from Python must not abort the
+    /// interpreter).
+    fn new(n_features: usize, trace_capacity: usize) -> PyResult<Self> {
+        Ok(VecStorage {
+            theta: filled(n_features, N::THETA_ZERO, "θ")?,
+            w: filled(n_features, N::W_ZERO, "w")?,
+            trace: filled(trace_capacity, TraceEntry::EMPTY, "the trace")?,
+        })
     }
+
+    /// The storage of a learner of `config` over `n_state` state features and `n_actions`
+    /// actions, the configuration checked first, so that a bad parameter is named before any
+    /// memory is taken for it.
+    fn for_learner(
+        config: &LearnerConfig,
+        n_state: usize,
+        n_actions: usize,
+        trace_capacity: usize,
+    ) -> PyResult<Self> {
+        if n_state == 0 {
+            return Err(PyValueError::new_err(
+                "n_state_features = 0; a learner needs at least one state feature",
+            ));
+        }
+        let n = config.check(n_state, n_actions).map_err(|e| match e {
+            critter_learn::ConfigError::Storage { .. } => PyValueError::new_err(format!(
+                "{n_state} state features × {n_actions} actions is more than 2³² − 1 \
+                 state-action features; use fewer features"
+            )),
+            other => value_error(other),
+        })?;
+        Self::new(n, trace_capacity)
+    }
+}
+
+/// A vector of `n` copies of `value`, or a MemoryError naming what could not be allocated.
+fn filled<T: Clone>(n: usize, value: T, what: &str) -> PyResult<Vec<T>> {
+    let mut out = Vec::new();
+    out.try_reserve_exact(n).map_err(|_| {
+        PyMemoryError::new_err(format!(
+            "{what} of {n} entries ({} bytes) cannot be allocated; use fewer features or a \
+             smaller trace_capacity",
+            n.saturating_mul(core::mem::size_of::<T>())
+        ))
+    })?;
+    out.resize(n, value);
+    Ok(out)
 }
 
 impl<N: Numerics> LearnerStorage<N> for VecStorage<N> {

@@ -100,7 +100,9 @@ fn run_generic<N: Numerics>(
     eval_at: &[bool],
     record: &[usize],
 ) -> Result<Output, String> {
-    let n = n_state * n_actions;
+    let n = n_state
+        .checked_mul(n_actions)
+        .ok_or("n_state_features × n_actions overflows; use fewer features")?;
     let mut sat = Saturations::default();
     let r_wide: Vec<N::Wide> = stream
         .r_tp1
@@ -117,10 +119,20 @@ fn run_generic<N: Numerics>(
         .max()
         .unwrap_or(0);
     // Room for every feature at once plus one step's features: the trace never evicts.
-    let capacity = n + max_active;
+    let capacity = n.saturating_add(max_active);
+    let mut theta_out = Vec::new();
+    theta_out
+        .try_reserve_exact(settings.len().saturating_mul(n))
+        .map_err(|_| {
+            format!(
+                "θ of {} settings × {n} features cannot be allocated; use fewer settings or \
+                 features",
+                settings.len()
+            )
+        })?;
     let mut out = Output {
         errors: Vec::with_capacity(settings.len() * n_eval),
-        theta: Vec::with_capacity(settings.len() * n),
+        theta: theta_out,
         recorded: Vec::with_capacity(settings.len() * n_eval * record.len()),
         saturations: Vec::with_capacity(settings.len()),
         n_eval,
@@ -130,7 +142,8 @@ fn run_generic<N: Numerics>(
             &s.config,
             n_state,
             n_actions,
-            VecStorage::new(n, capacity),
+            VecStorage::for_learner(&s.config, n_state, n_actions, capacity)
+                .map_err(|e| format!("setting {k}: {e}"))?,
         )
         .map_err(|e| format!("setting {k}: {e}"))?;
         if let Some(t0) = &s.theta_0 {

@@ -109,6 +109,35 @@ impl LearnerConfig {
         seed: 0,
     };
 
+    /// Checks the parameters for a learner over `n_state_features` state features and
+    /// `n_actions` actions, without storage: returns the number of state-action features its
+    /// θ and w must hold (at most u32::MAX), so that a caller can check before it allocates.
+    /// [`Learner::configure`] makes the same checks.
+    pub fn check(&self, n_state_features: usize, n_actions: usize) -> Result<usize, ConfigError> {
+        check_unit("gamma", self.gamma)?;
+        check_unit("lambda", self.lambda)?;
+        check_non_negative("alpha_theta", self.alpha_theta)?;
+        check_non_negative("alpha_w", self.alpha_w)?;
+        check_non_negative("trace_threshold", self.trace_threshold)?;
+        if n_actions == 0 || n_actions > MAX_ACTIONS {
+            return Err(ConfigError::Actions { n_actions });
+        }
+        if let (
+            LearnerKind::Gq | LearnerKind::TdIs | LearnerKind::OffPolicyTd,
+            TargetPolicy::Fixed(p),
+        ) = (self.kind, self.target)
+        {
+            check_target(&p, n_actions)?;
+        }
+        n_state_features
+            .checked_mul(n_actions)
+            .filter(|&n| n <= u32::MAX as usize)
+            .ok_or(ConfigError::Storage {
+                needed: usize::MAX,
+                capacity: 0,
+            })
+    }
+
     /// The thesis §5.2 configuration: γ = 0.98, λ = 0.4, α_θ = 0.1/6, α_w = 0.001/6.
     pub const THESIS: LearnerConfig = LearnerConfig::greedy_gq(0.98, 0.4, 0.1 / 6.0, 0.001 / 6.0);
 }
@@ -350,20 +379,14 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
         n_state_features: usize,
         n_actions: usize,
     ) -> Result<(), ConfigError> {
-        check_unit("gamma", config.gamma)?;
-        check_unit("lambda", config.lambda)?;
-        check_non_negative("alpha_theta", config.alpha_theta)?;
-        check_non_negative("alpha_w", config.alpha_w)?;
-        check_non_negative("trace_threshold", config.trace_threshold)?;
-        if n_actions == 0 || n_actions > MAX_ACTIONS {
-            return Err(ConfigError::Actions { n_actions });
-        }
-        let needed = n_state_features
-            .checked_mul(n_actions)
-            .filter(|&n| n <= u32::MAX as usize)
-            .ok_or(ConfigError::Storage {
-                needed: usize::MAX,
-                capacity: self.storage.theta().len(),
+        let needed = config
+            .check(n_state_features, n_actions)
+            .map_err(|e| match e {
+                ConfigError::Storage { needed, .. } => ConfigError::Storage {
+                    needed,
+                    capacity: self.storage.theta().len(),
+                },
+                other => other,
             })?;
         let capacity = self.storage.theta().len().min(self.storage.w().len());
         if needed > capacity || n_state_features == 0 {
@@ -386,7 +409,6 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
             TargetPolicy::Fixed(p),
         ) = (config.kind, config.target)
         {
-            check_target(&p, n_actions)?;
             for (a, &pa) in p.iter().enumerate() {
                 coeff.target[a] = N::wide_from_f64(pa, &mut sat);
             }
