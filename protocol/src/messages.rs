@@ -423,6 +423,7 @@ pub struct WeightsChunk {
     /// Length of the whole vector, so the reader knows when it is done.
     pub total: u32,
     /// Fixed-point weights.
+    #[serde(with = "seq32")]
     pub values: heapless::Vec<i32, WEIGHTS_CHUNK_MAX>,
 }
 
@@ -737,6 +738,7 @@ pub struct LogInfo {
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct LogList {
     /// The logs.
+    #[serde(with = "seq32")]
     pub logs: heapless::Vec<LogInfo, LOG_LIST_MAX>,
 }
 
@@ -750,6 +752,7 @@ pub struct LogChunk {
     /// Byte offset of `data[0]`.
     pub offset: u32,
     /// The bytes.
+    #[serde(with = "seq32")]
     pub data: heapless::Vec<u8, LOG_CHUNK_MAX>,
     /// CRC-32 (ISO-HDLC, as zlib.crc32) of `data` as stored on the robot, so a pull verifies
     /// the stored bytes end to end.
@@ -859,4 +862,65 @@ pub struct Frame {
     pub seq: u16,
     /// The message.
     pub message: Message,
+}
+
+/// A bounded sequence on the wire: a varint length then the elements, as postcard writes a
+/// sequence, but with the length read as a u32 on every target. postcard reads a sequence
+/// length as a usize (10 varint bytes on a 64-bit host, 5 on the 32-bit firmware), so an
+/// over-wide length would be refused with one error on the host and another on the robot; as a
+/// u32 it is malformed everywhere, as the Python decoder has it. Valid frames are the same
+/// bytes either way; human-readable formats (JSON) keep serde's plain sequence.
+mod seq32 {
+    use super::*;
+    use serde::ser::SerializeTuple;
+
+    pub fn serialize<S: Serializer, T: Serialize, const N: usize>(
+        v: &heapless::Vec<T, N>,
+        serializer: S,
+    ) -> Result<S::Ok, S::Error> {
+        if serializer.is_human_readable() {
+            return v.serialize(serializer);
+        }
+        let mut t = serializer.serialize_tuple(v.len() + 1)?;
+        t.serialize_element(&(v.len() as u32))?;
+        for x in v {
+            t.serialize_element(x)?;
+        }
+        t.end()
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>, T: Deserialize<'de>, const N: usize>(
+        deserializer: D,
+    ) -> Result<heapless::Vec<T, N>, D::Error> {
+        if deserializer.is_human_readable() {
+            return heapless::Vec::deserialize(deserializer);
+        }
+        struct Seq<T, const N: usize>(core::marker::PhantomData<T>);
+        impl<'de, T: Deserialize<'de>, const N: usize> Visitor<'de> for Seq<T, N> {
+            type Value = heapless::Vec<T, N>;
+            fn expecting(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                write!(f, "a u32 length of at most {N}, then that many elements")
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Self::Value, A::Error> {
+                let len: u32 = seq
+                    .next_element()?
+                    .ok_or_else(|| de::Error::invalid_length(0, &self))?;
+                let len = len as usize;
+                let mut out = heapless::Vec::new();
+                // As heapless reads a sequence: each element is read, then refused if it is
+                // past the bound, so input that ends first is truncated, not malformed.
+                for i in 0..len {
+                    let x = seq
+                        .next_element()?
+                        .ok_or_else(|| de::Error::invalid_length(i, &self))?;
+                    if out.push(x).is_err() {
+                        return Err(de::Error::invalid_length(len, &self));
+                    }
+                }
+                Ok(out)
+            }
+        }
+        // The length and at most N + 1 elements are read.
+        deserializer.deserialize_tuple(N + 2, Seq::<T, N>(core::marker::PhantomData))
+    }
 }

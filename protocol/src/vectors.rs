@@ -378,6 +378,12 @@ fn bad_input() -> Value {
         json!({"name": "noncanonical_seq", "wire": raw(PROTOCOL_VERSION, &[0x85, 0x00, 13, 9], false), "error": "NonCanonical"}),
         json!({"name": "noncanonical_message_id", "wire": raw(PROTOCOL_VERSION, &[5, 0x8D, 0x00, 9], false), "error": "NonCanonical"}),
         json!({"name": "noncanonical_field", "wire": raw(PROTOCOL_VERSION, &[5, 13, 0x89, 0x80, 0x00], false), "error": "NonCanonical"}),
+        // A sequence length is a u32 on every target (postcard would read a usize: 10 varint
+        // bytes on a 64-bit host, 5 on the firmware): a 6-byte length (LogList.logs, 0 in six
+        // bytes; WeightsChunk.values) and the length 2³² are malformed on both.
+        json!({"name": "wide_sequence_length", "wire": raw(PROTOCOL_VERSION, &[1, 10, 0x80, 0x80, 0x80, 0x80, 0x80, 0x00], false), "error": "Malformed"}),
+        json!({"name": "wide_weights_length", "wire": raw(PROTOCOL_VERSION, &[1, 12, 0, 0, 0, 0, 0x80, 0x80, 0x80, 0x80, 0x80, 0x00], false), "error": "Malformed"}),
+        json!({"name": "sequence_length_2_32", "wire": raw(PROTOCOL_VERSION, &[1, 10, 0x80, 0x80, 0x80, 0x80, 0x10], false), "error": "Malformed"}),
     ];
     json!({ "cases": cases, "mutations": mutations() })
 }
