@@ -82,7 +82,11 @@ def read_bank(path: Path, experiment: Experiment) -> Experiment:
         if "reward_sensor" not in t:
             raise CritterError(f"{path}: learner {i} needs reward_sensor (a sensor name)")
         base = t.get("base", 0)
-        if not isinstance(base, int) or not 0 <= base < len(experiment.learners):
+        if (
+            isinstance(base, bool)
+            or not isinstance(base, int)
+            or not 0 <= base < len(experiment.learners)
+        ):
             raise CritterError(
                 f"{path}: learner {i}: base must be one of the log's learners "
                 f"0..{len(experiment.learners) - 1}"
@@ -99,13 +103,13 @@ def read_bank(path: Path, experiment: Experiment) -> Experiment:
             if key in t:
                 changes[field] = _number(path, i, key, t[key], lo, hi)
         if "algorithm" in t:
-            if t["algorithm"] not in ALGORITHMS:
+            if not isinstance(t["algorithm"], str) or t["algorithm"] not in ALGORITHMS:
                 raise CritterError(
                     f"{path}: learner {i}: algorithm must be one of {', '.join(ALGORITHMS)}"
                 )
             changes["algorithm"] = t["algorithm"]
         if "trace" in t:
-            if t["trace"] not in TRACES:
+            if not isinstance(t["trace"], str) or t["trace"] not in TRACES:
                 raise CritterError(f"{path}: learner {i}: trace must be one of {', '.join(TRACES)}")
             changes["trace"] = t["trace"]
         learners.append(dataclasses.replace(spec, **changes))

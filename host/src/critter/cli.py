@@ -10,7 +10,7 @@ from critter.demo import cli as demo_cli
 from critter.mdp.cli import app as mdp_app
 from critter.studies.cli import register as register_studies
 
-app = typer.Typer(
+app = cli_common.CritterApp(
     help="critter: GQ(lambda) learners on a robot, from the host.",
     no_args_is_help=True,
     # Markdown joins the lines of a docstring paragraph, so --help reflows to the terminal.

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import functools
 import json
+import os
 import signal
 import sys
 from collections.abc import Callable
@@ -70,6 +71,74 @@ def connect(link: str | None, key: Path | None, baud: int | None) -> Robot:
     return robot
 
 
+class CritterApp(typer.Typer):
+    """The `critter` command line: a usage error (a missing argument, an unknown option, a value
+    of the wrong type or out of its range) is one line `error: ...` that names the command's
+    --help, exit code 2, as every other refusal is, instead of click's boxed panel."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        if kwargs.get("standalone_mode", True) is False:
+            return super().__call__(*args, **kwargs)
+        try:
+            code = super().__call__(*args, **kwargs, standalone_mode=False)
+        except typer.Abort:
+            typer.echo("interrupted", err=True)
+            sys.exit(EXIT_INTERRUPTED)
+        except typer.TyperException as e:  # click's exceptions, UsageError (exit 2) among them
+            if type(e).__name__ == "NoArgsIsHelpError":  # `critter` alone: its help
+                typer.echo(e.ctx.get_help())
+                sys.exit(EXIT_USAGE)
+            message = e.format_message() if hasattr(e, "format_message") else str(e)
+            exit_code = getattr(e, "exit_code", 1)
+            ctx = getattr(e, "ctx", None)
+            if exit_code == EXIT_USAGE:
+                where = ctx.command_path if ctx is not None else "critter"
+                message += f" (see `{where} --help`)"
+            typer.echo(f"error: {message}", err=True)
+            sys.exit(exit_code)
+        # Without standalone mode click returns the exit code of a typer.Exit, or the command's
+        # own return value (None) when it ends normally.
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+def path_error(e: OSError) -> str:
+    """One line for a file that cannot be read or written, naming the path and what to do."""
+    name = e.filename if e.filename is not None else "a file"
+    if isinstance(e, IsADirectoryError):
+        return f"{name} is a directory: give a file path"
+    if isinstance(e, FileNotFoundError):
+        return f"{name}: no such file or directory: check the path (its directory must exist)"
+    if isinstance(e, PermissionError):
+        return f"{name}: permission denied: choose a path you can read and write"
+    return f"{name}: {e.strerror or e}: check the path"
+
+
+def check_output(path: Path | None, option: str) -> None:
+    """Refuses, before any work, an output path that cannot be written: a directory, or one in
+    a directory that does not exist or cannot be written."""
+    if path is None:
+        return
+    if path.is_dir():
+        raise CritterError(f"{option} {path} is a directory: give a file path")
+    parent = path.parent if str(path.parent) else Path(".")
+    if not parent.is_dir():
+        raise CritterError(
+            f"{option} {path}: the directory {parent} does not exist; create it first"
+        )
+    if path.exists():
+        if not os.access(path, os.W_OK):
+            raise CritterError(f"{option} {path} cannot be written: choose a path you can write")
+        return
+    try:  # the one sure test: make the file, and take it away again
+        with open(path, "x"):
+            pass
+        path.unlink()
+    except OSError as e:
+        raise CritterError(
+            f"{option} {path} cannot be written ({e.strerror}): choose a path you can write"
+        ) from None
+
+
 def fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
     typer.echo(f"error: {message}", err=True)
     return typer.Exit(code)
@@ -108,6 +177,10 @@ def command(fn: Callable[..., Any]) -> Callable[..., Any]:
         except KeyboardInterrupt:
             typer.echo("interrupted", err=True)
             raise typer.Exit(EXIT_INTERRUPTED) from None
+        except OSError as e:
+            # A path the user gave that cannot be read or written (the link's own errors are
+            # CritterErrors already).
+            raise fail(path_error(e)) from None
         except Exception as e:  # a bug: still one line, with what to report
             raise fail(
                 f"unexpected {type(e).__name__}: {e} (a critter bug: report it with the command)"

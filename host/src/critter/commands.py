@@ -25,6 +25,7 @@ from critter.cli_common import (
     JsonOption,
     KeyOption,
     LinkOption,
+    check_output,
     command,
     connect,
     emit,
@@ -551,13 +552,27 @@ def register(app: typer.Typer) -> None:
                 "out --bank (or --compare)"
             )
         marks = parse_checkpoints(checkpoints)
+        checkpoint_path = lambda n: out.with_name(f"{out.stem}-{n}{out.suffix}")  # noqa: E731
+        inputs = [p for p in (log_file, compare) if p is not None]
+        for path in [out, *(checkpoint_path(n) for n in marks)]:
+            if any(path.resolve() == p.resolve() for p in inputs):
+                raise CritterError(
+                    f"--out would write {path} over an input of this replay: give another --out"
+                )
+        check_output(out, "--out")
         against = Weights.load(compare) if compare is not None else None
+        if against is not None and against.experiment.to_json() != experiment.to_json():
+            raise CritterError(
+                f"{compare} holds weights of another experiment than {log_file} (its "
+                "configuration or ranges differ): give the weights pulled with this log "
+                "(critter weights pull)"
+            )
         if bank_file is not None:
             experiment = read_bank(bank_file, experiment)
         saved = []
 
         def save_checkpoint(n: int, weights: Weights) -> None:
-            path = out.with_name(f"{out.stem}-{n}{out.suffix}")
+            path = checkpoint_path(n)
             weights.save(path)
             saved.append({"decisions": n, "path": str(path)})
 
@@ -881,7 +896,7 @@ def print_replay(rec: dict) -> None:
         typer.echo(
             "identical to the robot's weights, bit for bit"
             if cmp["identical"]
-            else f"DIFFERS from the robot's weights: {cmp['learners']}"
+            else f"DIFFERS from the robot's weights ({cmp['why']}): {cmp['learners']}"
         )
 
 
@@ -910,6 +925,15 @@ def replay_horde_command(
     else:
         raise CritterError(f"{log_file} holds no horde: give one with --bank horde.toml")
     horde, skipped = horde_replay.usable(horde, records)
+    # The report's directory is made before the replay, so a bad --report costs no work.
+    if report.exists() and not report.is_dir():
+        raise CritterError(f"--report {report} is a file: give a directory for the report")
+    try:
+        report.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CritterError(
+            f"--report {report} cannot be made ({e.strerror}): choose a directory you can write"
+        ) from None
     with progress_bar(quiet) as bar:
         task = bar.add_task(f"replaying {len(horde)} demons", total=len(records))
         run = horde_replay.replay_horde(
@@ -922,7 +946,6 @@ def replay_horde_command(
     results = horde_replay.score(run, records, experiment)
     bank = str(horde_file) if horde_file is not None else "the robot's (the log's record)"
     results.update(log=str(log_file), bank=bank, skipped=skipped)
-    report.mkdir(parents=True, exist_ok=True)
     curves = horde_replay.plot_curves(results, report / "curves.png")
     control = horde_replay.plot_control(results, report / "control.png")
     results["figures"] = [str(p) for p in (curves, control) if p is not None]

@@ -36,6 +36,25 @@ class LearnerSpec:
     alpha_w: float
     trace: str
 
+    def __post_init__(self) -> None:
+        # A record read from a file is checked as the robot checks a configuration, so that a
+        # damaged file is refused where it is read, not deep inside a replay.
+        if self.algorithm not in ALGORITHMS:
+            raise ValueError(f"algorithm {self.algorithm!r} is not one of {sorted(ALGORITHMS)}")
+        if self.trace not in TRACES:
+            raise ValueError(f"trace {self.trace!r} is not one of {sorted(TRACES)}")
+        if isinstance(self.reward_sensor, bool) or not 0 <= self.reward_sensor < SENSOR_COUNT:
+            raise ValueError(
+                f"reward sensor {self.reward_sensor!r} is not in 0..{SENSOR_COUNT - 1}"
+            )
+        for name in ("gamma", "lam"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} = {getattr(self, name)!r} is outside [0, 1]")
+        for name in ("alpha_theta", "alpha_w"):
+            v = getattr(self, name)
+            if not (0.0 <= v < float("inf")):
+                raise ValueError(f"{name} = {v!r} is not a finite step size >= 0")
+
 
 @dataclass(frozen=True)
 class Experiment:
@@ -60,14 +79,17 @@ class Experiment:
     @classmethod
     def from_json(cls, d: dict) -> Experiment:
         try:
+            ranges = tuple((int(lo), int(hi)) for lo, hi in d["ranges"])
+            if len(ranges) != SENSOR_COUNT:
+                raise ValueError(f"{len(ranges)} sensor ranges, not {SENSOR_COUNT}")
             return cls(
                 config_hash=int(d["config_hash"]),
                 firmware_version=str(d["firmware_version"]),
                 learners=tuple(LearnerSpec(**s) for s in d["learners"]),
-                ranges=tuple((int(lo), int(hi)) for lo, hi in d["ranges"]),
+                ranges=ranges,
                 horde=d.get("horde"),
             )
-        except (KeyError, TypeError, ValueError) as e:
+        except (KeyError, TypeError, ValueError, AttributeError) as e:
             raise CritterError(
                 f"the file's experiment record is incomplete ({e!r}): it was not written by "
                 "this critter version; pull it again"

@@ -275,10 +275,24 @@ def _check_number(value: object, key: str, lo: float, hi: float, place: str, *,
                   open_hi: bool = False) -> float:  # fmt: skip
     if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
         raise BadValueError(f"{place}: {key} must be a number, not {value!r}")
+    bound = f"[{lo:g}, {hi:g})" if open_hi else f"[{lo:g}, {hi:g}]"
     if not (lo <= value < hi if open_hi else lo <= value <= hi):
-        bound = f"[{lo:g}, {hi:g})" if open_hi else f"[{lo:g}, {hi:g}]"
         raise OutOfRangeError(f"{place}: {key} = {value} is outside {bound}")
+    # The robot takes f32: a value below an open bound must stay below it once rounded
+    # (γ = 0.99999999 is 1.0 as an f32).
+    if open_hi and not f32(value) < hi:
+        raise OutOfRangeError(
+            f"{place}: {key} = {value} rounds to {f32(value):g} as the robot's f32, outside "
+            f"{bound}: give a value the f32 keeps below {hi:g} (at most {f32_below(hi)!r})"
+        )
     return f32(value)
+
+
+def f32_below(x: float) -> float:
+    """The largest f32 below x."""
+    import numpy as np
+
+    return float(np.nextafter(np.float32(x), np.float32(-np.inf)))
 
 
 def _choice(t: dict, key: str, defaults: dict, choices, place: str) -> str:

@@ -42,17 +42,35 @@ DEFAULT_KEY_PATHS = {
 def write_key_file(path: Path, text: str, force: bool) -> None:
     """Write a key file readable only by its owner; refuse to replace one without force."""
     path = path.expanduser()
+    if path.is_dir():
+        raise CritterError(f"{path} is a directory: give the key file's path")
     if path.exists() and not force:
         raise CritterError(f"{path} exists: pass --force to replace the key (the old one is lost)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, KEY_MODE)
     try:
-        os.fchmod(fd, KEY_MODE)
-        os.write(fd, text.encode("ascii"))
-    finally:
-        os.close(fd)
-    os.replace(tmp, path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CritterError(
+            f"cannot make {path.parent} for the key ({e.strerror}): choose a directory you can "
+            "write"
+        ) from None
+    tmp = path.with_name(path.name + ".tmp")
+    try:
+        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, KEY_MODE)
+    except OSError as e:
+        raise CritterError(
+            f"cannot write {path} ({e.strerror}): choose a path you can write"
+        ) from None
+    try:
+        try:
+            os.fchmod(fd, KEY_MODE)
+            os.write(fd, text.encode("ascii"))
+        finally:
+            os.close(fd)
+        os.replace(tmp, path)
+    except BaseException:
+        # No copy of a secret is left behind when the key cannot be put in place.
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 @app.command("new")

@@ -261,6 +261,8 @@ def read(path: str | Path):
         raise CritterError(
             f"{path} is not a critter log ({e}): pull it with `critter logs pull`"
         ) from None
+    if not isinstance(meta, dict):
+        raise CritterError(f"{path} is not a critter log (its record is not a JSON object)")
     if meta.get("format") != LOG_FILE_FORMAT or meta.get("version") != LOG_FILE_VERSION:
         raise CritterError(f"{path} is not a version-{LOG_FILE_VERSION} critter log")
     return table, meta
@@ -284,15 +286,39 @@ def frame(path: str | Path):
 def read_records(path: str | Path) -> tuple[Records, Experiment, int]:
     """A log file as Records, its Experiment and its epoch."""
     table, meta = read(path)
+    try:
+        return _records_of(table, meta)
+    except (KeyError, IndexError, TypeError, ValueError) as e:
+        raise CritterError(
+            f"{path} is a damaged critter log ({e}): pull it again with `critter logs pull`"
+        ) from None
+
+
+def _records_of(table, meta: dict) -> tuple[Records, Experiment, int]:
     logged = [int(s) for s in meta["logged_sensors"]]
+    if any(not 0 <= s < len(SENSOR_NAMES) for s in logged) or len(set(logged)) != len(logged):
+        raise ValueError(
+            f"logged_sensors {logged} are not distinct sensors 0..{len(SENSOR_NAMES) - 1}"
+        )
     n = table.num_rows
     sensors = np.zeros((n, len(SENSOR_NAMES)), dtype=np.int16)
-    for s in logged:
-        sensors[:, s] = table.column(SENSOR_NAMES[s]).to_numpy()
 
     def col(name: str, dtype: str) -> np.ndarray:
-        return table.column(name).to_numpy().astype(dtype)
+        if name not in table.column_names:
+            raise ValueError(f"no column {name}")
+        raw = table.column(name).to_numpy(zero_copy_only=False)
+        info = np.iinfo(dtype)
+        if raw.dtype.kind == "f" and not np.all(np.isfinite(raw)):
+            raise ValueError(f"column {name} holds a missing or non-finite value")
+        if raw.dtype.kind not in "iuf" or (
+            raw.size
+            and (raw.min() < info.min or raw.max() > info.max or np.any(raw != np.trunc(raw)))
+        ):
+            raise ValueError(f"column {name} holds values that are not {dtype} integers")
+        return raw.astype(dtype)
 
+    for s in logged:
+        sensors[:, s] = col(SENSOR_NAMES[s], "int16")
     records = Records(
         tick=col("tick", "uint32"),
         decision=col("decision", "uint32"),
@@ -302,4 +328,4 @@ def read_records(path: str | Path) -> tuple[Records, Experiment, int]:
         sensors=sensors,
         logged=logged,
     )
-    return records, Experiment.from_json(meta["experiment"]), int(meta["epoch"])
+    return records, Experiment.from_json(meta.get("experiment")), int(meta["epoch"])

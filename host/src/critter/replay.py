@@ -14,13 +14,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from critter.errors import CritterError
-from critter.experiment import Experiment, build_bank
+from critter.experiment import N_ACTIONS, TILE_SENSORS, Experiment, build_bank
 from critter.steplog import (
     MU_ONE_Q15,
     Flag,
     Records,
 )
 from critter.weights import Weights
+from critter_protocol.sensors import SENSOR_NAMES
 
 
 @dataclass(frozen=True)
@@ -47,6 +48,12 @@ def decisions(records: Records) -> Iterator[Decision]:
         if kind & (Flag.EVALUATING | Flag.FAULTED):
             prev = -1
             continue
+        if int(records.action[i]) >= N_ACTIONS or int(last_action[i]) >= N_ACTIONS:
+            raise CritterError(
+                f"log record {records.decision[i]} holds action {int(records.action[i])} (last "
+                f"action {int(last_action[i])}), not one of the {N_ACTIONS} actions: the log is "
+                "damaged; pull it again"
+            )
         if kind & Flag.EPISODE_START:
             yield Decision(i, True, int(last_action[i]), 1.0)
         elif kind & Flag.LEARNED:
@@ -70,13 +77,32 @@ def replay(
     on_checkpoint: Callable[[int, Weights], None] | None = None,
     progress: Callable[[int, int], None] | None = None,
 ):
-    """Replay every learned transition; returns (bank, updates)."""
+    """Replay every learned transition; returns (bank, updates). CritterError, before any
+    learning, if the log lacks a sensor the bank reads (a tile-coder input or a reward) or a
+    checkpoint is past the log's learned decisions."""
+    needed = {s: "a tile-coder input" for s in TILE_SENSORS}
+    for k, spec in enumerate(experiment.learners):
+        needed.setdefault(spec.reward_sensor, f"learner {k}'s reward")
+    missing = [f"{SENSOR_NAMES[s]} ({why})" for s, why in needed.items() if s not in records.logged]
+    if missing:
+        raise CritterError(
+            f"the log does not hold {', '.join(missing)}: a replay would read zeros there; "
+            "pull a log that logged every sensor (critter logs pull)"
+        )
+    steps = list(decisions(records))
+    learned = sum(1 for d in steps if not d.start)
+    past = [c for c in checkpoints if c > learned]
+    if past:
+        raise CritterError(
+            f"checkpoint {min(past)} is past the log's {learned} learned decisions: give "
+            f"checkpoints up to {learned}"
+        )
     bank = build_bank(experiment, scalar=scalar)
     pending = sorted(set(checkpoints))
     updates = 0
     sensors = records.sensors.astype(np.int32)
     n = len(records)
-    for d in decisions(records):
+    for d in steps:
         if d.start:
             bank.start(sensors[d.i], d.a_t)
         else:

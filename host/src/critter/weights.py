@@ -10,6 +10,7 @@ A NumPy .npz archive (no pickles) with
 from __future__ import annotations
 
 import json
+import zipfile
 import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -65,12 +66,24 @@ class Weights:
             raise CritterError(
                 f"weights file {path} does not exist: `critter weights pull` makes one"
             )
+        not_weights = (
+            f"{path} is not a critter weights file (the .npz that `critter weights pull` or "
+            "`critter replay --out` writes)"
+        )
         try:
-            with np.load(path, allow_pickle=False) as z:
+            loaded = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
+            raise CritterError(f"{not_weights}: {e}") from None
+        if not isinstance(loaded, np.lib.npyio.NpzFile):
+            raise CritterError(f"{not_weights}: it holds one bare array")
+        try:
+            with loaded as z:
                 meta = json.loads(str(z["meta"]))
                 theta, w = z["theta"], z["w"]
-        except (OSError, KeyError, ValueError) as e:
-            raise CritterError(f"{path} is not a critter weights file ({e})") from None
+        except (OSError, KeyError, ValueError, EOFError, zipfile.BadZipFile) as e:
+            raise CritterError(f"{not_weights}: {e}") from None
+        if not isinstance(meta, dict):
+            raise CritterError(f"{not_weights}: its record is not a JSON object")
         if meta.get("format") != WEIGHTS_FORMAT or meta.get("version") != WEIGHTS_VERSION:
             raise CritterError(f"{path} is not a version-{WEIGHTS_VERSION} critter weights file")
         if meta.get("q_formats") != q_formats():
@@ -80,7 +93,7 @@ class Weights:
             )
         if theta.dtype != np.int32 or theta.shape != w.shape or theta.ndim != 2:
             raise CritterError(f"{path}: theta and w must be int32 arrays of one shape")
-        return cls(Experiment.from_json(meta["experiment"]), theta, w, meta.get("source", {}))
+        return cls(Experiment.from_json(meta.get("experiment")), theta, w, meta.get("source", {}))
 
     def theta_f64(self) -> np.ndarray:
         return self.theta / 2.0 ** q_formats()["theta"][1]

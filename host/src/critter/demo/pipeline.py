@@ -108,6 +108,44 @@ class Config:
             load_scenario(self.scenario)
         except ScenarioError as e:
             raise CritterError(f"{e}; built-in scenarios: `critter-sim render --help`") from None
+        if self.resume is not None:
+            self.resumed()
+
+    def resumed(self) -> dict:
+        """The results.json of `resume`, checked before anything starts: a demo's OUT with a
+        finished, bit-exact learning run of this seed, scenario, board and size, and its
+        ranges, robot weights and log."""
+        src = Path(self.resume)
+        if not src.is_dir():
+            raise CritterError(f"--resume {src} is not a directory: give a `make demo` OUT")
+        try:
+            prev = json.loads((src / "results.json").read_text())
+        except (OSError, ValueError) as e:
+            raise CritterError(
+                f"{src}/results.json does not read ({e}): resume a demo's OUT"
+            ) from None
+        if not isinstance(prev, dict) or not isinstance(prev.get("config"), dict):
+            raise CritterError(f"{src}/results.json is not a demo's results: resume a demo's OUT")
+        facts = prev.get("facts") if isinstance(prev.get("facts"), dict) else {}
+        if (
+            not isinstance(prev.get("learning"), dict)
+            or not isinstance(prev.get("ranges"), dict | list)
+            or (facts.get("bit_exact") or {}).get("identical") is not True
+        ):
+            raise CritterError(f"{src} holds no finished, bit-exact learning run to resume")
+        c = prev["config"]
+        for key in ("seed", "scenario", "board", "decisions"):
+            if c.get(key) != getattr(self, key):
+                raise CritterError(
+                    f"--{key} {getattr(self, key)} differs from the resumed run's {c.get(key)}: "
+                    f"give --{key} {c.get(key)}"
+                )
+        missing = [
+            n for n in ("robot.npz", "log.parquet", "ranges.toml") if not (src / n).is_file()
+        ]
+        if missing:
+            raise CritterError(f"{src} lacks {', '.join(missing)}: resume a whole demo OUT")
+        return prev
 
     def to_json(self) -> dict:
         d = asdict(self)
@@ -339,23 +377,7 @@ class Demo:
         """The learning run of `cfg.resume`: its ranges, pulled weights and log, and its facts
         (kept under facts.resumed_from); the replay then checks them again."""
         src = Path(self.cfg.resume)
-        try:
-            prev = json.loads((src / "results.json").read_text())
-        except (OSError, ValueError) as e:
-            raise CritterError(
-                f"{src}/results.json does not read ({e}): resume a demo's OUT"
-            ) from None
-        c = prev.get("config", {})
-        if (
-            prev.get("learning") is None
-            or (prev.get("facts", {}).get("bit_exact") or {}).get("identical") is not True
-        ):
-            raise CritterError(f"{src} holds no finished, bit-exact learning run to resume")
-        for key in ("seed", "scenario", "board", "decisions"):
-            if c.get(key) != getattr(self.cfg, key):
-                raise CritterError(
-                    f"--{key} {getattr(self.cfg, key)} differs from the resumed run's {c.get(key)}"
-                )
+        prev = self.cfg.resumed()
         if self.out.resolve() != src.resolve():
             for name in ("robot.npz", "log.parquet", "ranges.toml"):
                 shutil.copyfile(src / name, self.out / name)

@@ -10,6 +10,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from critter.cli_common import command
 from critter.mdp import domains
 from critter.mdp.errors import MdpInputError
 from critter.mdp.exact import FiniteMdp, state_action_distribution, td_fixed_point
@@ -94,6 +95,7 @@ def state_label(mdp: FiniteMdp, s: int) -> str:
 
 
 @app.command()
+@command
 def distribution(
     domain: DomainOption = Domain.randomwalk,
     behaviour: Annotated[str | None, typer.Option(help=POLICY_HELP)] = None,
@@ -139,6 +141,7 @@ def distribution(
 
 
 @app.command("fixed-point")
+@command
 def fixed_point(
     domain: DomainOption = Domain.gridworld,
     behaviour: Annotated[str | None, typer.Option(help=POLICY_HELP)] = None,
@@ -257,6 +260,7 @@ def check_positive(name: str, value: int) -> int:
 
 
 @app.command("figure-4-2")
+@command
 def figure_4_2_command(
     out: Annotated[Path, typer.Option(help="Where to write the PNG.")] = Path("fig42.png"),
     runs: Annotated[int, typer.Option(help="Independent seeded runs to average.")] = 100,
@@ -311,6 +315,7 @@ def figure_4_2_command(
 
 
 @app.command("figure-6-3")
+@command
 def figure_6_3_command(
     out: Annotated[Path, typer.Option(help="Where to write the PNG.")] = Path("fig63.png"),
     kind: Annotated[Kind, typer.Option("--algorithm", help="The learner.")] = Kind.gq,
@@ -381,6 +386,7 @@ def figure_6_3_command(
 
 
 @app.command("settle-episodes")
+@command
 def settle_episodes_command(
     kind: Annotated[Kind, typer.Option("--algorithm", help="The learner.")] = Kind.td_is,
     episodes: Annotated[int, typer.Option(help="Episodes to learn from.")] = 1_000_000,

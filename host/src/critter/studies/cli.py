@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 
+from critter.cli_common import command
 from critter.errors import CritterError
 from critter.runner import DEFAULT_CACHE, Runner, rich_progress
 
@@ -86,6 +87,7 @@ def _command_line() -> str:
 
 
 @experiment_app.command("chapter4")
+@command
 def chapter4_command(
     runs: Annotated[int, typer.Option(help="Runs per grouping (thesis: 100).")] = 100,
     steps: Annotated[int, typer.Option(help="Time steps per run (thesis: 2000).")] = 2000,
@@ -179,6 +181,7 @@ def _print_verdicts(title: str, data: dict, report: Path) -> None:
 
 
 @experiment_app.command("chapter6")
+@command
 def chapter6_command(
     runs: Annotated[int, typer.Option(help="Runs per setting (thesis: 50).")] = 50,
     episodes: Annotated[

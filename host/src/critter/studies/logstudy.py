@@ -21,6 +21,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from critter.cli_common import check_output, command
 from critter.errors import CritterError
 from critter.runner import DEFAULT_CACHE, Runner, Task, config_digest, rich_progress
 from critter.studies.cli import (
@@ -347,6 +348,7 @@ def simulated_log(
 def register(app: typer.Typer) -> None:
 
     @app.command("study")
+    @command
     def study(
         log: Annotated[
             Path, typer.Argument(help="A step log (critter logs pull) of the simulator.")
@@ -388,6 +390,16 @@ def register(app: typer.Typer) -> None:
                 raise CritterError("--steps and --orientations must be at least 1")
             g = parse_grid(grid)
             check_scenario(scenario)
+            if seed < 0:
+                raise CritterError(f"--seed {seed}: simulator seeds are at least 0")
+            check_output(plot_path, "--plot")
+            try:
+                Path(cache_dir).mkdir(parents=True, exist_ok=True)
+            except OSError as e:
+                raise CritterError(
+                    f"--cache-dir {cache_dir} cannot be made ({e.strerror}): choose a directory "
+                    "you can write"
+                ) from None
             update, bar = rich_progress("study grid points")
             with bar, Runner(cache_dir, scheduler, workers, processes, update) as runner:
                 result = run_study(

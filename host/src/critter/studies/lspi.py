@@ -32,6 +32,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
+from critter.cli_common import check_output, command
 from critter.errors import CritterError
 from critter.studies.cli import JsonOption, _fail, check_scenario
 
@@ -246,6 +247,22 @@ def reference(
     records, experiment, _ = read_records(log)
     tr = transitions(records, experiment)
     ks = list(range(len(experiment.learners)))
+    # The inputs besides the log are checked before the minutes of fits and evaluations.
+    robot_weights = None
+    if robot is not None:
+        w = Weights.load(robot)
+        if w.theta.shape[0] != len(ks) or w.experiment.ranges != experiment.ranges:
+            raise CritterError(
+                f"{robot} holds weights of another experiment than {log}: give the weights "
+                "pulled with this log (critter weights pull) or the demo's robot.npz"
+            )
+        robot_weights = w.theta_f64()
+    if isinstance(levels, str):
+        level = _levels(levels, experiment)
+    elif levels is not None:  # a demo's results, already read
+        level = levels_of(levels, experiment, "the demo's results.json")
+    else:
+        level = None
     fits: dict[int, LspiResult] = {}
     for k in ks:
         spec = experiment.learners[k]
@@ -256,15 +273,8 @@ def reference(
         if progress is not None:
             progress("fit", k + 1, len(ks))
     policies = {"lspi": {k: f.theta for k, f in fits.items()}}
-    if robot is not None:
-        w = Weights.load(robot)
-        if w.theta.shape[0] != len(ks) or w.experiment.ranges != experiment.ranges:
-            raise CritterError(
-                f"{robot} holds weights of another experiment than {log}: give the weights "
-                "pulled with this log (critter weights pull) or the demo's robot.npz"
-            )
-        theta = w.theta_f64()
-        policies["robot"] = {k: theta[k] for k in ks}
+    if robot_weights is not None:
+        policies["robot"] = {k: robot_weights[k] for k in ks}
     rewards: dict[str, np.ndarray] = {}
     for name, thetas in policies.items():
         pol = LinearPolicies(experiment, thetas)
@@ -274,12 +284,6 @@ def reference(
             if progress is not None:
                 progress(name, i + 1, len(seeds))
         rewards[name] = np.concatenate(runs, axis=1)  # [learner, evaluation]
-    if isinstance(levels, str):
-        level = _levels(levels, experiment)
-    elif levels is not None:  # a demo's results, already read
-        level = levels_of(levels, experiment, "the demo's results.json")
-    else:
-        level = None
     rows = []
     for k in ks:
         row = {
@@ -429,6 +433,7 @@ def register(app) -> None:
     """Adds `critter reference` to the host tool."""
 
     @app.command("reference")
+    @command
     def reference_command(
         log: Annotated[
             Path,
@@ -488,6 +493,14 @@ def register(app) -> None:
                 demo = _demo_run(log)
                 log, robot = log / "log.parquet", robot or log / "robot.npz"
                 scenario = scenario or demo["config"]["scenario"]
+                demo_steps = demo["config"].get("steps")
+                if steps != demo_steps:
+                    raise CritterError(
+                        f"--steps {steps} differs from the demo's {demo_steps}: its random and "
+                        f"oracle levels are for {demo_steps}-decision evaluations; give --steps "
+                        f"{demo_steps}, or give {log} to evaluate apart from the "
+                        "demo"
+                    )
                 if plot_path is None:
                     plot_path = log.parent / "reference.png"
             if not log.is_file():
@@ -496,6 +509,8 @@ def register(app) -> None:
                 )
             scenario = scenario or "lab"
             check_scenario(scenario)
+            check_output(out, "--out")
+            check_output(plot_path, "--plot")
             with Progress(transient=True, disable=as_json) as bar:
                 tasks: dict[str, int] = {}
 

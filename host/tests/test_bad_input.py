@@ -1,0 +1,205 @@
+"""Bad input from outside (arguments, files) is one line `error: ...` that names the fix, exit
+code 2, and nothing written or lost: the offline commands' refusals, each with the file that
+used to slip through (a traceback, a silent zero, an overwritten input)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+import pytest
+from typer.testing import CliRunner
+
+from critter.cli import app
+from critter.logs import METADATA_KEY
+
+runner = CliRunner()
+
+
+def run(*args: str):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def refused(result, fragment: str) -> None:
+    assert result.exit_code == 2, result.output
+    lines = [ln for ln in result.output.splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
+    assert fragment in lines[0], result.output
+
+
+@pytest.fixture(scope="module")
+def log(tmp_path_factory) -> Path:
+    from critter.studies.logstudy import simulated_log
+
+    d = tmp_path_factory.mktemp("bad-input")
+    return simulated_log(d / "log.parquet", decisions=300, calibration_seconds=0.5)
+
+
+def rewrite(log: Path, out: Path, table=None, meta=None) -> Path:
+    """The log with its table or its metadata changed."""
+    t = pq.read_table(log)
+    m = json.loads(t.schema.metadata[METADATA_KEY])
+    t = table(t) if table is not None else t
+    m = meta(m) if meta is not None else m
+    pq.write_table(t.replace_schema_metadata({METADATA_KEY: json.dumps(m)}), out)
+    return out
+
+
+def test_usage_errors_are_one_line_through_the_installed_entry_point(tmp_path: Path) -> None:
+    for args, fragment in [
+        (["replay"], "Missing argument"),
+        (["replay", "x", "--bogus"], "No such option: --bogus"),
+        (["demo", "--pairs", "9"], "--pairs"),
+        (["policy"], "No such command"),
+    ]:
+        p = subprocess.run(
+            [sys.executable, "-m", "critter", *args], capture_output=True, text=True, cwd=tmp_path
+        )
+        assert p.returncode == 2, p
+        lines = p.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], p
+        assert "--help" in lines[0] and "Traceback" not in p.stderr
+
+
+def test_damaged_weights_files_are_named_not_crashed_on(tmp_path: Path, log: Path) -> None:
+    good = tmp_path / "good.npz"
+    assert run("replay", log, "--out", good).exit_code == 0
+    (tmp_path / "trunc.npz").write_bytes(good.read_bytes()[:2000])
+    (tmp_path / "empty.npz").write_bytes(b"")
+    np.save(tmp_path / "bare.npy", np.zeros(3))
+    (tmp_path / "bare.npy").rename(tmp_path / "bare.npz")
+    with np.load(good) as z:
+        parts = dict(z)
+    np.savez(tmp_path / "metalist.npz", **{**parts, "meta": np.array("[1, 2]")})
+    meta = json.loads(str(parts["meta"]))
+    meta["experiment"]["learners"][0]["algorithm"] = "bogus"
+    np.savez(tmp_path / "algo.npz", **{**parts, "meta": np.array(json.dumps(meta))})
+    for name, fragment in [
+        ("trunc.npz", "is not a critter weights file"),
+        ("empty.npz", "is not a critter weights file"),
+        ("bare.npz", "one bare array"),
+        ("metalist.npz", "not a JSON object"),
+        ("algo.npz", "experiment record is incomplete"),
+    ]:
+        refused(run("replay", log, "--compare", tmp_path / name, "--out", tmp_path / "o.npz"),
+                fragment)  # fmt: skip
+    assert not (tmp_path / "o.npz").exists()
+
+
+def test_replay_refuses_a_log_without_the_sensors_it_reads(tmp_path: Path, log: Path) -> None:
+    def without(name: str):
+        def meta(m):
+            from critter_protocol.sensors import SENSOR_NAMES
+
+            m["logged_sensors"] = [s for s in m["logged_sensors"] if SENSOR_NAMES[s] != name]
+            return m
+
+        return rewrite(log, tmp_path / f"no{name}.parquet", table=lambda t: t.drop([name]),
+                       meta=meta)  # fmt: skip
+
+    refused(run("replay", without("MagX"), "--out", tmp_path / "o.npz"),
+            "does not hold MagX (a tile-coder input)")  # fmt: skip
+    bank = tmp_path / "bank.toml"
+    bank.write_text('format = "critter-bank"\nversion = 1\n[[learner]]\nreward_sensor = "Light0"\n')
+    refused(run("replay", without("Light0"), "--bank", bank, "--out", tmp_path / "o.npz"),
+            "does not hold Light0 (learner 0's reward)")  # fmt: skip
+
+
+def test_damaged_log_columns_and_records_are_named(tmp_path: Path, log: Path) -> None:
+    def column(name, f):
+        def change(t):
+            i = t.column_names.index(name)
+            return t.set_column(i, name, pa.array(f(t.column(name).to_numpy())))
+
+        return change
+
+    cases = [
+        ("action7", column("action", lambda a: np.where(np.arange(len(a)) == 5, 7, a)),
+         "holds action 7"),
+        ("mu", column("mu_q15", lambda a: a.astype(np.int64) + 70000), "not uint16 integers"),
+        ("nan", column("MagX", lambda a: np.where(np.arange(len(a)) == 3, np.nan, a)),
+         "non-finite"),
+        ("nocol", lambda t: t.drop(["decision"]), "no column decision"),
+    ]  # fmt: skip
+    for name, change, fragment in cases:
+        bad = rewrite(log, tmp_path / f"{name}.parquet", table=change)
+        refused(run("replay", bad, "--out", tmp_path / "o.npz"), fragment)
+    for name, meta, fragment in [
+        ("sensor99", lambda m: m | {"logged_sensors": [*m["logged_sensors"], 99]}, "0..45"),
+        ("nologged", lambda m: {k: v for k, v in m.items() if k != "logged_sensors"},
+         "logged_sensors"),
+        ("gamma5", lambda m: m | {"experiment": m["experiment"] | {"learners": [
+            m["experiment"]["learners"][0] | {"gamma": 5}]}}, "gamma = 5"),
+    ]:  # fmt: skip
+        bad = rewrite(log, tmp_path / f"{name}.parquet", meta=meta)
+        refused(run("replay", bad, "--out", tmp_path / "o.npz"), fragment)
+
+
+def test_replay_never_writes_over_its_inputs_and_names_what_it_cannot_do(
+    tmp_path: Path, log: Path
+) -> None:
+    copy = tmp_path / "log.parquet"
+    copy.write_bytes(log.read_bytes())
+    refused(run("replay", copy, "--out", copy), "over an input")
+    assert copy.read_bytes() == log.read_bytes()
+    robot = tmp_path / "robot.npz"
+    assert run("replay", log, "--out", robot).exit_code == 0
+    before = robot.read_bytes()
+    refused(run("replay", log, "--compare", robot, "--out", robot), "over an input")
+    assert robot.read_bytes() == before
+    refused(run("replay", log, "--checkpoints", "100000", "--out", tmp_path / "c.npz"),
+            "past the log's")  # fmt: skip
+    refused(run("replay", log, "--out", tmp_path / "missing" / "o.npz"), "does not exist")
+    refused(run("replay", log, "--out", tmp_path), "is a directory")
+    # Weights of another experiment (other ranges): said so, not "DIFFERS".
+    other = rewrite(
+        log,
+        tmp_path / "other.parquet",
+        meta=lambda m: (
+            m
+            | {
+                "experiment": m["experiment"]
+                | {"ranges": [[lo - 1, hi] for lo, hi in m["experiment"]["ranges"]]}
+            }
+        ),
+    )
+    theirs = tmp_path / "theirs.npz"
+    assert run("replay", other, "--out", theirs).exit_code == 0
+    refused(run("replay", log, "--compare", theirs, "--out", tmp_path / "o.npz"),
+            "another experiment")  # fmt: skip
+
+
+def test_keys_horde_and_bank_refusals(tmp_path: Path, log: Path) -> None:
+    d = tmp_path / "kd"
+    d.mkdir()
+    refused(run("keys", "new", d, "--force"), "is a directory")
+    assert not (tmp_path / "kd.tmp").exists()
+    horde = tmp_path / "horde.toml"
+    horde.write_text('format = "critter-horde"\nversion = 1\n[[prediction]]\n'
+                     'sensors = ["Light0"]\ngamma = 0.99999999\n')  # fmt: skip
+    refused(run("replay", log, "--bank", horde, "--report", tmp_path / "r"), "rounds to 1")
+    bank = tmp_path / "bank.toml"
+    bank.write_text('format = "critter-bank"\nversion = 1\n[[learner]]\n'
+                    'reward_sensor = "Light0"\nalgorithm = ["td"]\n')  # fmt: skip
+    refused(run("replay", log, "--bank", bank), "algorithm must be one of")
+
+
+def test_demo_resume_and_studies_check_their_input_before_any_work(
+    tmp_path: Path, log: Path
+) -> None:
+    out = tmp_path / "o1"
+    refused(run("demo", "--resume", tmp_path / "nonexist", "--out", out), "is not a directory")
+    (tmp_path / "r2").mkdir()
+    (tmp_path / "r2" / "results.json").write_text("[]")
+    refused(run("demo", "--resume", tmp_path / "r2", "--out", out), "not a demo's results")
+    assert not out.exists()
+    refused(run("study", log, "--grid", "alpha_theta=0.1", "--seed", "-1", "--threads"),
+            "--seed -1")  # fmt: skip
+    refused(run("reference", log, "--out", tmp_path / "missing" / "r.json"), "does not exist")
+    refused(run("reference", log, "--levels", tmp_path / "nonexist.json"),
+            "not a demo results.json")  # fmt: skip
