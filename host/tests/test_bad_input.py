@@ -203,3 +203,12 @@ def test_demo_resume_and_studies_check_their_input_before_any_work(
     refused(run("reference", log, "--out", tmp_path / "missing" / "r.json"), "does not exist")
     refused(run("reference", log, "--levels", tmp_path / "nonexist.json"),
             "not a demo results.json")  # fmt: skip
+
+
+def test_files_and_values_are_checked_before_a_link_opens(tmp_path: Path, log: Path) -> None:
+    nowhere = ["--link", "tcp://127.0.0.1:1", "--key", tmp_path / "no.key"]
+    refused(run("bank", "check", tmp_path / "absent.parquet", *nowhere), "does not exist")
+    refused(run("params", "set", "learner.1.gamma=1.5", *nowhere), "outside [0, 1]")
+    refused(run("replay", tmp_path), "is a directory")
+    empty = rewrite(log, tmp_path / "empty.parquet", table=lambda t: t.slice(0, 0))
+    refused(run("study", empty, "--grid", "alpha_theta=0.1", "--threads"), "no learned transition")

@@ -261,6 +261,8 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Replay the log's recorded horde (fixed point, as the robot) and compare every
         demon's weights with the robot's (CRC-32 of θ then w); exit 1 on any difference."""
+        # The log is read before the link opens: a bad file costs no connection.
+        logfiles.read(log_file)
         with connect(link, key, baud) as robot:
             rec = check_log(robot, log_file, quiet=as_json)
         emit(

@@ -277,7 +277,9 @@ def register(app: typer.Typer) -> None:
             pairs.append((params.parse_name(name), value))
         # Values are checked before the robot is touched.
         for n, v in pairs:
-            if n.kind != "learner":
+            if n.kind == "learner":
+                params.learner_value(n, v)
+            else:
                 params.new_parameter(n, v, None)
         with connect(link, key, baud) as robot:
             learners = robot.status().learners

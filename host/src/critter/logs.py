@@ -242,6 +242,8 @@ def read(path: str | Path):
     """A log file (Parquet, MCAP, or CSV with its .json beside) as (pyarrow Table, metadata
     dict)."""
     path = Path(path)
+    if path.is_dir():
+        raise CritterError(f"{path} is a directory: give a log file (critter logs pull makes one)")
     if not path.is_file():
         raise CritterError(f"log file {path} does not exist: `critter logs pull {path}` makes it")
     try:

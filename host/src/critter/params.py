@@ -182,27 +182,30 @@ def _integer(name: Name, text: str, lo: int, hi: int) -> int:
     return x
 
 
+def learner_value(name: Name, text: str) -> Any:
+    """The value of a learner field from its text, checked (no robot needed)."""
+    f = name.field
+    if f == "algorithm":
+        if text not in ALGORITHMS:
+            raise CritterError(f"{name}: use one of {', '.join(ALGORITHMS)}")
+        return ALGORITHMS[text]
+    if f == "trace":
+        if text not in TRACES:
+            raise CritterError(f"{name}: use one of {', '.join(TRACES)}")
+        return TRACES[text]
+    if f == "reward_sensor":
+        return sensor_of(text)
+    if f in ("gamma", "lambda"):
+        return _number(name, text, 0.0, 1.0)
+    return _number(name, text, 0.0, 1e6)
+
+
 def new_parameter(name: Name, text: str, current: Any | None) -> Any:
     """The Parameter that sets `name` to `text` (`current` is the learner's Parameter)."""
     if name.kind == "learner":
         assert current is not None
-        config = current.config
-        f = name.field
-        if f == "algorithm":
-            if text not in ALGORITHMS:
-                raise CritterError(f"{name}: use one of {', '.join(ALGORITHMS)}")
-            value: Any = ALGORITHMS[text]
-        elif f == "trace":
-            if text not in TRACES:
-                raise CritterError(f"{name}: use one of {', '.join(TRACES)}")
-            value = TRACES[text]
-        elif f == "reward_sensor":
-            value = sensor_of(text)
-        elif f in ("gamma", "lambda"):
-            value = _number(name, text, 0.0, 1.0)
-        else:
-            value = _number(name, text, 0.0, 1e6)
-        config = dataclasses.replace(config, **{LEARNER_FIELDS[f][0]: value})
+        value = learner_value(name, text)
+        config = dataclasses.replace(current.config, **{LEARNER_FIELDS[name.field][0]: value})
         return Parameter.Learner(learner=name.learner, config=config)
     if name.kind == "range":
         lo_hi = text.split(",")

@@ -62,6 +62,8 @@ class Weights:
     @classmethod
     def load(cls, path: str | Path) -> Weights:
         path = Path(path)
+        if path.is_dir():
+            raise CritterError(f"{path} is a directory: give a weights file (critter weights pull)")
         if not path.is_file():
             raise CritterError(
                 f"weights file {path} does not exist: `critter weights pull` makes one"

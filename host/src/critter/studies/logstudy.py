@@ -166,6 +166,10 @@ def run_study(
     from critter.logs import read_records
 
     records, experiment, _ = read_records(log)
+    from critter.replay import decisions
+
+    if not any(not d.start for d in decisions(records)):
+        raise CritterError(f"{log} holds no learned transition: pull a log of a learning run")
     n = len(experiment.learners)
     chosen = list(range(n)) if learners is None else learners
     bad = [k for k in chosen if not 0 <= k < n]
