@@ -99,6 +99,15 @@ def test_control_channel_sets_pose_pauses_injects_faults_and_stops(channel):
     assert '"motor" must be 0, 1 or 2' in ask({"op": "silence_motor", "motor": 7})["error"]
     assert "MagZz" in ask({"op": "stick_sensor", "sensor": "MagZz"})["error"]
     assert "must be a number" in ask({"op": "set_pose", "x": "far"})["error"]
+    # A NaN (Python's json writes and reads it) is refused, and the world is left as it was:
+    # a NaN pose used to reach the sensor model and end the simulator.
+    before = ask({"op": "state"})["state"]
+    for key in ("x", "y", "heading_deg"):
+        reply = ask(f'{{"op": "set_pose", "{key}": NaN}}'.encode())
+        assert "must be a finite number" in reply["error"], reply
+    wait_until(lambda: ask({"op": "state"})["state"]["tick"] >= before["tick"] + 20)
+    after = ask({"op": "state"})["state"]
+    assert all(after[k] == after[k] for k in ("x", "y", "heading_deg"))  # no NaN
     assert ask({"op": "stop"})["ok"]
     stats = runner.join(5)
     assert stats.ticks > 20

@@ -21,6 +21,7 @@ ticks. Operations:
 from __future__ import annotations
 
 import json
+import math
 import socketserver
 import threading
 from dataclasses import asdict
@@ -142,4 +143,7 @@ def _number(req: dict[str, Any], key: str, default: float | None = None) -> floa
     value = req.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ControlError(f'"{key}" must be a number, got {value!r}')
+    # JSON from Python's encoder may carry NaN and Infinity; no request means either.
+    if not math.isfinite(value):
+        raise ControlError(f'"{key}" must be a finite number, got {value!r}')
     return float(value)

@@ -267,7 +267,11 @@ class Simulator:
     def set_pose(self, x: float | None = None, y: float | None = None,
                  heading_deg: float | None = None, at_rest: bool = True) -> None:  # fmt: skip
         """Move the robot (clamped inside the pen); ``at_rest`` also stops the motors and
-        clears queued commands. Sensor history restarts from the new pose."""
+        clears queued commands. Sensor history restarts from the new pose. ValueError, the
+        world unchanged, for a coordinate that is not a finite number."""
+        for name, v in (("x", x), ("y", y), ("heading_deg", heading_deg)):
+            if v is not None and not math.isfinite(v):
+                raise ValueError(f"{name} = {v} is not a finite number")
         b = self.body
         b.set_pose(
             b.x if x is None else x,
