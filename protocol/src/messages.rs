@@ -604,6 +604,12 @@ pub enum NackDetail {
     Faults(u8),
 }
 
+/// The largest step size (α_θ, α_w) a learner takes: far above any that learns (the thesis
+/// used 0.1 and 0.001), and below where the fixed-point products α·γ saturate (2²³). The robot
+/// refuses a larger one with [`Argument::AlphaTheta`] or [`Argument::AlphaW`]; the host tool
+/// checks the same bound.
+pub const MAX_STEP_SIZE: f64 = 1.0e6;
+
 /// An argument of a command, as a Nack names it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Argument {
@@ -621,9 +627,9 @@ pub enum Argument {
     Gamma,
     /// λ (in [0, 1]).
     Lambda,
-    /// α_θ (finite, at least 0).
+    /// α_θ (in [0, [`MAX_STEP_SIZE`]]).
     AlphaTheta,
-    /// α_w (finite, at least 0).
+    /// α_w (in [0, [`MAX_STEP_SIZE`]]).
     AlphaW,
     /// A learner configuration the bank cannot build (its parameters are each valid).
     LearnerConfig,

@@ -77,7 +77,7 @@ impl LearnerParams {
     /// The first parameter out of its range, if any.
     pub fn check(&self) -> Result<(), Argument> {
         let unit = |x: f64| (0.0..=1.0).contains(&x);
-        let step = |x: f64| x >= 0.0 && x.is_finite();
+        let step = |x: f64| (0.0..=critter_protocol::messages::MAX_STEP_SIZE).contains(&x);
         if self.kind == LearnerKind::OffPolicyTd {
             // A prediction learner: the robot's bank learns control (a greedy target).
             Err(Argument::LearnerConfig)

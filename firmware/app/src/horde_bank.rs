@@ -129,7 +129,7 @@ fn trace_steps(gamma: f64, lambda: f64, trace: TraceKind) -> Option<usize> {
 /// The first argument of `c` out of range for a demon in a control (or prediction) place.
 pub fn check_demon(c: &DemonConfig, control_place: bool) -> Result<(), Argument> {
     let unit = |x: f32| (0.0..=1.0).contains(&x);
-    let step = |x: f32| x >= 0.0 && x.is_finite();
+    let step = |x: f32| (0.0..=critter_protocol::messages::MAX_STEP_SIZE).contains(&f64::from(x));
     if is_control(c.role) != control_place {
         return Err(Argument::Demon);
     }
@@ -673,5 +673,11 @@ mod tests {
         t.sensor = 45;
         t.alpha_w = f32::NAN;
         assert_eq!(check_demon(&t, true), Err(Argument::AlphaW));
+        // A step size past MAX_STEP_SIZE saturates the fixed point: refused as well.
+        t.alpha_w = 0.001;
+        t.alpha_theta = 3e38;
+        assert_eq!(check_demon(&t, true), Err(Argument::AlphaTheta));
+        t.alpha_theta = 1.0e6;
+        assert_eq!(check_demon(&t, true), Ok(()));
     }
 }

@@ -538,6 +538,12 @@ mod tests {
             "the Nack names the parameter"
         );
         p.alpha_w = 0.001;
+        p.alpha_theta = 3e38; // finite, but it would saturate every fixed-point product
+        assert_eq!(
+            l.set_learner_params(2, p),
+            Err(BankError::Invalid(Argument::AlphaTheta))
+        );
+        p.alpha_theta = 0.1;
         p.reward_sensor = 46;
         assert_eq!(
             l.set_learner_params(2, p),
