@@ -283,10 +283,11 @@ def register(app: typer.Typer) -> None:
                 params.new_parameter(n, v, None)
         with connect(link, key, baud) as robot:
             learners = robot.status().learners
-            stored = {}
-            for n, v in pairs:
+            for n, _v in pairs:  # every index before any change: all or nothing is set
                 if n.kind == "learner" and n.learner >= learners:
                     raise CritterError(f"{n}: the robot has learners 0..{learners - 1}")
+            stored = {}
+            for n, v in pairs:
                 current = robot.get_parameter(n.id) if n.kind == "learner" else None
                 robot.set_parameter(params.new_parameter(n, v, current))
                 stored[str(n)] = params.value_of(n, robot.get_parameter(n.id))
@@ -652,14 +653,19 @@ def pull_weights(robot: Robot) -> tuple[Weights, list[int]]:
     return Weights(experiment, theta_a, w_a, source={"kind": "robot", "decisions": steps}), crcs
 
 
-def push_weights(robot: Robot, weights: Weights, experiment, path: Path) -> None:
-    """Write a weights file to the robot, refusing one of another experiment."""
+def check_same_experiment(weights: Weights, experiment, path: Path) -> None:
+    """CritterError for a weights file of another experiment than the robot's."""
     if weights.experiment.to_json() != experiment.to_json():
         raise CritterError(
             f"{path} belongs to another experiment (configuration "
             f"{weights.experiment.config_hash:#010x}, or its learner settings or ranges differ): "
             "set the robot up the same way first"
         )
+
+
+def push_weights(robot: Robot, weights: Weights, experiment, path: Path) -> None:
+    """Write a weights file to the robot, refusing one of another experiment."""
+    check_same_experiment(weights, experiment, path)
     for k in range(weights.theta.shape[0]):
         robot.write_weights(k, WeightVector.Theta, weights.theta[k].tolist())
         robot.write_weights(k, WeightVector.W, weights.w[k].tolist())
@@ -718,11 +724,18 @@ def read_ranges(path: Path) -> dict[int, tuple[int, int]]:
         raise CritterError(
             f"{path} is not a ranges file ({e}): write it with `critter calibrate`"
         ) from None
+    if not isinstance(data, dict):
+        raise CritterError(
+            f"{path}: [ranges] must be a table of SENSOR = [MIN, MAX]: write it with "
+            "`critter calibrate --out`"
+        )
     out = {}
     for name, value in data.items():
         s = params.sensor_of(name)
         if not (
-            isinstance(value, list) and len(value) == 2 and all(isinstance(v, int) for v in value)
+            isinstance(value, list)
+            and len(value) == 2
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in value)
         ):
             raise CritterError(f"{path}: {name} must be [MIN, MAX] in raw sensor units")
         params.new_parameter(params.Name("range", sensor=s), f"{value[0]},{value[1]}", None)
@@ -760,6 +773,12 @@ def run_learning(
     the firmware returns to Idle with the wheels stopped at the last one); Idle on Ctrl-C or a
     timeout too. `started` runs once the robot learns (as in `run_calibration`)."""
     s = robot.status()
+    if s.mode in (ModeKind.Calibrating, ModeKind.Learning, ModeKind.Evaluating):
+        # Another client's run (through `critter serve`): a LearnFor now would cut it short.
+        raise CritterError(
+            f"the robot is {ModeKind(s.mode).name} already (another client's command?): wait "
+            "for it to end or stop it with `critter idle`"
+        )
     n = s.learners
     start = [robot.learner_status(k).steps for k in range(n)]
     t0 = time.monotonic()
@@ -822,6 +841,19 @@ def run_learning(
             }
         )
     done = learners[0]["decisions"] if learners else 0
+    if learners and done != decisions:
+        # Idle before the count: the robot restarted (its step counts began again) or another
+        # client changed its mode. "Exactly N" does not hold, so this is not a success.
+        why = (
+            "the robot restarted during the run (its step counts began again; this run's "
+            "weights are lost)"
+            if done < 0
+            else "another client's command or a restart stopped it"
+        )
+        raise CritterError(
+            f"the robot went Idle after {done} of {decisions} decisions: {why}; see "
+            "`critter status` and the step log, then learn again"
+        )
     return {
         "requested": decisions,
         "decisions": done,

@@ -114,8 +114,10 @@ def parse_name(text: str, learners: int | None = None) -> Name:
     parts = text.split(".")
     if parts[0] == "learner" and len(parts) == 3:
         if not parts[1].isdigit() or (learners is not None and int(parts[1]) >= learners):
-            bound = f"0..{learners - 1}" if learners else "a learner index"
-            raise CritterError(f"{text}: the learner index must be {bound}")
+            bound = f"0..{learners - 1}" if learners else "a whole number from 0"
+            raise CritterError(
+                f"{text}: the learner index must be {bound}, for example learner.0.gamma"
+            )
         if parts[2] not in LEARNER_FIELDS:
             raise CritterError(
                 f"{text}: a learner has {', '.join(LEARNER_FIELDS)}; see `critter params --help`"

@@ -516,6 +516,13 @@ class Robot:
             deadline = time.monotonic() + timeout
             while not any(d.mode == ModeKind.Idle and d.wheel_commands == (0, 0, 0) for d in seen):
                 if time.monotonic() > deadline:
+                    if not seen:
+                        # No StateDrop at all: the telemetry is off (a period of 0 ticks).
+                        raise CritterError(
+                            "the robot reports Idle but sends no telemetry to show the wheels "
+                            "stopped (is its telemetry period 0?): turn it back on with "
+                            "`critter params set telemetry_period=10`, then run `critter idle`"
+                        )
                     raise CritterError(
                         "the robot reports Idle but no telemetry shows the wheels stopped; "
                         "check it and run `critter idle`"

@@ -33,7 +33,7 @@ from critter.cli_common import (
     emit,
     motion_signals,
 )
-from critter.commands import leave_idle, progress_bar, push_weights
+from critter.commands import check_same_experiment, leave_idle, progress_bar, push_weights
 from critter.errors import CritterError
 from critter.experiment import Experiment, read_experiment
 from critter.orient import Spinner
@@ -228,12 +228,19 @@ def _run_trials(
     orient, headings, sim, spinner, quiet,
 ) -> list[dict]:  # fmt: skip
     targets = evaluated_learners(experiment)
+    # Every checkpoint is read and checked before the first is pushed: a bad last file must not
+    # cost the evaluations of the ones before it.
+    loaded = {}
+    for path in checkpoints:
+        if path is not None:
+            loaded[path] = Weights.load(path)
+            check_same_experiment(loaded[path], experiment, path)
     with progress_bar(quiet) as bar:
         task = bar.add_task("evaluations", total=total)
         for path in checkpoints:
             decisions = robot.learner_status(0).steps
             if path is not None:
-                weights = Weights.load(path)
+                weights = loaded[path]
                 push_weights(robot, weights, experiment, path)
                 decisions = int(weights.source.get("decisions", 0))
             for k in learners:
