@@ -212,3 +212,55 @@ def test_files_and_values_are_checked_before_a_link_opens(tmp_path: Path, log: P
     refused(run("replay", tmp_path), "is a directory")
     empty = rewrite(log, tmp_path / "empty.parquet", table=lambda t: t.slice(0, 0))
     refused(run("study", empty, "--grid", "alpha_theta=0.1", "--threads"), "no learned transition")
+
+
+class LearningStandIn:
+    """The calls `run_learning` makes of a robot: Status, LearnerStatus and SetMode, with the
+    robot's step count going as `steps_after` says once LearnFor is sent."""
+
+    def __init__(self, mode, steps_after):
+        from types import SimpleNamespace
+
+        self.ns = SimpleNamespace
+        self.mode, self.steps, self.steps_after, self.sent = mode, 1000, steps_after, []
+
+    def status(self):
+        return self.ns(mode=self.mode, learners=1, tick=7, faults=0)
+
+    def learner_status(self, k):
+        return self.ns(steps=self.steps, recent_abs_delta_q16=0, saturations=0)
+
+    def set_mode(self, mode):
+        from critter_protocol.messages import ModeKind
+
+        self.sent.append(mode)
+        self.steps, self.mode = self.steps_after(self.steps), ModeKind.Idle
+
+    def pump(self, seconds):
+        pass
+
+    def stop_to_idle(self):
+        return self.status()
+
+
+def test_learn_fails_when_the_robot_stops_short_and_waits_for_another_run() -> None:
+    from critter.commands import run_learning
+    from critter.errors import CritterError
+    from critter_protocol.messages import ModeKind
+
+    # A restart in the run: the step count begins again, so the run is lost, not done.
+    restarted = LearningStandIn(ModeKind.Idle, lambda s: 12)
+    with pytest.raises(CritterError, match=r"after -988 of 500 decisions: the robot restarted"):
+        run_learning(restarted, 500, timeout=5, quiet=True)
+    # Another client's command stops it early.
+    cut = LearningStandIn(ModeKind.Idle, lambda s: s + 120)
+    with pytest.raises(CritterError, match="after 120 of 500 decisions: another client"):
+        run_learning(cut, 500, timeout=5, quiet=True)
+    # The whole count is a success.
+    whole = LearningStandIn(ModeKind.Idle, lambda s: s + 500)
+    assert run_learning(whole, 500, timeout=5, quiet=True)["decisions"] == 500
+    # A robot that already learns (another client's run) is not sent a LearnFor.
+    busy = LearningStandIn(ModeKind.Learning, lambda s: s)
+    with pytest.raises(CritterError, match="is Learning already"):
+        run_learning(busy, 500, timeout=5, quiet=True)
+    assert busy.sent == []

@@ -114,6 +114,13 @@ def test_status_params_and_bad_input(session) -> None:
     bad = cli("params", "get", "learner.8.gamma", code=2)
     assert bad.stderr.startswith("error: learner.8.gamma: the robot has learners 0..7")
     assert cli("trial", "--learner", "Nose", "--orient", "manual", code=2).stderr.count("\n") == 1
+    # All or nothing: a bad second value leaves the first learner's λ as it was.
+    lam = cli("params", "get", "learner.2.lambda", "--json")["parameters"]["learner.2.lambda"]
+    bad = cli("params", "set", "learner.2.lambda=0.3", "learner.3.lambda=abc", code=2)
+    assert "learner.3.lambda: 'abc' is not a number" in bad.stderr
+    assert cli("params", "get", "learner.2.lambda", "--json")["parameters"] == {
+        "learner.2.lambda": lam
+    }
     cli("idle", "--json")
 
 
@@ -288,6 +295,15 @@ def test_a_cut_pull_resumes_to_the_same_file_and_refuses_a_new_epoch(session) ->
 def test_trial_one_learner_with_orient_sim(session) -> None:
     cli, work, control_port, _env = session
     plot = work / "trial.png"
+    # Every checkpoint is read before the first is evaluated: a bad last one fails at once.
+    (work / "empty.npz").write_bytes(b"")
+    bad = cli(
+        "trial", "--learner", "MagX", "--orient", "sim", "--sim-control",
+        f"127.0.0.1:{control_port}", "--weights", str(work / "replay-500.npz"),
+        "--weights", str(work / "empty.npz"), code=2,
+    )  # fmt: skip
+    assert bad.stderr.startswith("error: ") and "is not a critter weights file" in bad.stderr
+    assert bad.stderr.count("\n") == 1
     rec = cli(
         "trial", "--learner", "MagX", "--steps", "30", "--orientations", "3", "--trials", "2",
         "--orient", "sim", "--sim-control", f"127.0.0.1:{control_port}",
