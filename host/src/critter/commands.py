@@ -391,7 +391,10 @@ def register(app: typer.Typer) -> None:
     @command
     def learn(
         decisions: Annotated[
-            int, typer.Option(help="Decisions to learn from (10 per second of robot time).", min=1)
+            int,
+            typer.Option(
+                help="Decisions to learn from (10 per second of robot time).", min=1, max=2**32 - 1
+            ),
         ],
         timeout: Annotated[
             float | None, typer.Option(help="Give up after this many seconds.")

@@ -64,8 +64,10 @@ def check_link(link: str) -> str:
             )
         if link.startswith(("tcp://", "socket://")):
             _host, sep, port = link.split("://", 1)[1].rpartition(":")
-            if not sep or not port.isdigit() or not 0 < int(port) < 65536:
+            if not sep or not port.isdigit():
                 raise CritterError(f"link {link!r} needs a port: tcp://host:port")
+            if not 0 < int(port) < 65536:
+                raise CritterError(f"link {link!r}: the port {port} is not in 1..65535")
     elif not link:
         raise CritterError("the link is empty: pass --link /dev/ttyUSB0 or tcp://host:port")
     return link

@@ -75,7 +75,9 @@ class Weights:
         try:
             loaded = np.load(path, allow_pickle=False)
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as e:
-            raise CritterError(f"{not_weights}: {e}") from None
+            # numpy's advice for a pickle (load it with allow_pickle) is not the fix here.
+            why = "it is not a NumPy archive of arrays" if "allow_pickle" in str(e) else str(e)
+            raise CritterError(f"{not_weights}: {why}") from None
         if not isinstance(loaded, np.lib.npyio.NpzFile):
             raise CritterError(f"{not_weights}: it holds one bare array")
         try:
