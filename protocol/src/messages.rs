@@ -647,7 +647,8 @@ pub enum Argument {
     Log,
     /// A log byte offset (from LogList's start..end).
     LogOffset,
-    /// A weight offset and length (within the vector's total).
+    /// A weight offset and length (within the vector's total), or a written chunk whose total
+    /// is not the vector's length.
     WeightsRange,
     /// A demon index (below the horde's control + prediction demons), or a role of the wrong
     /// kind for its place.

@@ -11,12 +11,15 @@ import zlib
 import numpy as np
 import pytest
 
+from critter_protocol.errors import NackError
 from critter_protocol.messages import (
     Ack,
+    Argument,
     Command,
     Fault,
     Mode,
     ModeKind,
+    NackDetail,
     Parameter,
     ParameterId,
     WeightsChunk,
@@ -253,6 +256,19 @@ def test_parameters_round_trip_and_refuse_out_of_range(native_robot) -> None:
     )
     back = robot.command(Command.ReadWeights(learner=2, vector=WeightVector.W, offset=100, len=32))
     assert list(back.values) == values and back.total == 6156
+    # A chunk whose total is not the vector's length (a writer that has the learner's size
+    # wrong) is refused, and no weight changes.
+    with pytest.raises(NackError) as refused:
+        robot.command(
+            Command.WriteWeights(
+                chunk=WeightsChunk(
+                    learner=2, vector=WeightVector.W, offset=100, total=5, values=[7] * 32
+                )
+            )
+        )
+    assert refused.value.detail == NackDetail.Argument(argument=Argument.WeightsRange)
+    back = robot.command(Command.ReadWeights(learner=2, vector=WeightVector.W, offset=100, len=32))
+    assert list(back.values) == values
     c = robot.parameter(ParameterId.Learner(learner=3)).config
     assert (c.reward_sensor, round(c.gamma, 6), round(c.lambda_, 6)) == (18, 0.98, 0.4)
 

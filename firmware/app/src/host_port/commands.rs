@@ -176,7 +176,9 @@ impl HostPort {
                     WeightVector::W => half,
                 };
                 let end = (chunk.offset as usize).saturating_add(chunk.values.len());
-                if end > half {
+                // `total` is the whole vector's length, as a read gives it: a writer that
+                // thinks the learner has another size is refused before any weight changes.
+                if end > half || chunk.total as usize != half {
                     Err(Refusal::argument(
                         NackReason::InvalidArgument,
                         Argument::WeightsRange,
