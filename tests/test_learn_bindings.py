@@ -193,11 +193,24 @@ def test_sizes_and_values_from_python_are_checked_before_use():
         cl.Learner(0, 2, gamma=0.9, lam=0.5, alpha_theta=0.1)
     coder = cl.TileCoder([(0, 0, 100)], bins=4, tilings=2, n_actions=3)
     with pytest.raises(ValueError, match="gamma"):
-        cl.Bank(coder, [{"reward": (0, 0, 100), "gamma": 3.0, "lam": 0.4, "alpha_theta": 0.1}],
-                trace_capacity=2**40)
+        cl.Bank(
+            coder,
+            [{"reward": (0, 0, 100), "gamma": 3.0, "lam": 0.4, "alpha_theta": 0.1}],
+            trace_capacity=2**40,
+        )
     with pytest.raises(ValueError, match='unknown key "trace_treshold"'):
-        cl.Bank(coder, [{"reward": (0, 0, 100), "gamma": 0.9, "lam": 0.4, "alpha_theta": 0.1,
-                         "trace_treshold": 0.01}])
+        cl.Bank(
+            coder,
+            [
+                {
+                    "reward": (0, 0, 100),
+                    "gamma": 0.9,
+                    "lam": 0.4,
+                    "alpha_theta": 0.1,
+                    "trace_treshold": 0.01,
+                }
+            ],
+        )
 
     learner = cl.Learner(10, 1, gamma=0.9, lam=0.5, alpha_theta=0.1)
     before = learner.theta.copy()
