@@ -3,6 +3,7 @@ fall back to the link) as documented. The robot side is tested in tests/hil/test
 
 from __future__ import annotations
 
+import contextlib
 import os
 import socket
 import stat
@@ -13,7 +14,14 @@ import pytest
 
 from critter.errors import CritterError
 from critter.robot import LinkStats
-from critter.serve import SERVE_ENV, ServedRobot, Server, default_socket, find_socket
+from critter.serve import (
+    CONNECTED,
+    SERVE_ENV,
+    ServedRobot,
+    Server,
+    default_socket,
+    find_socket,
+)
 
 
 def stub_robot() -> SimpleNamespace:
@@ -52,7 +60,33 @@ def test_the_owner_is_let_in(short_tmp: Path) -> None:
         with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
             s.connect(str(path))
             client, msg = server.requests.get(timeout=5)
-            assert msg == {"op": "connected"} and client.pid == os.getpid()
+            assert msg is CONNECTED and client.pid == os.getpid()
+    finally:
+        server.close_socket()
+
+
+def test_a_client_is_gone_whatever_ends_its_reader(short_tmp: Path) -> None:
+    path = short_tmp / "serve.sock"
+    server = Server(stub_robot(), path, short_tmp).start()
+    try:
+        for last in (b"[" * 100_000 + b"]" * 100_000 + b"\n", b"x" * (2 << 20)):
+            with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+                s.connect(str(path))
+                client, msg = server.requests.get(timeout=5)
+                assert msg is CONNECTED
+                # A client may say {"op": "connected"}; it reaches the loop as a request like
+                # any other, not as a second arrival.
+                s.sendall(b'{"op": "connected"}\n')
+                assert server.requests.get(timeout=5) == (client, {"op": "connected"})
+                # The deep line is answered as bad JSON. The long one ends the client's reader
+                # at 1 MiB, and the rest stays unread (serve's loop would close the socket).
+                s.settimeout(5)
+                with contextlib.suppress(OSError):
+                    s.sendall(last)
+                if last.endswith(b"\n"):
+                    assert b"not a JSON object" in s.recv(4096)
+            # Either way the loop hears of the client's end.
+            assert server.requests.get(timeout=10) == (client, None)
     finally:
         server.close_socket()
 

@@ -404,6 +404,25 @@ def test_mavlink_bridge_is_seen_by_a_ground_station_and_sets_parameters(session)
         assert param("L1_GAMMA").param_value == pytest.approx(0.98, abs=1e-6)
         gcs.mav.param_set_send(1, 1, b"TELEM_PERIOD", 3.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
         assert param("TELEM_PERIOD").param_value == 3.0
+        # A NaN is refused with a STATUSTEXT, and the bridge goes on.
+        gcs.mav.param_request_read_send(1, 1, b"SAFETY_MS", -1)
+        safety = param("SAFETY_MS").param_value
+        gcs.mav.param_set_send(
+            1, 1, b"SAFETY_MS", float("nan"), mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+        )
+        assert param("SAFETY_MS").param_value == safety
+        # A PARAM_SET from another socket than --out's (a host the bridge was not pointed at)
+        # never reaches it: the bridge's socket is connected to --out.
+        encoder = mavutil.mavlink.MAVLink(None, srcSystem=254)
+        packet = encoder.param_set_encode(
+            1, 1, b"TELEM_PERIOD", 9.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32
+        ).pack(encoder)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
+            stranger.sendto(packet, gcs.last_address)
+        time.sleep(0.5)
+        gcs.mav.param_request_read_send(1, 1, b"TELEM_PERIOD", -1)
+        assert param("TELEM_PERIOD").param_value == 3.0
+        assert bridge.poll() is None, bridge.communicate()
     finally:
         bridge.terminate()
         bridge.wait(timeout=10)

@@ -28,6 +28,7 @@ from typer.testing import CliRunner
 from critter.cli import app
 from critter.serve import ServedRobot
 from critter.steplog import CHUNK_BYTES, Flag, parse_chunks
+from critter_protocol.messages import Mode
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow]
 
@@ -125,7 +126,7 @@ def test_two_clients_at_once_and_the_log_pulled_while_learning(served) -> None:
         [CRITTER, "learn", "--decisions", str(DECISIONS), "--timeout", "300", "--json"],
         env=served.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    modes, pulled_while_learning, drops = [], [], []
+    modes, pulled_while_learning, drops, refused = [], [], [], []
     with ServedRobot.connect(served.sock) as watcher:
         watcher.drop_listeners.append(drops.append)
         while learn.poll() is None:
@@ -136,8 +137,13 @@ def test_two_clients_at_once_and_the_log_pulled_while_learning(served) -> None:
             if s["mode"] == "Learning" and pulling is not None:
                 pulled_while_learning.append(pulling["offset"] - pulling["start"])
             watcher.pump(0.2)
+            if s["mode"] == "Learning" and not refused:
+                # A second learn while the first runs is refused, and the first goes on.
+                second = cli(served, "learn", "--decisions", "10", code=2)
+                refused.append(second.output)
         out, err = learn.communicate()
         assert learn.returncode == 0, err
+        assert refused and "is Learning already" in refused[0], refused
         learned = json.loads(out)
         jsonschema.validate(learned, schema("learn"))
         assert learned["decisions"] == DECISIONS, learned
@@ -194,6 +200,25 @@ def test_a_client_that_dies_mid_learn_gets_the_robot_stopped(served) -> None:
             15,
             "wheels stopped",
         )
+    # A client whose last line breaks serve's JSON reader (nested too deep to parse) is gone
+    # all the same: the robot it set learning is stopped when it leaves.
+    with ServedRobot.connect(served.sock) as robot:
+        robot.set_mode(Mode.LearnFor(decisions=1_000_000))
+        wait_until(lambda: robot.status().mode == 2, 30, "the robot to learn")
+        robot.sock.sendall(b"[" * 100_000 + b"]" * 100_000 + b"\n")
+    with ServedRobot.connect(served.sock) as robot:
+        wait_until(lambda: robot.status().mode == 0, 15, "serve to put the robot in Idle")
+
+
+def test_a_parameter_set_through_serve_is_seen_in_the_next_clients_hash(served) -> None:
+    before = cli(served, "status", "--once", "--json")["firmware"]["config_hash"]
+    lam = cli(served, "params", "get", "learner.1.lambda", "--json")["parameters"]
+    cli(served, "params", "set", "learner.1.lambda=0.3", "--json")
+    changed = cli(served, "status", "--once", "--json")["firmware"]["config_hash"]
+    cli(served, "params", "set", f"learner.1.lambda={lam['learner.1.lambda']}", "--json")
+    after = cli(served, "status", "--once", "--json")["firmware"]["config_hash"]
+    # The hash moves with the configuration and comes back with it (HelloAck after each set).
+    assert changed != before and after == before
 
 
 @pytest.fixture

@@ -19,6 +19,7 @@ bridge says so in a STATUSTEXT.
 
 from __future__ import annotations
 
+import math
 import os
 import time
 from typing import Annotated, Any
@@ -92,6 +93,10 @@ class Bridge:
         self.robot = robot
         self.allow_param_set = allow_param_set
         self.conn = mavutil.mavlink_connection(out, source_system=1, source_component=1)
+        # Connected to --out, the UDP socket gets datagrams from that address only (the kernel
+        # drops the rest), so the sender of a PARAM_SET is the --out host; unconnected, it
+        # heard any host.
+        self.conn.port.connect(self.conn.destination_addr)
         self.mav = self.conn.mav
         self.learners = robot.status().learners
         self.names = param_names(self.learners)
@@ -196,13 +201,16 @@ class Bridge:
             self.text(ml.MAV_SEVERITY_WARNING, f"{pid}: no such parameter")
             return
         index, name = self.by_id[pid]
-        # The bridge's UDP socket is connected to --out, so the kernel delivers datagrams from
-        # that address only: the sender is the --out host.
-        source = (self.conn.last_address or self.conn.destination_addr)[0]
+        # The bridge's UDP socket is connected to --out (Bridge.__init__), so the kernel
+        # delivers datagrams from that address only: the sender is the --out host.
+        source = self.conn.destination_addr[0]
+        value = msg.param_value
         if not self.allow_param_set:
             self.text(ml.MAV_SEVERITY_WARNING, f"{pid} refused: needs --allow-param-set")
         elif source not in LOOPBACK:
             self.text(ml.MAV_SEVERITY_WARNING, f"{pid} refused: not from loopback")
+        elif not isinstance(value, float | int) or not math.isfinite(value):
+            self.text(ml.MAV_SEVERITY_WARNING, f"{pid} refused: {value} is not a finite number")
         else:
             try:
                 current = self.robot.get_parameter(name.id) if name.kind == "learner" else None
@@ -227,7 +235,15 @@ class Bridge:
                 beats += 1
                 self.telemetry()
             while (msg := self.conn.recv_match(blocking=False)) is not None:
-                self.handle(msg)
+                try:
+                    self.handle(msg)
+                except CritterError:
+                    raise  # the robot link: the command's own error line
+                except Exception as e:  # a message from outside never ends the bridge
+                    self.text(
+                        self.mavutil.mavlink.MAV_SEVERITY_WARNING,
+                        f"{msg.get_type()} ignored: {type(e).__name__}",
+                    )
             self.robot.pump(0.02)
 
 

@@ -362,6 +362,12 @@ class Robot:
         self._count_link_errors()
         raise _protocol_error(e, self.link) from None
 
+    def say_hello(self) -> None:
+        """A new session on the open link, for a fresh HelloAck (the configuration hash after
+        a parameter changed it)."""
+        self._call(self.client.hello)
+        self._last_signed = time.monotonic()
+
     def _reconnect(self) -> None:
         """Reopen a link that went silent (a cut connection) and say Hello again."""
         if self.settings is None:

@@ -72,6 +72,14 @@ SERVE_ENV = "CRITTER_SERVE"
 RUN_DIR = "runs"
 SOCKET_NAME = "serve.sock"
 SERVE_PROTOCOL = 1
+# A client's longest request line; past it the client is taken as gone (a line that size is
+# no request serve makes or takes).
+MAX_REQUEST_LINE = 1 << 20
+# The accept queue: a burst of commands started at once must not find the socket full and
+# take serve for absent.
+LISTEN_BACKLOG = 256
+# The accept thread's word that a client arrived (an object no JSON line can be).
+CONNECTED = object()
 # How long a client waits for serve's answer: serve itself retries a lost command and reopens
 # a cut link (critter.robot.RETRIES, RECONNECT_S), which this covers.
 ANSWER_TIMEOUT_S = 60.0
@@ -539,7 +547,7 @@ class Server:
         finally:
             os.umask(old)
         os.chmod(path, stat.S_IRUSR | stat.S_IWUSR)
-        sock.listen(16)
+        sock.listen(LISTEN_BACKLOG)
         self.listener = sock
         threading.Thread(target=self._accept, daemon=True).start()
         return self
@@ -562,10 +570,18 @@ class Server:
                 sock.close()
                 continue
             client = Client(sock, None if creds is None else creds[0])
-            self.requests.put((client, {"op": "connected"}))
+            self.requests.put((client, CONNECTED))
             threading.Thread(target=self._read, args=(client,), daemon=True).start()
 
     def _read(self, client: Client) -> None:
+        # Whatever ends this reader (the client closing, a line too long, anything a line
+        # does), the client is gone: the link loop then stops a robot it left in motion.
+        try:
+            self._read_lines(client)
+        finally:
+            self.requests.put((client, None))
+
+    def _read_lines(self, client: Client) -> None:
         buf = bytearray()
         while True:
             try:
@@ -573,7 +589,6 @@ class Server:
             except OSError:
                 data = b""
             if not data:
-                self.requests.put((client, None))
                 return
             buf += data
             while (i := buf.find(b"\n")) >= 0:
@@ -583,10 +598,13 @@ class Server:
                     msg = json.loads(line)
                     if not isinstance(msg, dict):
                         raise ValueError("not an object")
-                except ValueError:
+                except (ValueError, RecursionError):
                     client.send({"id": None, "error": "not a JSON object per line"})
                     continue
                 self.requests.put((client, msg))
+            if len(buf) > MAX_REQUEST_LINE:
+                client.send({"id": None, "error": "a request line over 1 MiB: closing"})
+                return
 
     def _fan_out(self, drop: StateDrop) -> None:
         if not self.clients:
@@ -649,8 +667,7 @@ class Server:
         if msg is None:
             self._gone(client)
             return
-        op = msg.get("op")
-        if op == "connected":
+        if msg is CONNECTED:
             self.clients.append(client)
             self.served += 1
             client.send(
@@ -661,6 +678,7 @@ class Server:
                 }
             )
             return
+        op = msg.get("op")
         rid = msg.get("id")
         nacks = self.robot.stats.nacks
         try:
@@ -672,6 +690,11 @@ class Server:
                 answer = self.robot.command(body, sign=bool(msg.get("sign")))
                 if isinstance(body, Command.SetMode):
                     client.moved = not isinstance(body.mode, Mode.Idle | Mode.Stop)
+                if isinstance(body, Command.SetParameter):
+                    # A parameter can change the configuration hash, which only a HelloAck
+                    # carries: a new session hands it to the clients that come next and to
+                    # the step-log mirror's experiment record.
+                    self.robot.say_hello()
                 reply = {"id": rid, "frame": frame_to_json(Frame(seq=0, message=answer))}
             elif op == "drive":
                 wheels = msg.get("wheels")
