@@ -63,3 +63,27 @@ def test_timing_draws_figures_a4_and_a5(tmp_path):
     result = CliRunner().invoke(app, ["timing", "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bad_arguments_are_one_line_before_any_work(tmp_path):
+    import subprocess
+    import sys
+
+    for args, fragment in [
+        (["run", "--bus", "virtual", "--channel", "x", "--reply-timeout", "nan"],
+         "--reply-timeout"),
+        (["run", "--bus", "virtual", "--channel", "x", "--pause-at", "5"], "add --control-port"),
+        (["run", "--bus", "virtual", "--channel", "x", "--realtime", "--ticks", "3",
+          "--trajectory", str(tmp_path / "no" / "t.csv")], "cannot be written"),
+        (["run", "--channel", "socket://127.0.0.1:73037", "--ticks", "1"], "not in 1..65535"),
+        (["oracle", "--sensor", "MagX", "--trajectory", str(tmp_path)], "is a directory"),
+        (["render", "--out", str(tmp_path / "top.xyz")], "ending in .png"),
+        (["run", "--seed", "-1"], "--seed"),
+        (["run", "--bogus"], "No such option"),
+    ]:  # fmt: skip
+        p = subprocess.run([sys.executable, "-m", "critter_sim.cli", *args], capture_output=True,
+                           text=True, timeout=60)  # fmt: skip
+        lines = p.stderr.strip().splitlines()
+        assert p.returncode == 2, (args, p.stderr)
+        assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], p
+    assert not (tmp_path / "no").exists()

@@ -105,6 +105,11 @@ def test_control_channel_sets_pose_pauses_injects_faults_and_stops(channel):
     for key in ("x", "y", "heading_deg"):
         reply = ask(f'{{"op": "set_pose", "{key}": NaN}}'.encode())
         assert "must be a finite number" in reply["error"], reply
+    # An integer too large for a float, JSON nested too deep, a bool for an index: replies.
+    assert "finite number" in ask(b'{"op": "set_pose", "x": 1' + b"0" * 400 + b"}")["error"]
+    assert "nested too deep" in ask(b"[" * 100_000 + b"]" * 100_000)["error"]
+    assert "must be 0, 1 or 2" in ask({"op": "silence_motor", "motor": True})["error"]
+    assert "sensor name" in ask({"op": "stick_sensor", "sensor": True})["error"]
     wait_until(lambda: ask({"op": "state"})["state"]["tick"] >= before["tick"] + 20)
     after = ask({"op": "state"})["state"]
     assert all(after[k] == after[k] for k in ("x", "y", "heading_deg"))  # no NaN

@@ -79,6 +79,37 @@ def test_the_cli_names_the_field_without_a_traceback(tmp_path):
     assert missing.exit_code == 2 and "not a built-in scenario" in missing.output
 
 
+def test_values_past_the_physical_bounds_are_refused_before_they_reach_the_physics():
+    """Each of these used to load and then end the simulator in its sensor model (an infinite
+    reading, a math domain error) or in its constructor."""
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "SCENARIOS.md").read_text()
+    base = doc.split("```toml\n", 1)[1].split("```", 1)[0]
+    for extra, field in [
+        ("[[lamp]]\nx = 1.0\ny = 0.5\nbrightness = 1e307", "lamp[0].brightness"),
+        ("[noise]\nscale = 1e308", "noise.scale"),
+        (
+            "[ambient]\ndaylight_swing = 0.5\ndaylight_period_s = 5e-324",
+            "ambient.daylight_period_s",
+        ),
+    ]:
+        with pytest.raises(ScenarioError) as e:
+            parse_scenario(base + "\n" + extra + "\n", "bounds.toml")
+        assert e.value.field_path == field, str(e.value)
+    with pytest.raises(ScenarioError, match="nested too deep"):
+        parse_scenario(base + "\na = " + "[" * 5000 + "]" * 5000 + "\n", "deep.toml")
+    # At the bounds the physics stays finite: readings are int16 and the pose inside the pen.
+    from critter_sim.simulator import Simulator
+
+    strong = base + "\n[[lamp]]\nx = 1.0\ny = 0.5\nbrightness = 1e6\n[noise]\nscale = 1000\n"
+    sim = Simulator(parse_scenario(strong, "strong.toml"), seed=0)
+    for t in range(200):
+        reading = sim.step((25, -25, 25) if t % 40 < 20 else (-25, 25, -25))
+        assert all(-32768 <= v <= 32767 for v in reading)
+    assert math.isfinite(sim.body.x) and math.isfinite(sim.body.theta)
+
+
 def test_the_minimal_file_in_scenarios_md_loads_and_runs():
     from pathlib import Path
 

@@ -418,7 +418,8 @@ def test_mavlink_bridge_is_seen_by_a_ground_station_and_sets_parameters(session)
             1, 1, b"TELEM_PERIOD", 9.0, mavutil.mavlink.MAV_PARAM_TYPE_REAL32
         ).pack(encoder)
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as stranger:
-            stranger.sendto(packet, gcs.last_address)
+            (bridge_address,) = gcs.clients  # the one sender the ground station heard
+            stranger.sendto(packet, bridge_address)
         time.sleep(0.5)
         gcs.mav.param_request_read_send(1, 1, b"TELEM_PERIOD", -1)
         assert param("TELEM_PERIOD").param_value == 3.0

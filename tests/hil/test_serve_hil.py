@@ -210,17 +210,6 @@ def test_a_client_that_dies_mid_learn_gets_the_robot_stopped(served) -> None:
         wait_until(lambda: robot.status().mode == 0, 15, "serve to put the robot in Idle")
 
 
-def test_a_parameter_set_through_serve_is_seen_in_the_next_clients_hash(served) -> None:
-    before = cli(served, "status", "--once", "--json")["firmware"]["config_hash"]
-    lam = cli(served, "params", "get", "learner.1.lambda", "--json")["parameters"]
-    cli(served, "params", "set", "learner.1.lambda=0.3", "--json")
-    changed = cli(served, "status", "--once", "--json")["firmware"]["config_hash"]
-    cli(served, "params", "set", f"learner.1.lambda={lam['learner.1.lambda']}", "--json")
-    after = cli(served, "status", "--once", "--json")["firmware"]["config_hash"]
-    # The hash moves with the configuration and comes back with it (HelloAck after each set).
-    assert changed != before and after == before
-
-
 @pytest.fixture
 def realtime(served, harness):
     """The served robot's world in real time (10 ms a tick, as on a robot) for one test, then
@@ -305,6 +294,17 @@ def test_a_robot_restart_under_serve_loses_nothing_pulled(served, native_binary,
     assert table.column("tick").to_numpy()[:n].tolist() == before.tick.tolist()
     assert table.column("action").to_numpy()[:n].tolist() == before.action.tolist()
     assert not Path(info["path"]).exists()
+
+
+def test_a_parameter_set_through_serve_is_seen_in_the_next_clients_hash(served) -> None:
+    before = cli(served, "status", "--once", "--json")["firmware"]["config_hash"]
+    lam = cli(served, "params", "get", "learner.1.lambda", "--json")["parameters"]
+    cli(served, "params", "set", "learner.1.lambda=0.3", "--json")
+    changed = cli(served, "status", "--once", "--json")["firmware"]["config_hash"]
+    cli(served, "params", "set", f"learner.1.lambda={lam['learner.1.lambda']}", "--json")
+    after = cli(served, "status", "--once", "--json")["firmware"]["config_hash"]
+    # The hash moves with the configuration and comes back with it (HelloAck after each set).
+    assert changed != before and after == before
 
 
 def test_serve_ends_on_sigterm_with_its_files_listed(served) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import signal
 import sys
 from pathlib import Path
@@ -12,7 +13,35 @@ from typing import Annotated
 
 import typer
 
-app = typer.Typer(help="critter's hardware-in-the-loop simulator.", no_args_is_help=True)
+
+class _OneLineErrors(typer.Typer):
+    """A usage error (a missing or unknown option, a value out of its range) is one line
+    `error: ...` that names the command's --help, exit code 2, like every other refusal here,
+    not click's boxed panel. (The host tool's `critter.cli_common.CritterApp` does the same;
+    the simulator does not depend on the host tool.)"""
+
+    def __call__(self, *args, **kwargs):
+        if kwargs.get("standalone_mode", True) is False:
+            return super().__call__(*args, **kwargs)
+        try:
+            code = super().__call__(*args, **kwargs, standalone_mode=False)
+        except typer.Abort:
+            sys.exit(130)
+        except typer.TyperException as e:
+            ctx = getattr(e, "ctx", None)
+            if type(e).__name__ == "NoArgsIsHelpError" and ctx is not None:
+                typer.echo(ctx.get_help())
+                sys.exit(2)
+            message = e.format_message() if hasattr(e, "format_message") else str(e)
+            exit_code = getattr(e, "exit_code", 1)
+            if exit_code == 2:
+                message += f" (see `{ctx.command_path if ctx else 'critter-sim'} --help`)"
+            typer.echo(f"error: {message}", err=True)
+            sys.exit(exit_code)
+        sys.exit(code if isinstance(code, int) else 0)
+
+
+app = _OneLineErrors(help="critter's hardware-in-the-loop simulator.", no_args_is_help=True)
 
 ScenarioOpt = Annotated[
     str, typer.Option("--scenario", "-s", help="built-in scenario name (lab) or a .toml path")
@@ -25,6 +54,28 @@ SeedOpt = Annotated[
 def _fail(message: str, code: int = 2) -> None:
     typer.echo(f"error: {message}", err=True)
     raise typer.Exit(code)
+
+
+def _check_output(path: Path | None, option: str, suffixes: tuple[str, ...] = ()) -> None:
+    """Refuses, before the run, an output file that cannot be written (or of a kind the
+    writer does not make)."""
+    if path is None:
+        return
+    if suffixes and path.suffix.lower() not in suffixes:
+        _fail(f"{option} {path}: give a file name ending in {' or '.join(suffixes)}")
+    if path.is_dir():
+        _fail(f"{option} {path} is a directory: give a file path")
+    if path.exists():
+        if not os.access(path, os.W_OK):
+            _fail(f"{option} {path} cannot be written: choose a path you can write")
+        return
+    try:  # the one sure test: make the file, and take it away again
+        with open(path, "x"):
+            pass
+        path.unlink()
+    except OSError as e:
+        _fail(f"{option} {path} cannot be written ({e.strerror}): give a file in a directory "
+              "you can write")  # fmt: skip
 
 
 def _load(scenario: str):
@@ -117,6 +168,12 @@ def run(
     from critter_sim.robot_bus import BusRunner, RobotBusError, close_bus, open_bus
     from critter_sim.simulator import Simulator
 
+    for name, value in (("--reply-timeout", reply_timeout), ("--connect-timeout", connect_timeout)):
+        if not (math.isfinite(value) and value >= 0) or (name == "--reply-timeout" and value <= 0):
+            _fail(f"{name} {value}: give a finite number of seconds (above 0 for --reply-timeout)")
+    if pause_at is not None and control_port is None:
+        _fail("--pause-at parks the run until the control channel resumes it: add --control-port")
+    _check_output(trajectory, "--trajectory")
     sc = _load(scenario)
     sim = Simulator(sc, seed)
     try:
@@ -192,6 +249,7 @@ def render(
     """Draw the scenario (pen, dock, window, heat sources, north) and a path as a PNG."""
     from critter_sim.render import render_top_view
 
+    _check_output(out, "--out", (".png",))
     sc = _load(scenario)
     rows = None
     if trajectory is not None:
@@ -217,6 +275,7 @@ def timing(
     (random actions at 10, 100 and 500 ms)."""
     from critter_sim.render import render_timing
 
+    _check_output(out, "--out", (".png",))
     sc = _load(scenario)
     try:
         render_timing(sc, out)
@@ -247,6 +306,7 @@ def oracle(
     from critter_protocol.sensors import SENSOR_NAMES
     from critter_sim.oracle import THESIS_REWARD_SENSORS, oracle_evaluation
 
+    _check_output(trajectory, "--trajectory")
     sc = _load(scenario)
     names = sensor or list(THESIS_REWARD_SENSORS)
     for name in names:

@@ -70,7 +70,9 @@ class ControlServer:
             return {"ok": True, **self.handle(request)}
         except json.JSONDecodeError as e:
             return {"ok": False, "error": f"not JSON: {e}"}
-        except (ControlError, ValueError, KeyError, TypeError) as e:
+        except RecursionError:
+            return {"ok": False, "error": "not JSON: nested too deep"}
+        except (ControlError, ValueError, KeyError, TypeError, OverflowError) as e:
             return {"ok": False, "error": str(e)}
 
     def _mutate(self, fn) -> None:
@@ -109,17 +111,17 @@ class ControlServer:
         if op == "silence_motor":
             motor = req.get("motor")
             silent = bool(req.get("silent", True))
-            if motor not in (0, 1, 2):
+            if isinstance(motor, bool) or motor not in (0, 1, 2):
                 raise ControlError('"motor" must be 0, 1 or 2')
             self._mutate(lambda s: s.silence_motor(motor, silent))
             return {}
-        if op in ("stick_sensor", "unstick_sensor") and not isinstance(
-            req.get("sensor"), str | int
+        if op in ("stick_sensor", "unstick_sensor") and (
+            not isinstance(req.get("sensor"), str | int) or isinstance(req.get("sensor"), bool)
         ):
             raise ControlError('"sensor" must be a sensor name (e.g. "MagX") or index')
         if op == "stick_sensor":
             sensor, value = req.get("sensor"), req.get("value")
-            if value is not None and not isinstance(value, int):
+            if value is not None and (not isinstance(value, int) or isinstance(value, bool)):
                 raise ControlError('"value" must be an integer')
             self._mutate(lambda s: s.stick_sensor(sensor, value))
             return {}
@@ -143,7 +145,8 @@ def _number(req: dict[str, Any], key: str, default: float | None = None) -> floa
     value = req.get(key, default)
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise ControlError(f'"{key}" must be a number, got {value!r}')
-    # JSON from Python's encoder may carry NaN and Infinity; no request means either.
-    if not math.isfinite(value):
+    # JSON from Python's encoder may carry NaN and Infinity; no request means either (nor an
+    # integer too large for a float).
+    if (isinstance(value, int) and abs(value) > 1e300) or not math.isfinite(value):
         raise ControlError(f'"{key}" must be a finite number, got {value!r}')
     return float(value)

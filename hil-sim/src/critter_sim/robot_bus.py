@@ -582,7 +582,15 @@ def open_bus(interface: str, channel: str, connect_timeout: float = 10.0) -> can
             if interface == "slcan":
                 return BufferedSlcanBus(channel)
             return can.Bus(interface=interface, channel=channel)
-        except (can.CanError, OSError, ValueError) as e:
+        except ValueError as e:  # the channel itself is wrong: no retry makes it right
+            if interface == "slcan":
+                raise RobotBusError(f"cannot open the robot bus {interface}: {e}") from None
+            if time.monotonic() >= give_up:
+                raise RobotBusError(
+                    f"cannot open the robot bus {interface} {channel}: {e}"
+                ) from None
+            time.sleep(0.1)
+        except (can.CanError, OSError) as e:
             if time.monotonic() >= give_up:
                 raise RobotBusError(
                     f"cannot open the robot bus {interface} {channel}: {e}; start the firmware "

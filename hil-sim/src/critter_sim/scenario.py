@@ -137,6 +137,14 @@ class Scenario:
         }[self.window.wall]
 
 
+# Bounds beyond any lab, so that every accepted scenario keeps the physics finite: a pen up to
+# 100 m a side, fixtures within that distance, sources (magnets, lamps, the window, the beacon,
+# ambient light) up to 10^6 raw counts at 1 m (the sensors saturate far below), and noise up to
+# 1000 times appendix A's.
+MAX_PEN_M = 100.0
+MAX_COUNTS = 1.0e6
+MAX_NOISE_SCALE = 1000.0
+
 # Sensor groups that the [noise] table may scale, named as in appendix A.1.
 NOISE_GROUPS = (
     "wheel_speed",
@@ -242,7 +250,10 @@ def scenario_from_data(source: str, data: dict[str, Any]) -> Scenario:
     seed = top.integer("seed", 0)
 
     t = top.table("pen")
-    pen = Pen(t.number("width", positive=True), t.number("height", positive=True))
+    pen = Pen(
+        t.number("width", positive=True, hi=MAX_PEN_M),
+        t.number("height", positive=True, hi=MAX_PEN_M),
+    )
     t.done()
     if pen.width < 0.6 or pen.height < 0.6:
         raise ScenarioError(source, "pen", "the pen must be at least 0.6 m x 0.6 m for the robot")
@@ -267,12 +278,12 @@ def scenario_from_data(source: str, data: dict[str, Any]) -> Scenario:
         dx,
         dy,
         t.number("facing_deg"),
-        t.number("width", 0.30, positive=True),
-        t.number("depth", 0.15, positive=True),
+        t.number("width", 0.30, positive=True, hi=min(pen.width, pen.height)),
+        t.number("depth", 0.15, positive=True, hi=min(pen.width, pen.height)),
         period,
         b.number("on_s", 0.1, positive=True, hi=period),
         b.number("clock_error", 0.013, lo=-0.5, hi=0.5),
-        b.number("intensity", 120.0, lo=0.0),
+        b.number("intensity", 120.0, lo=0.0, hi=MAX_COUNTS),
     )
     b.done()
     t.done()
@@ -282,14 +293,17 @@ def scenario_from_data(source: str, data: dict[str, Any]) -> Scenario:
     for d in t.tables("disturbance"):
         disturbances.append(
             MagneticDisturbance(
-                d.number("x"), d.number("y"), d.number("strength"), d.number("direction_deg", 0.0)
+                d.number("x", lo=-MAX_PEN_M, hi=MAX_PEN_M),
+                d.number("y", lo=-MAX_PEN_M, hi=MAX_PEN_M),
+                d.number("strength", lo=-MAX_COUNTS, hi=MAX_COUNTS),
+                d.number("direction_deg", 0.0),
             )
         )
         d.done()
     magnetic = Magnetic(
         t.number("north_deg"),
-        t.number("horizontal", 400.0, positive=True),
-        t.number("vertical", -350.0),
+        t.number("horizontal", 400.0, positive=True, hi=MAX_COUNTS),
+        t.number("vertical", -350.0, lo=-MAX_COUNTS, hi=MAX_COUNTS),
         tuple(disturbances),
     )
     t.done()
@@ -301,17 +315,17 @@ def scenario_from_data(source: str, data: dict[str, Any]) -> Scenario:
     we = t.number("end", lo=0.0, hi=length)
     if we <= ws:
         raise ScenarioError(source, "window.end", f"must be greater than window.start ({ws:g})")
-    window = Window(wall, ws, we, t.number("brightness", 500.0, lo=0.0))
+    window = Window(wall, ws, we, t.number("brightness", 500.0, lo=0.0, hi=MAX_COUNTS))
     t.done()
 
     heat = []
     for h in top.tables("heat"):
         heat.append(
             HeatSource(
-                h.number("x"),
-                h.number("y"),
+                h.number("x", lo=-MAX_PEN_M, hi=MAX_PEN_M),
+                h.number("y", lo=-MAX_PEN_M, hi=MAX_PEN_M),
                 h.number("temperature_c", lo=-40.0, hi=400.0),
-                h.number("radius", 0.15, positive=True),
+                h.number("radius", 0.15, positive=True, hi=MAX_PEN_M),
             )
         )
         h.done()
@@ -319,21 +333,21 @@ def scenario_from_data(source: str, data: dict[str, Any]) -> Scenario:
     lamps = []
     for lamp in top.tables("lamp"):
         x, y = inside(lamp, 0.0)
-        lamps.append(Lamp(x, y, lamp.number("brightness", lo=0.0)))
+        lamps.append(Lamp(x, y, lamp.number("brightness", lo=0.0, hi=MAX_COUNTS)))
         lamp.done()
 
     t = top.table("ambient", required=False)
     ambient = Ambient(
         t.number("temperature_c", 20.5, lo=-20.0, hi=60.0),
-        t.number("light", 80.0),
+        t.number("light", 80.0, lo=-MAX_COUNTS, hi=MAX_COUNTS),
         t.number("daylight_swing", 0.0, lo=0.0, hi=1.0),
-        t.number("daylight_period_s", 86_400.0, positive=True),
+        t.number("daylight_period_s", 86_400.0, lo=1.0),
     )
     t.done()
 
     t = top.table("noise", required=False)
-    scale = t.number("scale", 1.0, lo=0.0)
-    groups = {g: t.number(g, 1.0, lo=0.0) for g in NOISE_GROUPS if g in t.data}
+    scale = t.number("scale", 1.0, lo=0.0, hi=MAX_NOISE_SCALE)
+    groups = {g: t.number(g, 1.0, lo=0.0, hi=MAX_NOISE_SCALE) for g in NOISE_GROUPS if g in t.data}
     t.done()
 
     top.done()
@@ -377,4 +391,6 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(source, None, f"not valid TOML: {e}") from None
+    except RecursionError:
+        raise ScenarioError(source, None, "not valid TOML: nested too deep") from None
     return scenario_from_data(source, data)

@@ -253,6 +253,9 @@ class BufferedSlcanBus(can.BusABC):
             host, _, port = channel[len("socket://") :].rpartition(":")
             if not host or not port.isdigit():
                 raise ValueError(f"channel {channel!r} is not socket://HOST:PORT")
+            if not 0 < int(port) < 65536:
+                # (the kernel would take a port above 65535 modulo 65536: another port)
+                raise ValueError(f"channel {channel!r}: the port {port} is not in 1..65535")
             try:
                 self._sock = socket.create_connection((host, int(port)), timeout=connect_timeout)
             except OSError as e:
