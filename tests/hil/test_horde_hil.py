@@ -99,9 +99,13 @@ def test_a_horde_that_does_not_fit_is_refused_and_changes_nothing(session) -> No
                     "gamma = 0.999\nlambda = 0.95\n")  # fmt: skip
     refused = cli("bank", "set", str(long), code=2).stderr
     assert "DemonTrace" in refused and "lower its gamma or lambda" in refused
+    assert "demon 0 (Light0" in refused and "previous horde is back" in refused
+    assert refused.count("\n") == 1
+    # The robot's previous horde is back, demon for demon (its hash too).
     after = cli("bank", "show", "--json")
-    # The shape was set before the refused demon; its demons are the defaults, not the file's.
-    assert after["prediction"] == 1 and after["config_hash"] != before["config_hash"]
+    assert {k: after[k] for k in ("control", "prediction", "config_hash")} == {
+        k: before[k] for k in ("control", "prediction", "config_hash")
+    }
 
 
 def test_set_learn_pull_and_every_demon_replays_bit_exact(session) -> None:

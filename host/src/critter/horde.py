@@ -463,7 +463,7 @@ def read_robot_horde(robot) -> Horde | None:
 def set_robot_horde(robot, horde: Horde, progress=None) -> Horde:
     """Configures the robot's horde (Idle only; a new experiment) and reads it back; returns
     what the robot holds. HordeError if the firmware has no horde or its pool is too small."""
-    from critter_protocol.messages import Parameter, ParameterId
+    from critter_protocol.messages import ParameterId
 
     cap = robot.optional_parameter(ParameterId.HordeCapacity())
     if cap is None:
@@ -478,12 +478,22 @@ def set_robot_horde(robot, horde: Horde, progress=None) -> Horde:
             f"the horde has {n_c} control and {n_p} prediction demons; the board's pool holds "
             f"{cap.control} and {cap.prediction}: leave demons out of the horde file"
         )
-    robot.set_parameter(Parameter.HordeShape(control=n_c, prediction=n_p))
+    before = read_robot_horde(robot)
     wire = to_wire(horde)
-    for k, config in enumerate(wire):
-        robot.set_parameter(Parameter.Demon(demon=k, config=config))
-        if progress is not None:
-            progress(k + 1, len(wire))
+    names = [d.name for d in (*horde.control, *horde.prediction)]
+    try:
+        send_horde(robot, n_c, n_p, wire, progress)
+    except CritterError as e:
+        # The robot checks each demon as it comes (a prediction whose trace would outgrow its
+        # slot, say): put its previous horde back, so that a refused file changes no demon.
+        k = getattr(e, "demon", None)
+        if before is not None:
+            send_horde(robot, len(before.control), len(before.prediction), to_wire(before))
+        which = f"demon {k} ({names[k]})" if k is not None else "the horde"
+        raise HordeError(
+            f"the robot refused {which}: {e}; its previous horde is back (a new experiment: "
+            "its weights are zero). Change that demon in the file and set the bank again"
+        ) from None
     held = read_robot_horde(robot)
     if held != horde:
         raise HordeError(
@@ -491,3 +501,18 @@ def set_robot_horde(robot, horde: Horde, progress=None) -> Horde:
             "run `critter bank set` again"
         )
     return held
+
+
+def send_horde(robot, n_control: int, n_prediction: int, wire, progress=None) -> None:
+    """The shape, then every demon; a CritterError from demon k carries `demon = k`."""
+    from critter_protocol.messages import Parameter
+
+    robot.set_parameter(Parameter.HordeShape(control=n_control, prediction=n_prediction))
+    for k, config in enumerate(wire):
+        try:
+            robot.set_parameter(Parameter.Demon(demon=k, config=config))
+        except CritterError as e:
+            e.demon = k
+            raise
+        if progress is not None:
+            progress(k + 1, len(wire))
