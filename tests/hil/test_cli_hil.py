@@ -288,6 +288,16 @@ def test_a_cut_pull_resumes_to_the_same_file_and_refuses_a_new_epoch(session) ->
     refused = cli("logs", "pull", str(out), code=2)
     assert "epoch 999" in refused.stderr and "delete" in refused.stderr
     assert partial.exists()
+    # A partial of this very epoch and experiment that the robot's log does not begin with
+    # (what a restarted robot's new log of the same epoch number looks like): refused, kept.
+    _table, pulled = logs.read(out)
+    same = {"epoch": pulled["epoch"], "start": 0, "experiment": pulled["experiment"]}
+    meta.write_text(json.dumps(same))
+    for wrong in (b"\x55" * 512, b"\x55" * (len(out.read_bytes()) * 64)):
+        partial.write_bytes(wrong)
+        refused = cli("logs", "pull", str(out), code=2)
+        assert "not the one" in refused.stderr and "restarted" in refused.stderr, refused.stderr
+        assert partial.read_bytes() == wrong
     partial.unlink()
     meta.unlink()
 

@@ -84,6 +84,7 @@ def pull(
             )
         data = bytearray(data_path.read_bytes())
         start = meta["start"]
+        _check_same_log(robot, log, info, start, data, data_path)
     resumed_from = len(data)
     if start + len(data) < info.start:
         raise CritterError(
@@ -127,6 +128,29 @@ def pull(
         records=len(records),
         overwritten_chunks=info.overwritten,
     )
+
+
+def _check_same_log(robot, log: int, info, start: int, data: bytearray, data_path: Path) -> None:
+    """CritterError unless the partial pull `data` (from byte `start`) is the beginning of the
+    robot's log now: a robot that restarted has a new log of the same epoch number, which must
+    not be joined to the old one. A log only grows, so a shorter one is new; a longer one is
+    the same if its bytes where the partial ends are the partial's last bytes."""
+    end = start + len(data)
+    restarted = (
+        f"the robot's log is not the one {data_path} began (the robot restarted?): delete "
+        f"{data_path} and its .json to pull the robot's new log"
+    )
+    if info.end < end:
+        raise CritterError(restarted)
+    if not data or end <= info.start:
+        return
+    n = min(64, len(data))
+    try:
+        chunk = robot.read_log(log, end - n, n)
+    except CritterError:
+        return  # that part is overwritten already; the check below (a gap) names it
+    if bytes(chunk.data) != bytes(data[-n:]):
+        raise CritterError(restarted)
 
 
 def to_table(records: Records, experiment: Experiment, epoch: int):
