@@ -64,6 +64,11 @@ def read_bank(path: Path, experiment: Experiment) -> Experiment:
             f"{path} is not a version-{BANK_VERSION} bank file: it must start with format = "
             f'"{BANK_FORMAT}" and version = {BANK_VERSION}'
         )
+    if not experiment.learners:
+        raise CritterError(
+            f"the log was pulled from a horde firmware: give a horde file (format "
+            f'"critter-horde") with --bank, not the bank file {path}'
+        )
     unknown = sorted(set(doc) - {"format", "version", "learner"})
     if unknown:
         raise CritterError(f"{path} has unknown keys {unknown}: it takes [[learner]] tables")
