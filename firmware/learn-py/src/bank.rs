@@ -139,7 +139,7 @@ pub(crate) fn learner_configs_from_dicts(
 }
 
 /// N learners sharing one tile coder: the firmware's `Bank::step`, on the host.
-#[pyclass(name = "Bank", module = "critter_learn", unsendable)]
+#[pyclass(name = "Bank", module = "critter_learn")]
 pub(crate) struct PyBank {
     inner: AnyBank,
     /// Per learner: greedy_action calls so far that drew their own tie bits.

@@ -183,7 +183,7 @@ pub(crate) fn run_batch<N: Numerics>(
 
 /// One learner (GQ(λ), Greedy-GQ(λ), TD(λ)-IS or off-policy TD) over `n_state_features` state
 /// features and `n_actions` actions, in f64 or the robot's fixed point.
-#[pyclass(name = "Learner", module = "critter_learn", unsendable)]
+#[pyclass(name = "Learner", module = "critter_learn")]
 pub(crate) struct PyLearner {
     inner: AnyLearner,
     /// greedy_action calls so far that drew their own tie bits.
