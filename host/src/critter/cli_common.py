@@ -139,6 +139,23 @@ def check_output(path: Path | None, option: str) -> None:
         ) from None
 
 
+def make_output_dir(path: Path, option: str) -> None:
+    """Makes, before any work, a directory a command will write into (its parents too), and
+    refuses a file in its place or a directory that cannot be made or written."""
+    if path.exists() and not path.is_dir():
+        raise CritterError(f"{option} {path} is a file: give a directory")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        probe = path / f".critter-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as e:
+        raise CritterError(
+            f"{option} {path} cannot be made or written ({e.strerror}): choose a directory you "
+            "can write"
+        ) from None
+
+
 def fail(message: str, code: int = EXIT_USAGE) -> typer.Exit:
     typer.echo(f"error: {message}", err=True)
     return typer.Exit(code)

@@ -29,6 +29,7 @@ from critter.cli_common import (
     command,
     connect,
     emit,
+    make_output_dir,
     motion_signals,
 )
 from critter.errors import CritterError
@@ -567,11 +568,9 @@ def register(app: typer.Typer) -> None:
                 )
         check_output(out, "--out")
         against = Weights.load(compare) if compare is not None else None
-        if against is not None and against.experiment.to_json() != experiment.to_json():
-            raise CritterError(
-                f"{compare} holds weights of another experiment than {log_file} (its "
-                "configuration or ranges differ): give the weights pulled with this log "
-                "(critter weights pull)"
+        if against is not None:
+            check_same_experiment(
+                against, experiment, compare, "give the weights pulled with this log"
             )
         if bank_file is not None:
             experiment = read_bank(bank_file, experiment)
@@ -656,13 +655,16 @@ def pull_weights(robot: Robot) -> tuple[Weights, list[int]]:
     return Weights(experiment, theta_a, w_a, source={"kind": "robot", "decisions": steps}), crcs
 
 
-def check_same_experiment(weights: Weights, experiment, path: Path) -> None:
-    """CritterError for a weights file of another experiment than the robot's."""
+def check_same_experiment(
+    weights: Weights, experiment, path: Path, fix: str = "set the robot up the same way first"
+) -> None:
+    """CritterError, naming `fix`, for a weights file of another experiment than
+    `experiment` (the robot's, or a log's)."""
     if weights.experiment.to_json() != experiment.to_json():
         raise CritterError(
             f"{path} belongs to another experiment (configuration "
             f"{weights.experiment.config_hash:#010x}, or its learner settings or ranges differ): "
-            "set the robot up the same way first"
+            f"{fix}"
         )
 
 
@@ -963,14 +965,7 @@ def replay_horde_command(
         raise CritterError(f"{log_file} holds no horde: give one with --bank horde.toml")
     horde, skipped = horde_replay.usable(horde, records)
     # The report's directory is made before the replay, so a bad --report costs no work.
-    if report.exists() and not report.is_dir():
-        raise CritterError(f"--report {report} is a file: give a directory for the report")
-    try:
-        report.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise CritterError(
-            f"--report {report} cannot be made ({e.strerror}): choose a directory you can write"
-        ) from None
+    make_output_dir(report, "--report")
     with progress_bar(quiet) as bar:
         task = bar.add_task(f"replaying {len(horde)} demons", total=len(records))
         run = horde_replay.replay_horde(

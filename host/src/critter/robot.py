@@ -177,8 +177,7 @@ class Robot:
         self.drop_listeners: list[Callable[[StateDrop], None]] = []
         self.client = LinkClient(transport, key, timeout=timeout, on_frame=self._on_frame)
         self._last_signed = 0.0
-        self._call(self.client.hello)
-        self._last_signed = time.monotonic()
+        self.say_hello()
 
     @property
     def hello_ack(self) -> HelloAck:
@@ -363,8 +362,8 @@ class Robot:
         raise _protocol_error(e, self.link) from None
 
     def say_hello(self) -> None:
-        """A new session on the open link, for a fresh HelloAck (the configuration hash after
-        a parameter changed it)."""
+        """A new session on the open link: the first, or a fresh HelloAck (the configuration
+        hash after a parameter changed it)."""
         self._call(self.client.hello)
         self._last_signed = time.monotonic()
 

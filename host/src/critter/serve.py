@@ -51,6 +51,7 @@ from critter.cli_common import (
     LinkOption,
     command,
     emit,
+    make_output_dir,
     motion_signals,
 )
 from critter.errors import CritterError
@@ -530,18 +531,9 @@ class Server:
     def start(self) -> Server:
         path = self.socket_path
         path.parent.mkdir(parents=True, exist_ok=True)
-        self.log_dir.mkdir(parents=True, exist_ok=True)
         # The mirror writes there for as long as serve runs: a directory it cannot write is
         # refused now, not at the first write (which ended serve).
-        probe = self.log_dir / f".serve-write-test-{os.getpid()}"
-        try:
-            probe.write_bytes(b"")
-            probe.unlink()
-        except OSError as e:
-            raise CritterError(
-                f"--log-dir {self.log_dir} cannot be written ({e.strerror}): give a directory "
-                "you can write"
-            ) from None
+        make_output_dir(self.log_dir, "--log-dir")
         if path.exists() or path.is_socket():
             if _listening(path):
                 raise CritterError(f"a critter serve already listens at {path}: use that one")

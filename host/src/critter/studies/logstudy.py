@@ -21,7 +21,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from critter.cli_common import check_output, command
+from critter.cli_common import check_output, command, make_output_dir
 from critter.errors import CritterError
 from critter.runner import DEFAULT_CACHE, Runner, Task, config_digest, rich_progress
 from critter.studies.cli import (
@@ -164,10 +164,9 @@ def run_study(
     seed: int = 0,
 ) -> dict:
     from critter.logs import read_records
-
-    records, experiment, _ = read_records(log)
     from critter.replay import decisions
 
+    records, experiment, _ = read_records(log)
     if not any(not d.start for d in decisions(records)):
         raise CritterError(f"{log} holds no learned transition: pull a log of a learning run")
     n = len(experiment.learners)
@@ -397,13 +396,7 @@ def register(app: typer.Typer) -> None:
             if seed < 0:
                 raise CritterError(f"--seed {seed}: simulator seeds are at least 0")
             check_output(plot_path, "--plot")
-            try:
-                Path(cache_dir).mkdir(parents=True, exist_ok=True)
-            except OSError as e:
-                raise CritterError(
-                    f"--cache-dir {cache_dir} cannot be made ({e.strerror}): choose a directory "
-                    "you can write"
-                ) from None
+            make_output_dir(Path(cache_dir), "--cache-dir")
             update, bar = rich_progress("study grid points")
             with bar, Runner(cache_dir, scheduler, workers, processes, update) as runner:
                 result = run_study(
