@@ -57,7 +57,7 @@ pub(crate) fn learner_configs_from_dicts(
     n_actions: usize,
 ) -> PyResult<Vec<BankLearnerConfig>> {
     let mut out = Vec::new();
-    const KEYS: [&str; 10] = [
+    const KEYS: [&str; 11] = [
         "reward",
         "kind",
         "gamma",
@@ -68,14 +68,15 @@ pub(crate) fn learner_configs_from_dicts(
         "behaviour",
         "trace",
         "trace_threshold",
+        "seed",
     ];
     for (k, d) in learners.iter().enumerate() {
         // A misspelt key would otherwise leave its parameter at the default without a word.
         for key in d.keys() {
             let name: String = key.str()?.extract()?;
-            if !KEYS.contains(&name.as_str()) && name != "seed" {
+            if !KEYS.contains(&name.as_str()) {
                 return Err(PyValueError::new_err(format!(
-                    "learner {k} has an unknown key {name:?}; the keys are {}, seed",
+                    "learner {k} has an unknown key {name:?}; the keys are {}",
                     KEYS.join(", ")
                 )));
             }
