@@ -168,9 +168,10 @@ def run(
     from critter_sim.robot_bus import BusRunner, RobotBusError, close_bus, open_bus
     from critter_sim.simulator import Simulator
 
-    for name, value in (("--reply-timeout", reply_timeout), ("--connect-timeout", connect_timeout)):
-        if not (math.isfinite(value) and value >= 0) or (name == "--reply-timeout" and value <= 0):
-            _fail(f"{name} {value}: give a finite number of seconds (above 0 for --reply-timeout)")
+    if not (math.isfinite(reply_timeout) and reply_timeout > 0):
+        _fail(f"--reply-timeout {reply_timeout}: give a finite number of seconds above 0")
+    if not (math.isfinite(connect_timeout) and connect_timeout >= 0):
+        _fail(f"--connect-timeout {connect_timeout}: give a finite number of seconds, 0 or more")
     if pause_at is not None and control_port is None:
         _fail("--pause-at parks the run until the control channel resumes it: add --control-port")
     _check_output(trajectory, "--trajectory")
