@@ -278,6 +278,21 @@ def test_replay_horde_on_the_command_line(sim_log, tmp_path) -> None:
         env={"CRITTER_RUNS": "off"},
     )  # fmt: skip
     assert result.exit_code == 2 and "leave them out" in result.output
+    # A horde replay writes no weights file, so --out is refused, not ignored; and a bank's
+    # replay writes no report.
+    weights = tmp_path / "r.npz"
+    result = CliRunner().invoke(
+        app, ["replay", "--bank", str(small), str(path), "--out", str(weights)],
+        env={"CRITTER_RUNS": "off"},
+    )  # fmt: skip
+    assert result.exit_code == 2 and "--out" in result.output, result.output
+    assert not weights.exists()
+    result = CliRunner().invoke(
+        app, ["replay", str(path), "--report", str(tmp_path / "rep2")],
+        env={"CRITTER_RUNS": "off"},
+    )  # fmt: skip
+    assert result.exit_code == 2 and "leave out --report" in result.output, result.output
+    assert not (tmp_path / "rep2").exists()
 
 
 def test_demons_of_sensors_the_log_lacks_are_skipped_and_named(sim_log) -> None:

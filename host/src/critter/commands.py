@@ -502,7 +502,10 @@ def register(app: typer.Typer) -> None:
         scalar: Annotated[
             str, typer.Option(help="fixed (bit-exact with the robot) or f64.")
         ] = "fixed",
-        out: Annotated[Path, typer.Option(help="The weights file to write.")] = Path("replay.npz"),
+        out: Annotated[
+            Path | None,
+            typer.Option(help="The weights file to write (a bank's replay; default replay.npz)."),
+        ] = None,
         checkpoints: Annotated[
             str | None,
             typer.Option(help="Decisions at which to also save weights, e.g. 10000,50000."),
@@ -524,12 +527,12 @@ def register(app: typer.Typer) -> None:
             ),
         ] = None,
         report: Annotated[
-            Path,
+            Path | None,
             typer.Option(
                 help="With a horde: the directory for results.json, curves.png (prediction "
-                "error per sensor and γ) and control.png."
+                "error per sensor and γ) and control.png (default horde-report)."
             ),
-        ] = Path("horde-report"),
+        ] = None,
         as_json: JsonOption = False,
     ) -> None:
         """Rebuild the robot's bank from the log's configuration and ranges and replay the log
@@ -543,16 +546,32 @@ def register(app: typer.Typer) -> None:
         records, experiment, _epoch = logfiles.read_records(log_file)
         robot_horde = bank_file is None and experiment.horde is not None
         if robot_horde or (bank_file is not None and is_horde(bank_file)):
-            if compare is not None or checkpoints is not None:
-                raise CritterError(
-                    "--compare and --checkpoints are for a bank's weights; a horde replay "
-                    "writes a report (--report): leave them out"
+            given = [
+                flag
+                for flag, value in (
+                    ("--out", out),
+                    ("--compare", compare),
+                    ("--checkpoints", checkpoints),
                 )
+                if value is not None
+            ]
+            if given:
+                raise CritterError(
+                    f"{' and '.join(given)}: for a bank's weights; a horde replay writes a "
+                    "report (--report): leave them out"
+                )
+            report = Path("horde-report") if report is None else report
             rec = replay_horde_command(
                 log_file, records, experiment, bank_file, scalar, report, quiet=as_json
             )
             emit(as_json, rec, lambda: print_horde(rec))
             return
+        if report is not None:
+            raise CritterError(
+                "--report is for a horde's replay; a bank's replay writes weights (--out): "
+                "leave out --report"
+            )
+        out = Path("replay.npz") if out is None else out
         if bank_file is not None and compare is not None:
             raise CritterError(
                 "--compare checks a replay of the robot's own bank against its weights: leave "
