@@ -433,6 +433,11 @@ def test_mavlink_bridge_is_seen_by_a_ground_station_and_sets_parameters(session)
         time.sleep(0.5)
         gcs.mav.param_request_read_send(1, 1, b"TELEM_PERIOD", -1)
         assert param("TELEM_PERIOD").param_value == 3.0
+        # A packet cut short costs only its own datagram: the request in the next one is
+        # answered (one parser across datagrams lost about ten messages after it).
+        gcs.write(bytes(packet)[:9])
+        gcs.mav.param_request_read_send(1, 1, b"SAFETY_MS", -1)
+        assert param("SAFETY_MS").param_value == safety
         assert bridge.poll() is None, bridge.communicate()
     finally:
         bridge.terminate()

@@ -81,6 +81,16 @@ def as_text(name: params.Name, value: float) -> str:
     return repr(float(np.float32(value)))
 
 
+def parse_datagram(parser: Any, data: bytes) -> list[Any]:
+    """The whole MAVLink packets of one UDP datagram, parsed by a fresh `parser` (a pymavlink
+    dialect's MAVLink class), so that nothing of one datagram joins the next: a datagram
+    carries whole packets, and a packet cut short, or bytes that are none, are dropped with
+    the datagram's end (BAD_DATA is not returned)."""
+    mav = parser(None)
+    mav.robust_parsing = True
+    return [m for m in mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA"]
+
+
 # The build identity goes out with the first telemetry and every this many after it.
 IDENTITY_EVERY = 10
 
@@ -222,6 +232,16 @@ class Bridge:
                 self.text(ml.MAV_SEVERITY_WARNING, f"{pid} refused: {e}")
         self.send_param(index)
 
+    def receive(self) -> list[Any]:
+        """The messages of every datagram waiting on the socket, each datagram parsed on its
+        own (`parse_datagram`): pymavlink's connection keeps one parser buffer across
+        datagrams, so the tail of a truncated packet took the next datagram's bytes as its
+        own, and the parser, resynchronizing, lost about ten valid messages after it."""
+        msgs: list[Any] = []
+        while data := self.conn.recv():
+            msgs.extend(parse_datagram(type(self.mav), data))
+        return msgs
+
     def run(self, period: float, seconds: float | None) -> None:
         end = None if seconds is None else time.monotonic() + seconds
         next_telemetry = 0.0
@@ -234,7 +254,7 @@ class Bridge:
                     self.identity()
                 beats += 1
                 self.telemetry()
-            while (msg := self.conn.recv_match(blocking=False)) is not None:
+            for msg in self.receive():
                 try:
                     self.handle(msg)
                 except CritterError:
