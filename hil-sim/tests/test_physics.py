@@ -218,3 +218,77 @@ def test_appendix_a5_actions_switched_every_10_ms_leave_the_robot_sitting_still(
         rng = random.Random(seed)
         shuffled = [rng.choice((10, -10)) for _ in range(6000)]
         assert abs(_turn_deg(Simulator("lab", seed=seed), shuffled)) < one_action
+
+
+def test_the_dock_is_solid_as_the_ir_rays_see_it():
+    # lab: the dock's box spans x 2.25..2.55, y 2.375..2.525 (centre (2.4, 2.45), 0.30 wide,
+    # 0.15 deep, facing south). Start below it facing north and drive forward (world north).
+    sim = Simulator("lab", seed=4)
+    sim.set_pose(x=2.4, y=1.95, heading_deg=90)
+    rims = inverse_kinematics(10 * SPEED_PER_UNIT / math.sin(math.radians(60)), 0.0, 0.0)
+    command = tuple(round(r / SPEED_PER_UNIT) for r in rims)
+    for _ in range(120):
+        sim.step(command)
+    st = sim.true_state()
+    # The body's disc (radius 0.19) rests against the dock's south face, not inside the box
+    # and not at the north wall behind it.
+    assert st.in_contact and st.y == pytest.approx(2.375 - 0.19, abs=1e-6)
+    assert st.x == pytest.approx(2.4, abs=0.05)
+    driven = [m for m, c in zip(st.motors, command, strict=True) if abs(c) >= 5]
+    assert driven and all(m.faults & FAULT_CURRENT_LIMIT for m in driven)
+
+
+def test_a_body_beside_the_dock_slides_along_it():
+    # Driving north-east past the dock's south-west corner: the body is deflected, not
+    # stopped, and never overlaps the box.
+    from critter_sim.physics import BODY_RADIUS, Box
+
+    sim = Simulator("lab", seed=5)
+    box = Box(2.4, 2.45, math.radians(270), 0.30, 0.15)
+    sim.set_pose(x=1.9, y=1.9, heading_deg=45)
+    rims = inverse_kinematics(8 * SPEED_PER_UNIT / math.sin(math.radians(60)), 0.0, 0.0)
+    command = tuple(round(r / SPEED_PER_UNIT) for r in rims)
+    for _ in range(400):
+        sim.step(command)
+        st = sim.true_state()
+        assert box.push_out(st.x, st.y, BODY_RADIUS - 1e-9) is None, (st.x, st.y)
+    assert st.y > 2.0  # it reached the dock's height range or the wall
+
+
+def test_a_pose_on_the_dock_goes_beside_it():
+    from critter_sim.physics import BODY_RADIUS, Box
+
+    sim = Simulator("lab", seed=6)
+    box = Box(2.4, 2.45, math.radians(270), 0.30, 0.15)
+    for x, y in ((2.4, 2.45), (2.3, 2.4), (2.55, 2.5), (2.2, 2.3)):
+        sim.set_pose(x=x, y=y, heading_deg=0)
+        st = sim.true_state()
+        assert box.push_out(st.x, st.y, BODY_RADIUS - 1e-9) is None, (x, y, st.x, st.y)
+        assert BODY_RADIUS <= st.x <= 3.0 - BODY_RADIUS and BODY_RADIUS <= st.y <= 2.6 - BODY_RADIUS
+
+
+def test_a_box_pushes_a_disc_out_along_its_nearest_face():
+    from critter_sim.physics import Box
+
+    # A box turned 30°: in its own frame depth 0.4 (x), width 0.2 (y).
+    f = math.radians(30)
+    box = Box(1.0, 1.0, f, 0.2, 0.4)
+    c, s = math.cos(f), math.sin(f)
+
+    def world(lx, ly):
+        return 1.0 + c * lx - s * ly, 1.0 + s * lx + c * ly
+
+    # Clear of the box: None.
+    assert box.push_out(*world(0.5, 0.0), 0.25) is None
+    # Overlapping its +x face: out to touch it, normal along the box's +x.
+    x, y, nx, ny = box.push_out(*world(0.3, 0.05), 0.25)
+    assert (x, y) == pytest.approx(world(0.45, 0.05))
+    assert (nx, ny) == pytest.approx((c, s))
+    # Near a corner: out along the line from the corner.
+    x, y, nx, ny = box.push_out(*world(0.25, 0.15), 0.1)
+    d = math.hypot(0.05, 0.05)
+    assert (x, y) == pytest.approx(world(0.2 + 0.05 / d * 0.1, 0.1 + 0.05 / d * 0.1))
+    # Centre inside, nearer the -y face (width): leaves through it.
+    x, y, nx, ny = box.push_out(*world(0.0, -0.08), 0.1)
+    assert (x, y) == pytest.approx(world(0.0, -0.2))
+    assert (nx, ny) == pytest.approx((s, -c))

@@ -42,6 +42,8 @@ def test_builtin_lab_resembles_the_thesis_lab():
         ("temperature_c = 45.0", "temperature_c = true", "heat[0].temperature_c"),
         ("seed = 1", "seed = -1", "seed"),
         ("scale = 1.0", "scale = -1.0", "noise.scale"),
+        # The robot would start on the dock (centre (2.4, 2.45)): the body could not be there.
+        ("x = 1.3\ny = 0.45", "x = 2.4\ny = 2.2", "start"),
     ],
 )
 def test_a_bad_field_is_named(old, new, field):

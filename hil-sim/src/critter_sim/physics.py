@@ -141,24 +141,74 @@ class Motor:
     pending: list | None = None  # [(apply_tick, command, flags)], oldest first
 
 
+class Box:
+    """A solid box on the floor (the dock): centre (x, y), its depth along ``facing``
+    (radians, counter-clockwise from world +x) and its width across."""
+
+    def __init__(self, x: float, y: float, facing: float, width: float, depth: float) -> None:
+        self.x, self.y = x, y
+        self.c, self.s = math.cos(facing), math.sin(facing)
+        self.half_depth, self.half_width = depth / 2.0, width / 2.0
+
+    def push_out(self, px: float, py: float, r: float) -> tuple[float, float, float, float] | None:
+        """Where a disc of radius ``r`` centred at (px, py) that overlaps the box goes to touch
+        it from outside, and the box's outward normal there: (x, y, nx, ny); None when the
+        disc is clear of the box. A centre inside the box leaves by its nearest face."""
+        c, s = self.c, self.s
+        ox, oy = px - self.x, py - self.y
+        lx, ly = c * ox + s * oy, -s * ox + c * oy
+        hd, hw = self.half_depth, self.half_width
+        qx, qy = min(max(lx, -hd), hd), min(max(ly, -hw), hw)
+        ex, ey = lx - qx, ly - qy
+        d2 = ex * ex + ey * ey
+        if d2 >= r * r:
+            return None
+        if d2 > 0.0:
+            d = math.sqrt(d2)
+            nlx, nly = ex / d, ey / d
+            lx, ly = qx + nlx * r, qy + nly * r
+        elif hd - abs(lx) <= hw - abs(ly):
+            nlx, nly = math.copysign(1.0, lx), 0.0
+            lx = nlx * (hd + r)
+        else:
+            nlx, nly = 0.0, math.copysign(1.0, ly)
+            ly = nly * (hw + r)
+        return (
+            self.x + c * lx - s * ly,
+            self.y + s * lx + c * ly,
+            c * nlx - s * nly,
+            s * nlx + c * nly,
+        )
+
+
 class Body:
-    """The robot's rigid body in the pen, with its three motors."""
+    """The robot's rigid body in the pen, with its three motors. The pen's walls and the
+    dock (a solid box, as the IR distance rays see it) stop it."""
 
     def __init__(self, pen_width: float, pen_height: float, gains: tuple[float, ...],
-                 ambient_c: float = 20.5) -> None:  # fmt: skip
+                 ambient_c: float = 20.5, dock: Box | None = None) -> None:  # fmt: skip
         self.ambient_c = ambient_c  # the motors cool towards room temperature
         self.pen_width = pen_width
         self.pen_height = pen_height
+        self.dock = dock
         self.x = self.y = self.theta = 0.0
         self.vx = self.vy = self.omega = 0.0  # world-frame linear velocity, yaw rate
         self.ax_body = self.ay_body = 0.0  # body-frame acceleration of the last tick
         self.in_contact = False
         self.motors = [Motor(gain=g, pending=[]) for g in gains]
 
-    def set_pose(self, x: float, y: float, theta: float, at_rest: bool = True) -> None:
+    def inside_walls(self, x: float, y: float) -> tuple[float, float]:
         r = BODY_RADIUS
-        self.x = min(max(x, r), self.pen_width - r)
-        self.y = min(max(y, r), self.pen_height - r)
+        return min(max(x, r), self.pen_width - r), min(max(y, r), self.pen_height - r)
+
+    def set_pose(self, x: float, y: float, theta: float, at_rest: bool = True) -> None:
+        """Moves the body to (x, y) heading ``theta``, clamped inside the walls and outside
+        the dock (a pose on the dock goes to its nearest side)."""
+        self.x, self.y = self.inside_walls(x, y)
+        if self.dock is not None:
+            out = self.dock.push_out(self.x, self.y, BODY_RADIUS)
+            if out is not None:
+                self.x, self.y = self.inside_walls(out[0], out[1])
         self.theta = math.atan2(math.sin(theta), math.cos(theta))
         if at_rest:
             self.vx = self.vy = self.omega = 0.0
@@ -312,6 +362,14 @@ class Body:
         elif ny > self.pen_height - r:
             ny, blocked = self.pen_height - r, True
             vy = min(vy, 0.0)
+        # So does the dock: the body is put back against it and loses its velocity into it.
+        if self.dock is not None and (out := self.dock.push_out(nx, ny, r)) is not None:
+            nx, ny, n_x, n_y = out
+            nx, ny = self.inside_walls(nx, ny)
+            into = vx * n_x + vy * n_y
+            if into < 0.0:
+                vx, vy = vx - into * n_x, vy - into * n_y
+            blocked = True
         self.in_contact = blocked
         if blocked:
             # The tyres grip in their drive direction, so a blocked body holds its wheels back:

@@ -287,6 +287,16 @@ def scenario_from_data(source: str, data: dict[str, Any]) -> Scenario:
     )
     b.done()
     t.done()
+    from critter_sim.physics import Box
+
+    box = Box(dock.x, dock.y, math.radians(dock.facing_deg), dock.width, dock.depth)
+    if box.push_out(start.x, start.y, BODY_RADIUS) is not None:
+        raise ScenarioError(
+            source,
+            "start",
+            f"the robot (a disc of radius {BODY_RADIUS} m) at ({start.x:g}, {start.y:g}) "
+            "overlaps the dock: move the start or the dock",
+        )
 
     t = top.table("magnetic")
     disturbances = []

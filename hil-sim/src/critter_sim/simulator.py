@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from critter_protocol.sensors import SENSOR_COUNT, SENSOR_NAMES, sensor_index
-from critter_sim.physics import COMMAND_LIMIT, DT, LATENCY_TICKS, Body
+from critter_sim.physics import COMMAND_LIMIT, DT, LATENCY_TICKS, Body, Box
 from critter_sim.scenario import Scenario, load_scenario
 from critter_sim.sensors import MAX_DELAY, SensorNode
 
@@ -111,8 +111,10 @@ class Simulator:
         # Each motor turns a little differently per unit of controller output (about 1.5%);
         # the closed-loop controller corrects it (physics.Body.advance).
         gains = tuple(float(g) for g in 1.0 + 0.015 * gain_rng.standard_normal(3))
+        d = scenario.dock
+        dock = Box(d.x, d.y, math.radians(d.facing_deg), d.width, d.depth)
         self.body = Body(scenario.pen.width, scenario.pen.height, gains,
-                         scenario.ambient.temperature_c)  # fmt: skip
+                         scenario.ambient.temperature_c, dock)  # fmt: skip
         for m in self.body.motors:
             m.temperature_c = scenario.ambient.temperature_c + 1.5
         self.node = SensorNode(scenario)
@@ -266,9 +268,9 @@ class Simulator:
     # ------------------------------------------------------------ test control
     def set_pose(self, x: float | None = None, y: float | None = None,
                  heading_deg: float | None = None, at_rest: bool = True) -> None:  # fmt: skip
-        """Move the robot (clamped inside the pen); ``at_rest`` also stops the motors and
-        clears queued commands. Sensor history restarts from the new pose. ValueError, the
-        world unchanged, for a coordinate that is not a finite number."""
+        """Move the robot (clamped inside the pen and outside the dock); ``at_rest`` also
+        stops the motors and clears queued commands. Sensor history restarts from the new
+        pose. ValueError, the world unchanged, for a coordinate that is not a finite number."""
         for name, v in (("x", x), ("y", y), ("heading_deg", heading_deg)):
             if v is not None and not math.isfinite(v):
                 raise ValueError(f"{name} = {v} is not a finite number")
