@@ -124,3 +124,50 @@ def test_commands_find_serve_or_go_direct(short_tmp: Path, monkeypatch: pytest.M
         assert find_socket(None, explicit_link=True) is None
     finally:
         server.close_socket()
+
+
+def test_a_partial_log_left_by_a_killed_serve_is_finished_by_the_next(short_tmp: Path) -> None:
+    import json
+
+    import pyarrow.parquet as pq
+
+    from critter.experiment import Experiment, LearnerSpec
+    from critter.serve import LogMirror
+    from critter_protocol.sensors import SENSOR_COUNT
+    from critter_protocol.step_log import Record, encode_chunk
+
+    spec = LearnerSpec("greedy_gq", 13, 0.98, 0.4, 0.1, 0.001, "accumulating")
+    exp = Experiment(0x1234ABCD, "0.1.0", (spec,), tuple((0, 100) for _ in range(SENSOR_COUNT)))
+    recs = [Record(10 * i, i % 3, 1, 1 << 15, tuple(range(SENSOR_COUNT))) for i in range(5)]
+    logs = short_tmp / "runs"
+    logs.mkdir()
+    # What a serve killed with SIGKILL leaves: two whole chunks and part of a third pulled.
+    data = encode_chunk(0, 7, 0, recs[:3]) + encode_chunk(1, 7, 3, recs[3:])
+    left = logs / "steplog-000-e7.parquet"
+    Path(f"{left}.partial").write_bytes(data + data[:40])
+    meta = {"epoch": 7, "start": 0, "experiment": exp.to_json()}
+    Path(f"{left}.partial.json").write_text(json.dumps(meta))
+    # And one whose record is damaged: kept, and named.
+    bad = logs / "steplog-001-e8.parquet"
+    Path(f"{bad}.partial").write_bytes(data)
+    Path(f"{bad}.partial.json").write_text("{")
+    said: list[str] = []
+    mirror = LogMirror(stub_robot(), logs, say=said.append)
+    mirror.recover()
+    table = pq.read_table(left)
+    assert table.column("tick").to_pylist() == [0, 10, 20, 30, 40]
+    assert not Path(f"{left}.partial").exists() and not Path(f"{left}.partial.json").exists()
+    assert [f["records"] for f in mirror.finished] == [5]
+    assert Path(f"{bad}.partial").exists() and not bad.exists()
+    assert any("kept" in s and bad.name in s for s in said), said
+    # A partial beside a finished file of its name is kept too.
+    Path(f"{left}.partial").write_bytes(data)
+    # Started on that directory, a Server finishes what is left before it listens.
+    other = logs / "steplog-002-e9.parquet"
+    Path(f"{other}.partial").write_bytes(encode_chunk(0, 9, 0, recs))
+    Path(f"{other}.partial.json").write_text(json.dumps({**meta, "epoch": 9}))
+    server = Server(stub_robot(), short_tmp / "s.sock", logs, say=said.append).start()
+    server.close_socket()
+    assert pq.read_table(other).num_rows == 5 and not Path(f"{other}.partial").exists()
+    assert Path(f"{left}.partial").exists()
+    assert any("kept" in s and "exists beside it" in s for s in said), said

@@ -9,7 +9,8 @@ goes to every client; a client that put the robot in motion and goes away withou
 gets the robot stopped for it (Idle, wheels stopped). In the background serve pulls the step log
 as it grows into `steplog-NNN-eE.parquet.partial` (the format `critter logs pull` resumes from)
 beside the socket, and finishes each file as Parquet when the log's epoch changes, the robot
-restarts or serve ends, so a robot reboot loses nothing already pulled.
+restarts or serve ends, so a robot reboot loses nothing already pulled; a partial file that a
+serve killed outright left behind is finished by the next serve started on that directory.
 
 Clients reach serve through `critter.Robot.open` (every CLI command does), which returns a
 `ServedRobot`: the same operations as a direct link. The socket carries one JSON object per
@@ -328,6 +329,35 @@ class LogMirror:
         self._reconnects = robot.reconnects
         self._say = say or (lambda text: None)
 
+    def recover(self) -> None:
+        """Finish as Parquet the partial files an earlier serve left in the directory (one
+        killed before it could finish them): every byte in them came from a reply whose CRC
+        was checked, so each is the robot's log as far as it goes. A partial whose record
+        (`.partial.json`) does not read, whose bytes are not a log, or whose Parquet name is
+        taken, is kept, and named."""
+        from critter.experiment import Experiment
+
+        for data_path in sorted(self.directory.glob("steplog-*.parquet.partial")):
+            out = data_path.with_name(data_path.name.removesuffix(".partial"))
+            meta_path = out.with_name(out.name + ".partial.json")
+            if out.exists():
+                self._say(f"kept {data_path}: {out.name} exists beside it")
+                continue
+            try:
+                meta = json.loads(meta_path.read_text())
+                seg = Segment(
+                    out,
+                    int(meta["epoch"]),
+                    int(meta["start"]),
+                    Experiment.from_json(meta["experiment"]),
+                    bytearray(data_path.read_bytes()),
+                )
+            except (OSError, ValueError, KeyError, TypeError, CritterError) as e:
+                self._say(f"kept {data_path}: its record {meta_path.name} does not read ({e})")
+                continue
+            self.segment = seg
+            self.finish("left by an earlier serve")
+
     def _next_out(self, epoch: int) -> Path:
         taken = {p.name.split("-")[1] for p in self.directory.glob("steplog-*-e*")}
         n = 0
@@ -534,6 +564,7 @@ class Server:
         # The mirror writes there for as long as serve runs: a directory it cannot write is
         # refused now, not at the first write (which ended serve).
         make_output_dir(self.log_dir, "--log-dir")
+        self.mirror.recover()
         if path.exists() or path.is_socket():
             if _listening(path):
                 raise CritterError(f"a critter serve already listens at {path}: use that one")
