@@ -750,7 +750,7 @@ impl<N: Numerics, S: LearnerStorage<N>> Learner<N, S> {
                 trace.decay_and_add(
                     decay, zero, threshold, block_t, x_t, weight_t, trace_kind, arith,
                 );
-                w_dot_e = N::gq_trace_pass(theta, w, trace.entries(), &pass, arith);
+                w_dot_e = N::gq_trace_pass_large(theta, w, trace.entries(), &pass, arith);
             }
             return w_dot_e;
         }

@@ -545,6 +545,20 @@ impl Numerics for Fixed {
         arith.saturations = sat;
         w_dot_e
     }
+    // Not on 32-bit targets: on the Cortex-M4, which never merges at nexting scale, the
+    // out-of-line copy moved the horde's TD(λ) prediction step from 12,324 to 12,497
+    // instructions (code placement; `horde_bench.py`).
+    #[cfg(target_pointer_width = "64")]
+    #[inline(always)]
+    fn gq_trace_pass_large(
+        theta: &mut [i32],
+        w: &mut [i32],
+        trace: &[crate::trace::TraceEntry<Fixed>],
+        pass: &FixedGqPass,
+        arith: &mut Arith,
+    ) -> i64 {
+        gq_trace_pass_long(theta, w, trace, pass, arith)
+    }
     #[inline(always)]
     fn trace_decay_run(
         slots: &mut [crate::trace::TraceEntry<Fixed>],
@@ -699,4 +713,20 @@ fn sat_add_i32(a: i32, b: i32, counter: &mut u32) -> i32 {
             }
         }
     }
+}
+
+/// [`Fixed::gq_trace_pass`] out of line, for the pass after a large merge
+/// ([`Numerics::gq_trace_pass_large`]): inside `merge_and_pass` its loop shared the registers
+/// with the merge's and reloaded θ's and w's bases and its factors from the stack (37
+/// instructions an entry, 32 here). The bank's passes keep the inline loop.
+#[cfg(target_pointer_width = "64")]
+#[inline(never)]
+fn gq_trace_pass_long(
+    theta: &mut [i32],
+    w: &mut [i32],
+    trace: &[crate::trace::TraceEntry<Fixed>],
+    pass: &FixedGqPass,
+    arith: &mut Arith,
+) -> i64 {
+    Fixed::gq_trace_pass(theta, w, trace, pass, arith)
 }

@@ -323,6 +323,23 @@ pub trait Numerics: Copy + Debug + Default + 'static {
         gq_trace_pass_each(theta, w, trace, pass, arith)
     }
 
+    /// [`Numerics::gq_trace_pass`] after a large merge ([`Learner::merge_and_pass`]'s pass,
+    /// at nexting scale), where a number system may run its loop out of line; the result must
+    /// equal [`Numerics::gq_trace_pass`]'s bit for bit. The bank's updates (short traces, and
+    /// the Cortex-M4's path) never take it.
+    ///
+    /// [`Learner::merge_and_pass`]: crate::learner::Learner
+    #[inline(always)]
+    fn gq_trace_pass_large(
+        theta: &mut [Self::Theta],
+        w: &mut [Self::W],
+        trace: &[crate::trace::TraceEntry<Self>],
+        pass: &Self::GqPass,
+        arith: &mut Arith,
+    ) -> Self::Wide {
+        Self::gq_trace_pass(theta, w, trace, pass, arith)
+    }
+
     /// The part of a trace merge before φ_t's next index: from `slots[r]` on, while `r < end`
     /// and the entry's index is below `key`, each entry is decayed by `decay` as
     /// [`Numerics::trace_scale`] does it, dropped if it becomes zero or falls below
