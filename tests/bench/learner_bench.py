@@ -3,7 +3,9 @@
 1. `cargo bench -p critter-learn --bench learner`: the synthetic thesis stream through the
    8-learner bank natively (µs per step, learner-steps/s, f64 and fixed point), the
    nexting-scale workload (2000 learners, 6065 features, 457 active, λ 0.7: ms per step), and
-   the thesis bank's memory. Medians of process CPU time.
+   the thesis bank's memory. Medians of process CPU time. Then `--bench floor`: the nexting
+   step's accesses to θ, w and the trace alone, with one multiply-add each (what memory costs
+   any implementation with these arrays).
 2. The same benchmark built against the learner core of commit 83aa070 (the baseline of the
    trace rework, extracted with `git archive` under target/bench-baseline), run alternately
    with this build: the nexting scale and the thesis stream, with the ratios, and whether both
@@ -40,8 +42,13 @@ BASELINE_DIR = ROOT / "target" / "bench-baseline"
 # What the workspace needs to build critter-learn at the baseline.
 BASELINE_PATHS = ["Cargo.toml", "Cargo.lock", "rust-toolchain.toml", "firmware", "protocol"]
 # Taken from this tree: the benchmark itself and the manifest that names its dependencies.
-HARNESS = ["firmware/learn/benches/learner.rs", "firmware/learn/Cargo.toml"]
+HARNESS = [
+    "firmware/learn/benches/learner.rs",
+    "firmware/learn/benches/floor.rs",
+    "firmware/learn/Cargo.toml",
+]
 BENCH = ["cargo", "bench", "-q", "-p", "critter-learn", "--bench", "learner"]
+FLOOR = ["cargo", "bench", "-q", "-p", "critter-learn", "--bench", "floor"]
 
 
 def bench_executable(cwd: Path, env: dict[str, str] | None = None) -> Path | None:
@@ -74,6 +81,14 @@ def cargo_bench() -> Path | None:
         sys.stdout.write(proc.stderr)
         return None
     return bench_executable(ROOT)
+
+
+def memory_floor() -> None:
+    """The nexting step's accesses to θ, w and the trace alone (benches/floor.rs): what memory
+    costs any implementation with these arrays, beside the step's own figures above."""
+    print("$ " + " ".join(FLOOR), flush=True)
+    proc = subprocess.run(FLOOR, cwd=ROOT, capture_output=True, text=True)
+    sys.stdout.write(proc.stdout if proc.returncode == 0 else proc.stderr[-3000:])
 
 
 def baseline_executable() -> Path | None:
@@ -257,6 +272,7 @@ def main() -> int:
     if executable is None:
         print("cargo bench failed")
         return 1
+    memory_floor()
     baseline = None
     if "--no-baseline" not in sys.argv:
         baseline = baseline_executable()
