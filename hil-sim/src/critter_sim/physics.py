@@ -149,6 +149,8 @@ class Box:
         self.x, self.y = x, y
         self.c, self.s = math.cos(facing), math.sin(facing)
         self.half_depth, self.half_width = depth / 2.0, width / 2.0
+        # A body centre farther than this from the box's centre is clear of it.
+        self.body_reach2 = (math.hypot(depth / 2.0, width / 2.0) + BODY_RADIUS) ** 2
 
     def push_out(self, px: float, py: float, r: float) -> tuple[float, float, float, float] | None:
         """Where a disc of radius ``r`` centred at (px, py) that overlaps the box goes to touch
@@ -363,7 +365,12 @@ class Body:
             ny, blocked = self.pen_height - r, True
             vy = min(vy, 0.0)
         # So does the dock: the body is put back against it and loses its velocity into it.
-        if self.dock is not None and (out := self.dock.push_out(nx, ny, r)) is not None:
+        dock = self.dock
+        if (
+            dock is not None
+            and (nx - dock.x) ** 2 + (ny - dock.y) ** 2 < dock.body_reach2
+            and (out := dock.push_out(nx, ny, r)) is not None
+        ):
             nx, ny, n_x, n_y = out
             nx, ny = self.inside_walls(nx, ny)
             into = vx * n_x + vy * n_y
