@@ -189,3 +189,16 @@ def test_the_fixed_point_reference_joins_the_results_and_the_report(tmp_path):
     assert "## The exact fixed point on this run's features and data" in md
     assert "| 0 | MagX | 0.80 | 0.78 | 0.90 | 7 (policies cycle) |" in md
     assert "reaches the bar of 0.8 for **1 of 1** (MagX)" in md
+
+
+def test_a_wrapped_ring_after_the_pulls_is_told_apart_from_a_lost_learning_log(tmp_path):
+    r = _results()
+    r["facts"]["pairs"] = {"pair0": {"seed": 0, "status": {"faults": ["log_overwritten"]}}}
+    r["learning"] = {"log": {"records": 10, "bytes": 640, "overwritten_chunks": 0}}
+    md = report.write(r, tmp_path)["md"].read_text()
+    assert "0 chunks overwritten before the learning log was pulled" in md
+    assert "log_overwritten (the ring wrapped during the trials, over records already pulled)" in md
+    # Had the learning log lost chunks, the fault is shown as it is.
+    r["learning"]["log"]["overwritten_chunks"] = 3
+    md = report.write(r, tmp_path)["md"].read_text()
+    assert "faults at the end (sticky) log_overwritten;" in md

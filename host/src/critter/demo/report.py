@@ -494,7 +494,8 @@ def markdown(results: dict, figures: dict[str, bool]) -> str:
             (
                 "step log",
                 f"{lrn['log']['records']:,} records, {lrn['log']['bytes']:,} bytes, "
-                f"{lrn['log']['overwritten_chunks']} chunks overwritten",
+                f"{lrn['log']['overwritten_chunks']} chunks overwritten before the learning "
+                "log was pulled (before the trials)",
             )
         )
     for name, p in f["pairs"].items():
@@ -502,12 +503,21 @@ def markdown(results: dict, figures: dict[str, bool]) -> str:
         sim = p.get("simulator") or {}
         counters = ", ".join(f"{k} {v}" for k, v in (st.get("counters") or {}).items() if v)
         link = st.get("link") or {}
+        faults = ", ".join(st.get("faults", [])) or "none"
+        if (
+            "log_overwritten" in st.get("faults", [])
+            and lrn.get("log", {}).get("overwritten_chunks") == 0
+        ):
+            # Sticky since boot, and the learning log lost nothing: on pair0 the trials run
+            # long after that log's pull, and each evaluation's records are pulled (and
+            # checked) as it ends, so the ring wrapped in between, over records already pulled.
+            faults += " (the ring wrapped during the trials, over records already pulled)"
         facts.append(
             (
                 name,
                 f"sim seed {p['seed']}; learner 0 steps "
                 f"{(st.get('learners') or [{}])[0].get('steps', 'n/a')}; "
-                f"faults {', '.join(st.get('faults', [])) or 'none'}; "
+                f"faults at the end (sticky) {faults}; "
                 f"counters {counters or 'all 0'}; host link frames {link.get('frames', 'n/a')} "
                 f"(this connection); simulator ticks {sim.get('ticks', 'n/a')}, frames sent "
                 f"{sim.get('frames_sent', 'n/a')}, commands {sim.get('commands_received', 'n/a')}"
