@@ -45,6 +45,7 @@ BASELINE_PATHS = ["Cargo.toml", "Cargo.lock", "rust-toolchain.toml", "firmware",
 HARNESS = [
     "firmware/learn/benches/learner.rs",
     "firmware/learn/benches/floor.rs",
+    "firmware/learn/benches/shared/mod.rs",
     "firmware/learn/Cargo.toml",
 ]
 BENCH = ["cargo", "bench", "-q", "-p", "critter-learn", "--bench", "learner"]
@@ -109,6 +110,7 @@ def baseline_executable() -> Path | None:
     with tarfile.open(fileobj=io.BytesIO(archive.stdout)) as tar:
         tar.extractall(src, filter="data")
     for path in HARNESS:
+        (src / path).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy2(ROOT / path, src / path)
     env = dict(os.environ, CARGO_TARGET_DIR=str(BASELINE_DIR / "target"))
     print(f"baseline: critter-learn at {BASELINE} (git archive), this tree's benchmark", flush=True)

@@ -4,83 +4,19 @@
 //! The nexting workload of `benches/learner.rs` (2,000 learners, 6,065 features, 457 active,
 //! λ = 0.7), without its learners: only the accesses its step makes to θ, w and the trace,
 //! with one multiply-add each, on arrays of the learners' sizes. What this takes per step is
-//! what memory alone costs any implementation with these arrays. The workload generator is a
-//! copy of `learner.rs`'s, and this is a bench of its own, because code added to
-//! `learner.rs` moved the callgrind counts of the baseline build it is compared with.
+//! what memory alone costs any implementation with these arrays. It is a bench of its own
+//! (the workload in `shared/mod.rs`), because code added to `learner.rs` moved the callgrind
+//! counts of the baseline build it is compared with.
 
 use std::hint::black_box;
 
 use critter_learn::learner::DEFAULT_TRACE_THRESHOLD;
-use critter_learn::Dither;
 
-const NEXTING_FEATURES: usize = 6065;
-const NEXTING_ACTIVE: usize = 457;
-const NEXTING_LEARNERS_DEFAULT: usize = 2000;
-const NEXTING_STEPS: usize = 200;
-
-/// CPU time of this process in seconds (`CLOCK_PROCESS_CPUTIME_ID`).
-fn cpu_seconds() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec and the clock id is a constant the C library
-    // defines; clock_gettime writes only into `ts`.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
-    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
-/// The number of nexting learners: 2000, or `CRITTER_NEXTING_LEARNERS` (fewer for callgrind).
-fn nexting_learners() -> usize {
-    std::env::var("CRITTER_NEXTING_LEARNERS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(NEXTING_LEARNERS_DEFAULT)
-}
-
-/// Active features of a slowly changing observation: 6065 features in 457 groups of 13 or 14,
-/// one active per group, each moving to a neighbour with probability 0.3 per step, as tile
-/// codings of smoothly varying sensors do.
-fn nexting_features(steps: usize) -> Vec<Vec<u32>> {
-    let mut rng = Dither::from_seed(77);
-    let start = |g: usize| g * NEXTING_FEATURES / NEXTING_ACTIVE;
-    let size = |g: usize| start(g + 1) - start(g);
-    let mut cell: Vec<usize> = (0..NEXTING_ACTIVE)
-        .map(|g| rng.next_u32() as usize % size(g))
-        .collect();
-    let mut out = Vec::with_capacity(steps + 1);
-    for _ in 0..=steps {
-        out.push(
-            cell.iter()
-                .enumerate()
-                .map(|(g, &c)| (start(g) + c) as u32)
-                .collect(),
-        );
-        for (g, c) in cell.iter_mut().enumerate() {
-            let u = rng.next_u32();
-            if u % 10 < 3 {
-                let n = size(g);
-                *c = if u & 1024 == 0 {
-                    (*c + 1) % n
-                } else {
-                    (*c + n - 1) % n
-                };
-            }
-        }
-    }
-    out
-}
+#[path = "shared/mod.rs"]
+mod shared;
+use shared::{
+    cpu_seconds, median, nexting_features, nexting_learners, NEXTING_FEATURES, NEXTING_STEPS,
+};
 
 /// The memory floor of a nexting step: what any implementation with these arrays must move.
 /// For each of the 2,000 learners, every step reads θ at φ_t and φ_{t+1}, reads and writes θ

@@ -16,37 +16,21 @@
 
 use std::hint::black_box;
 
+#[path = "shared/mod.rs"]
+mod shared;
+use shared::{
+    cpu_seconds, median, nexting_features, nexting_learners, NEXTING_ACTIVE, NEXTING_FEATURES,
+    NEXTING_STEPS,
+};
+
 use critter_learn::bank::{THESIS_FEATURES, THESIS_LEARNERS, THESIS_TRACE_CAPACITY};
 use critter_learn::learner::LearnerParts;
 use critter_learn::synthetic::{SyntheticStep, SyntheticThesisStream};
 use critter_learn::{
-    ArrayBank, ArrayStorage, Behaviour, BehaviourMode, Dither, FeatureView, Fixed, Learner,
-    LearnerConfig, LearnerKind, LearnerStorage, Numerics, TargetPolicy, TraceEntry, TraceKind,
-    Transition, F64, MAX_ACTIONS,
+    ArrayBank, ArrayStorage, Behaviour, BehaviourMode, FeatureView, Fixed, Learner, LearnerConfig,
+    LearnerKind, LearnerStorage, Numerics, TargetPolicy, TraceEntry, TraceKind, Transition, F64,
+    MAX_ACTIONS,
 };
-
-/// CPU time of this process in seconds (`CLOCK_PROCESS_CPUTIME_ID`).
-fn cpu_seconds() -> f64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec and the clock id is a constant the C library
-    // defines; clock_gettime writes only into `ts`.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
-    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
 
 /// Seconds per bank step over `trajectory`, one sample per repeat.
 fn thesis_bank_run<N: Numerics>(trajectory: &[SyntheticStep], initial: &[i32]) -> f64 {
@@ -91,52 +75,6 @@ impl<N: Numerics> LearnerStorage<N> for VecStorage<N> {
     fn trace_slots(&self) -> &[TraceEntry<N>] {
         &self.trace
     }
-}
-
-const NEXTING_FEATURES: usize = 6065;
-const NEXTING_ACTIVE: usize = 457;
-const NEXTING_LEARNERS_DEFAULT: usize = 2000;
-
-/// The number of nexting learners: 2000, or `CRITTER_NEXTING_LEARNERS` (fewer for callgrind).
-fn nexting_learners() -> usize {
-    std::env::var("CRITTER_NEXTING_LEARNERS")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(NEXTING_LEARNERS_DEFAULT)
-}
-const NEXTING_STEPS: usize = 200;
-
-/// Active features of a slowly changing observation: 6065 features in 457 groups of 13 or 14,
-/// one active per group, each moving to a neighbour with probability 0.3 per step, as tile
-/// codings of smoothly varying sensors do.
-fn nexting_features(steps: usize) -> Vec<Vec<u32>> {
-    let mut rng = Dither::from_seed(77);
-    let start = |g: usize| g * NEXTING_FEATURES / NEXTING_ACTIVE;
-    let size = |g: usize| start(g + 1) - start(g);
-    let mut cell: Vec<usize> = (0..NEXTING_ACTIVE)
-        .map(|g| rng.next_u32() as usize % size(g))
-        .collect();
-    let mut out = Vec::with_capacity(steps + 1);
-    for _ in 0..=steps {
-        out.push(
-            cell.iter()
-                .enumerate()
-                .map(|(g, &c)| (start(g) + c) as u32)
-                .collect(),
-        );
-        for (g, c) in cell.iter_mut().enumerate() {
-            let u = rng.next_u32();
-            if u % 10 < 3 {
-                let n = size(g);
-                *c = if u & 1024 == 0 {
-                    (*c + 1) % n
-                } else {
-                    (*c + n - 1) % n
-                };
-            }
-        }
-    }
-    out
 }
 
 /// Milliseconds per step (median over the steps after the traces filled) for 2000 learners,
