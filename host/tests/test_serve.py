@@ -167,7 +167,17 @@ def test_a_partial_log_left_by_a_killed_serve_is_finished_by_the_next(short_tmp:
     Path(f"{other}.partial").write_bytes(encode_chunk(0, 9, 0, recs))
     Path(f"{other}.partial.json").write_text(json.dumps({**meta, "epoch": 9}))
     server = Server(stub_robot(), short_tmp / "s.sock", logs, say=said.append).start()
-    server.close_socket()
-    assert pq.read_table(other).num_rows == 5 and not Path(f"{other}.partial").exists()
+    try:
+        assert pq.read_table(other).num_rows == 5 and not Path(f"{other}.partial").exists()
+        # A second serve on the same socket is refused, and leaves the running one's partial
+        # file alone.
+        growing = logs / "steplog-003-e9.parquet"
+        Path(f"{growing}.partial").write_bytes(encode_chunk(0, 9, 0, recs))
+        Path(f"{growing}.partial.json").write_text(json.dumps({**meta, "epoch": 9}))
+        with pytest.raises(CritterError, match="already listens"):
+            Server(stub_robot(), short_tmp / "s.sock", logs, say=said.append).start()
+        assert Path(f"{growing}.partial").exists() and not growing.exists()
+    finally:
+        server.close_socket()
     assert Path(f"{left}.partial").exists()
     assert any("kept" in s and "exists beside it" in s for s in said), said

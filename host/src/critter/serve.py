@@ -564,7 +564,6 @@ class Server:
         # The mirror writes there for as long as serve runs: a directory it cannot write is
         # refused now, not at the first write (which ended serve).
         make_output_dir(self.log_dir, "--log-dir")
-        self.mirror.recover()
         if path.exists() or path.is_socket():
             if _listening(path):
                 raise CritterError(f"a critter serve already listens at {path}: use that one")
@@ -583,6 +582,9 @@ class Server:
         os.chmod(path, stat.S_IRUSR | stat.S_IWUSR)
         sock.listen(LISTEN_BACKLOG)
         self.listener = sock
+        # Only now that this serve holds the socket: a second serve, refused above, must not
+        # finish the partial files of the one still running.
+        self.mirror.recover()
         threading.Thread(target=self._accept, daemon=True).start()
         return self
 
