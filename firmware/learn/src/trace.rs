@@ -289,6 +289,11 @@ impl<N: Numerics> TraceView<'_, N> {
         let (mut r, mut out) = (base, first);
         let floor = N::trace_floor(threshold);
         let kept = |v: N::Trace| N::trace_kept(v, floor);
+        // The rounding sequence and the counters in a local for the length of the merge, so
+        // that they stay in registers (through `arith` they went to memory at every entry).
+        let outer = arith;
+        let mut local = *outer;
+        let arith = &mut local;
         for (j, &i) in index.iter().enumerate() {
             let key = block + i;
             // The old entries before φ_t's next index.
@@ -342,6 +347,7 @@ impl<N: Numerics> TraceView<'_, N> {
                 apply(e.index, v, arith, &mut sum);
             }
         }
+        *outer = local;
         *self.start = first;
         *self.len = out - first;
         sum
