@@ -292,3 +292,39 @@ def test_a_box_pushes_a_disc_out_along_its_nearest_face():
     x, y, nx, ny = box.push_out(*world(0.0, -0.08), 0.1)
     assert (x, y) == pytest.approx(world(0.0, -0.2))
     assert (nx, ny) == pytest.approx((s, -c))
+
+
+def test_poses_and_driving_stay_clear_of_a_turned_dock_in_a_corner():
+    # A dock turned 37° near the south-west corner leaves some of its sides against the walls:
+    # a pose on it must go to a side that is free, and a body driven around it never enters
+    # it or a wall.
+    import dataclasses
+
+    from critter_sim.physics import BODY_RADIUS, Box
+    from critter_sim.scenario import load_scenario
+
+    sc = load_scenario("dock-south")
+    dock = dataclasses.replace(sc.dock, x=0.6, y=0.15, facing_deg=37)
+    box = Box(0.6, 0.15, math.radians(37), dock.width, dock.depth)
+    sim = Simulator(dataclasses.replace(sc, dock=dock), seed=3)
+    w, h = sc.pen.width, sc.pen.height
+
+    def fine(x, y):
+        inside = BODY_RADIUS - 1e-9 <= x <= w - BODY_RADIUS + 1e-9
+        inside = inside and BODY_RADIUS - 1e-9 <= y <= h - BODY_RADIUS + 1e-9
+        return inside and box.push_out(x, y, BODY_RADIUS - 1e-6) is None
+
+    for i in range(21):
+        for j in range(11):
+            sim.set_pose(x=1.2 * i / 20, y=0.8 * j / 10, heading_deg=0)
+            assert fine(sim.body.x, sim.body.y), (i, j, sim.body.x, sim.body.y)
+    rng = random.Random(8)
+    sim.set_pose(x=0.9, y=0.6, heading_deg=200)
+    contact = 0
+    for t in range(1500):
+        if t % 40 == 0:
+            command = tuple(rng.randint(-25, 25) for _ in range(3))
+        sim.step(command)
+        contact += sim.body.in_contact
+        assert fine(sim.body.x, sim.body.y), (t, sim.body.x, sim.body.y)
+    assert contact > 50  # it did meet the dock or the walls

@@ -182,6 +182,18 @@ class Box:
             s * nlx + c * nly,
         )
 
+    def exits(self, px: float, py: float, r: float) -> list[tuple[float, float]]:
+        """Places where a disc of radius ``r`` at (px, py) could go to clear the box: straight
+        out through each face, and out past each corner, nearest first."""
+        c, s = self.c, self.s
+        ox, oy = px - self.x, py - self.y
+        lx, ly = c * ox + s * oy, -s * ox + c * oy
+        ax, ay = self.half_depth + r, self.half_width + r
+        local = [(ax, ly), (-ax, ly), (lx, ay), (lx, -ay)]
+        local += [(sx * ax, sy * ay) for sx in (1.0, -1.0) for sy in (1.0, -1.0)]
+        local.sort(key=lambda q: (q[0] - lx) ** 2 + (q[1] - ly) ** 2)
+        return [(self.x + c * qx - s * qy, self.y + s * qx + c * qy) for qx, qy in local]
+
 
 class Body:
     """The robot's rigid body in the pen, with its three motors. The pen's walls and the
@@ -203,14 +215,21 @@ class Body:
         r = BODY_RADIUS
         return min(max(x, r), self.pen_width - r), min(max(y, r), self.pen_height - r)
 
+    def clear_of_dock(self, x: float, y: float) -> bool:
+        return self.dock is None or self.dock.push_out(x, y, BODY_RADIUS) is None
+
     def set_pose(self, x: float, y: float, theta: float, at_rest: bool = True) -> None:
         """Moves the body to (x, y) heading ``theta``, clamped inside the walls and outside
-        the dock (a pose on the dock goes to its nearest side)."""
+        the dock: a pose on the dock goes to the nearest place beside it that is inside the
+        walls too (a dock near a wall can leave only some of its sides free)."""
         self.x, self.y = self.inside_walls(x, y)
-        if self.dock is not None:
-            out = self.dock.push_out(self.x, self.y, BODY_RADIUS)
-            if out is not None:
-                self.x, self.y = self.inside_walls(out[0], out[1])
+        out = None if self.dock is None else self.dock.push_out(self.x, self.y, BODY_RADIUS)
+        if out is not None:
+            for cx, cy in [out[:2], *self.dock.exits(self.x, self.y, BODY_RADIUS)]:
+                cx, cy = self.inside_walls(cx, cy)
+                if self.clear_of_dock(cx, cy):
+                    self.x, self.y = cx, cy
+                    break
         self.theta = math.atan2(math.sin(theta), math.cos(theta))
         if at_rest:
             self.vx = self.vy = self.omega = 0.0
@@ -376,6 +395,9 @@ class Body:
             into = vx * n_x + vy * n_y
             if into < 0.0:
                 vx, vy = vx - into * n_x, vy - into * n_y
+            if not self.clear_of_dock(nx, ny):
+                # Wedged between the dock and a wall: it stays where it was (clear of both).
+                nx, ny, vx, vy = self.x, self.y, 0.0, 0.0
             blocked = True
         self.in_contact = blocked
         if blocked:
