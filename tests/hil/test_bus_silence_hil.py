@@ -85,13 +85,16 @@ def scripted(native_binary, harness):
 
 def test_a_silent_bus_stops_learning_and_brakes_when_it_returns(scripted, harness):
     robot, bus_port = scripted
-    robot.command(Command.SetParameter(parameter=Parameter.BusSilence(ms=200)))
+    # A silence of 1 s is the fault; the pauses of a loaded machine between the ticks below
+    # (a heartbeat's round trip each) stay well under it. (At 200 ms, one CI run saw a tick
+    # answered with a safety stop before the silence.)
+    robot.command(Command.SetParameter(parameter=Parameter.BusSilence(ms=1000)))
     peer = ScriptedBus(bus_port, harness, tick_flags=0)
     robot.set_mode(Mode.Learn())
     first = run_ticks(robot, peer, 30)
     assert all(c.flags == 0 for tick in first for c in tick)
     robot.drops.clear()
-    robot.pump(0.6)  # the bus is silent for 0.6 s
+    robot.pump(1.6)  # the bus is silent for 1.6 s
     status = robot.status()
     assert status.faults & Fault.BUS_TIMEOUT
     assert status.bus_silence_stops == 1
