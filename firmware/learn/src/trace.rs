@@ -289,8 +289,10 @@ impl<N: Numerics> TraceView<'_, N> {
         let (mut r, mut out) = (base, first);
         let floor = N::trace_floor(threshold);
         let kept = |v: N::Trace| N::trace_kept(v, floor);
-        // The rounding sequence and the counters in a local for the length of the merge, so
-        // that they stay in registers (through `arith` they went to memory at every entry).
+        // The rounding sequence and the counters in a local for the length of the merge:
+        // through `arith` the fused pass reloaded the learner's address and stored its
+        // rounding state back at every entry (x86: one instruction an entry fewer, the rest
+        // spilled for want of registers).
         let outer = arith;
         let mut local = *outer;
         let arith = &mut local;

@@ -221,7 +221,9 @@ class Body:
     def set_pose(self, x: float, y: float, theta: float, at_rest: bool = True) -> None:
         """Moves the body to (x, y) heading ``theta``, clamped inside the walls and outside
         the dock: a pose on the dock goes to the nearest place beside it that is inside the
-        walls too (a dock near a wall can leave only some of its sides free)."""
+        walls too (a dock near a wall can leave only some of its sides free). In a pen with no
+        such place among them (a dock that nearly fills it) the pose stays where the walls
+        put it."""
         self.x, self.y = self.inside_walls(x, y)
         out = None if self.dock is None else self.dock.push_out(self.x, self.y, BODY_RADIUS)
         if out is not None:
