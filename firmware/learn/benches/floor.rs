@@ -15,7 +15,8 @@ use critter_learn::learner::DEFAULT_TRACE_THRESHOLD;
 #[path = "shared/mod.rs"]
 mod shared;
 use shared::{
-    cpu_seconds, median, nexting_features, nexting_learners, NEXTING_FEATURES, NEXTING_STEPS,
+    cpu_seconds, median, nexting_features, nexting_gamma, nexting_learners, NEXTING_FEATURES,
+    NEXTING_LAMBDA, NEXTING_STEPS,
 };
 
 /// The memory floor of a nexting step: what any implementation with these arrays must move.
@@ -25,17 +26,17 @@ use shared::{
 /// per access, and no merge (the traces hold still). The traces are the workload's after its
 /// first 100 steps: the entries an accumulating trace of decay γλ and the default drop
 /// threshold holds (on-policy, so the same for TD(λ) and GQ(λ) of one γ), computed here in
-/// f64 so that this section calls no learner (a second call site of `Learner::update` moved
-/// the inlining, and so the callgrind counts, of the baseline build). Milliseconds per step,
-/// median of 100, for f64 (θ, w f64, 16-byte trace entries) and fixed point (i32, 8-byte
-/// entries), each learner's arrays in its own allocations in order, as `nexting_run`'s.
+/// f64 rather than by running the learners for 100 steps (1,730 entries on average against
+/// the learners' 1,735). Milliseconds per step, median of 100, for f64 (θ, w f64, 16-byte
+/// trace entries) and fixed point (i32, 8-byte entries), each learner's arrays in its own
+/// allocations in order, as `nexting_run`'s.
 fn nexting_floor() {
     let features = nexting_features(NEXTING_STEPS);
     let warm = 100;
     // One trace per γ (learner k has γ number k % 8).
     let traces: Vec<Vec<u32>> = (0..8)
         .map(|g| {
-            let decay = (0.5 + 0.48 * g as f64 / 7.0) * 0.7;
+            let decay = nexting_gamma(g) * NEXTING_LAMBDA;
             let mut e = vec![0.0f64; NEXTING_FEATURES];
             for x in &features[..warm] {
                 for v in e.iter_mut() {

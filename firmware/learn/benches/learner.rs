@@ -19,8 +19,8 @@ use std::hint::black_box;
 #[path = "shared/mod.rs"]
 mod shared;
 use shared::{
-    cpu_seconds, median, nexting_features, nexting_learners, NEXTING_ACTIVE, NEXTING_FEATURES,
-    NEXTING_STEPS,
+    cpu_seconds, median, nexting_features, nexting_gamma, nexting_learners, NEXTING_ACTIVE,
+    NEXTING_FEATURES, NEXTING_LAMBDA, NEXTING_STEPS,
 };
 
 use critter_learn::bank::{THESIS_FEATURES, THESIS_LEARNERS, THESIS_TRACE_CAPACITY};
@@ -91,8 +91,8 @@ fn nexting_run<N: Numerics>(kind: LearnerKind, features: &[Vec<u32>]) -> (f64, f
                 behaviour: BehaviourMode::AssumedOne,
                 trace: TraceKind::Accumulating,
                 // Nexting's timescales: γ from 0.5 to 0.98.
-                gamma: 0.5 + 0.48 * (k % 8) as f64 / 7.0,
-                lambda: 0.7,
+                gamma: nexting_gamma(k),
+                lambda: NEXTING_LAMBDA,
                 alpha_theta: 0.1 / NEXTING_ACTIVE as f64,
                 alpha_w: 0.001 / NEXTING_ACTIVE as f64,
                 trace_threshold: critter_learn::learner::DEFAULT_TRACE_THRESHOLD,

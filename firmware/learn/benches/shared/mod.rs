@@ -8,6 +8,13 @@ pub const NEXTING_FEATURES: usize = 6065;
 pub const NEXTING_ACTIVE: usize = 457;
 pub const NEXTING_LEARNERS_DEFAULT: usize = 2000;
 pub const NEXTING_STEPS: usize = 200;
+/// The learners' λ.
+pub const NEXTING_LAMBDA: f64 = 0.7;
+
+/// Learner k's γ: nexting's timescales, eight of them from 0.5 to 0.98.
+pub fn nexting_gamma(k: usize) -> f64 {
+    0.5 + 0.48 * (k % 8) as f64 / 7.0
+}
 
 /// CPU time of this process in seconds (`CLOCK_PROCESS_CPUTIME_ID`).
 pub fn cpu_seconds() -> f64 {

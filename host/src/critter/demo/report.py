@@ -503,11 +503,9 @@ def markdown(results: dict, figures: dict[str, bool]) -> str:
         sim = p.get("simulator") or {}
         counters = ", ".join(f"{k} {v}" for k, v in (st.get("counters") or {}).items() if v)
         link = st.get("link") or {}
-        faults = ", ".join(st.get("faults", [])) or "none"
-        if (
-            "log_overwritten" in st.get("faults", [])
-            and lrn.get("log", {}).get("overwritten_chunks") == 0
-        ):
+        fault_names = st.get("faults", [])
+        faults = ", ".join(fault_names) or "none"
+        if "log_overwritten" in fault_names and lrn.get("log", {}).get("overwritten_chunks") == 0:
             # Sticky since boot, and the learning log lost nothing: on pair0 the trials run
             # long after that log's pull, and each evaluation's records are pulled (and
             # checked) as it ends, so the ring wrapped in between, over records already pulled.
