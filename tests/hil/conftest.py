@@ -259,6 +259,16 @@ def handshake(
     return robot
 
 
+def wait_serving(host_port: int, timeout: float = 5.0) -> None:
+    """Wait until a board started in the background answers a Hello on its host link, then
+    hang up: a CLI run next finds it serving (QEMU's ports open a moment after its start)."""
+    sock = connect(host_port)
+    try:
+        LinkClient(SocketTransport(sock), Key.from_file(DEV_KEY_FILE), timeout=timeout).hello()
+    finally:
+        sock.close()
+
+
 def start_qemu(
     image: Path, transport: str = "eth", key_file: Path | None = None
 ) -> tuple[subprocess.Popen, int, int]:
@@ -388,6 +398,7 @@ def harness() -> types.SimpleNamespace:
         connect=connect,
         stop_process=stop_process,
         handshake=handshake,
+        wait_serving=wait_serving,
         key_file=DEV_KEY_FILE,
         free_port=free_port,
     )

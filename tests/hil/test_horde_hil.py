@@ -206,6 +206,7 @@ def test_the_qemu_horde_image_learns_what_its_log_replays(qemu_horde_image, harn
     proc, host_port, bus_port = harness.start_qemu(qemu_horde_image)
     sim = harness.start_sim(bus_port)
     try:
+        harness.wait_serving(host_port)
         cli = Cli(env_for(host_port, harness, tmp_path))
         cli("idle")
         before = cli("bank", "show", "--json")
