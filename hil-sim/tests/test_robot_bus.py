@@ -21,6 +21,7 @@ from critter_sim.robot_bus import (
     open_bus,
 )
 from critter_sim.simulator import Simulator
+from critter_sim.slcan_bus import BufferedSlcanBus, BusWriteAborted
 
 DB = cantools.database.load_file(str(dbc_path()))
 LAYOUT = RobotBusLayout()
@@ -614,3 +615,119 @@ def test_realtime_watchdog_counts_simulated_ticks():
     assert stats.watchdog_stops == 2
     assert setpoints[WATCHDOG_TICKS - 2] == [10, 10, 10]  # not before its time
     assert setpoints[-1] == [10, 0, 0]
+
+
+def _peer_that_reads_nothing():
+    """A TCP server whose one connection is never read (a stopped or paused firmware)."""
+    server = socket.create_server(("127.0.0.1", 0))
+    held = []
+    threading.Thread(target=lambda: held.append(server.accept()), daemon=True).start()
+    channel = f"socket://127.0.0.1:{server.getsockname()[1]}"
+    return server, channel, held
+
+
+def _fill(bus) -> None:
+    """Queue more than loopback's socket buffers hold and write it: fails once they are full."""
+    bus.send_text(b"t0106000000000000\r" * 4_000_000)  # 76 MB
+
+
+def test_a_peer_that_stops_reading_fails_the_write_after_its_timeout():
+    server, channel, _held = _peer_that_reads_nothing()
+    bus = BufferedSlcanBus(channel, write_timeout=0.5)
+    try:
+        with pytest.raises(can.CanOperationError, match=r"took no bytes for 0\.5 s"):
+            _fill(bus)
+    finally:
+        close_bus(bus)
+        server.close()
+
+
+def test_stop_gives_up_a_write_the_peer_does_not_take():
+    """As SIGTERM does through the CLI: stop() from another thread ends a run whose write waits
+    on the peer, long before the write's own timeout, as a stop and not as an error."""
+    server, channel, _held = _peer_that_reads_nothing()
+    bus = BufferedSlcanBus(channel, write_timeout=300.0)
+    runner = BusRunner(Simulator("lab", seed=1), bus, "realtime")
+    try:
+        given_up = []
+
+        def fill() -> None:
+            try:
+                _fill(bus)
+            except BusWriteAborted as e:
+                given_up.append(e)
+
+        filling = threading.Thread(target=fill, daemon=True)
+        # The filling write stalls and stays stalled; a stop then ends it and the run.
+        thread = runner.start(None)
+        filling.start()
+        filling.join(3.0)
+        assert filling.is_alive(), "the peer took everything: nothing stalled"
+        runner.stop()
+        thread.join(10)
+        filling.join(10)
+        assert not thread.is_alive() and not filling.is_alive(), "stop() left a write waiting"
+        assert runner.error is None and len(given_up) == 1
+    finally:
+        close_bus(bus)
+        server.close()
+
+
+def test_malformed_lines_are_counted_and_named_in_the_lockstep_timeout():
+    """A firmware that ends its SLCAN lines with CR LF: its commands never parse."""
+    server = socket.create_server(("127.0.0.1", 0))
+
+    def crlf_firmware():
+        conn, _ = server.accept()
+        with conn:
+            pending = b""
+            while data := conn.recv(65536):
+                pending += data
+                while b"\r" in pending:
+                    line, pending = pending.split(b"\r", 1)
+                    if line.startswith(b"t1106"):  # the TickMarker: answer for each motor
+                        echo = bytes.fromhex(line[5:13].decode())
+                        payload = (b"\x0a\x00" + echo).hex().upper().encode()
+                        conn.sendall(b"".join(b"t%03X6%s\r\n" % (0x10 + m, payload)
+                                              for m in range(3)))  # fmt: skip
+
+    threading.Thread(target=crlf_firmware, daemon=True).start()
+    bus = BufferedSlcanBus(f"socket://127.0.0.1:{server.getsockname()[1]}")
+    runner = BusRunner(Simulator("lab", seed=1), bus, reply_timeout=1.0)
+    try:
+        with pytest.raises(ReplyTimeoutError, match=r"SLCAN lines that were no frame") as e:
+            runner.run(50)
+        assert "is the firmware running" not in str(e.value)
+        assert runner.stats.bad_lines > 0 and runner.stats_now()["bad_lines"] > 0
+    finally:
+        close_bus(bus)
+        server.close()
+
+
+def test_stats_now_counts_a_run_in_progress():
+    bus = can.Bus(interface="virtual", channel=f"sn-{uuid.uuid4()}")
+    runner = BusRunner(Simulator("lab", seed=1), bus, "realtime")
+    try:
+        runner.start(None)
+        time.sleep(0.5)
+        now = runner.stats_now()
+        assert now["ticks"] > 0 and now["wall_s"] > 0 and now["ticks_per_s"] > 0
+        assert runner.stats.wall_s == 0.0  # the finished runs' figure until the run ends
+    finally:
+        runner.stop()
+        runner.join()
+        bus.shutdown()
+
+
+@pytest.mark.parametrize(
+    ("interface", "channel", "names"),
+    [("nosuch", "x", "--bus nosuch"), ("slcan", "/", "serial device"),
+     ("slcan", "garbage://x", "serial device")],
+)  # fmt: skip
+def test_a_bus_or_channel_no_retry_can_fix_is_refused_at_once(interface, channel, names):
+    from critter_sim.robot_bus import RobotBusError
+
+    started = time.monotonic()
+    with pytest.raises(RobotBusError, match=names):
+        open_bus(interface, channel, connect_timeout=30.0)
+    assert time.monotonic() - started < 10

@@ -91,7 +91,7 @@ class ControlServer:
         if op == "reading":
             return {"tick": sim.tick, "reading": sim.reading(), "parked": runner.parked}
         if op == "stats":
-            return {"stats": runner.stats.as_dict()}
+            return {"stats": runner.stats_now()}
         if op == "set_pose":
             args = {k: _number(req, k) for k in ("x", "y", "heading_deg") if k in req}
             self._mutate(lambda s: s.set_pose(**args))

@@ -47,7 +47,13 @@ import can
 from critter_protocol import bus as protocol_bus
 from critter_sim.physics import COMMAND_LIMIT, DT, LOCKSTEP_WATCHDOG_S, WATCHDOG_TICKS
 from critter_sim.simulator import ANSWER_LAG, Simulator
-from critter_sim.slcan_bus import BufferedSlcanBus, FrameTextEncoder, RawFrame
+from critter_sim.slcan_bus import (
+    BufferedSlcanBus,
+    BusWriteAborted,
+    FrameTextEncoder,
+    RawFrame,
+    SerialChannelError,
+)
 
 SAMPLE_FRAMES = protocol_bus.SAMPLE_FRAME_COUNT
 
@@ -149,6 +155,7 @@ class RunStats:
     other_frames: int = 0
     overruns: int = 0  # real time: ticks that started more than one period late
     watchdog_stops: int = 0  # controllers that stopped their wheel for want of commands
+    bad_lines: int = 0  # SLCAN lines received that were no frame (malformed, over-long)
     max_lateness_s: float = 0.0
     wall_s: float = 0.0
 
@@ -197,6 +204,7 @@ class BusRunner:
         self._running = threading.Event()
         self._pause_at: int | None = None
         self._thread: threading.Thread | None = None
+        self._run_started: float | None = None
         self.error: BaseException | None = None
         self._pending: dict[int, tuple[int, int]] = {}
         # The buffered SLCAN bus takes (id, data) as is; other buses get can.Message objects.
@@ -237,9 +245,26 @@ class BusRunner:
                 raise ValueError(f"{name} must be a probability in 0..1, got {rate}")
         self.loss_rate, self.corrupt_rate = loss_rate, corrupt_rate
 
+    def stats_now(self) -> dict:
+        """The statistics as ``stats.as_dict()``, with a run in progress counted up to now."""
+        d = self.stats.as_dict()
+        started = self._run_started
+        if started is not None:
+            d["wall_s"] = self.stats.wall_s + time.perf_counter() - started
+            d["ticks_per_s"] = d["ticks"] / d["wall_s"] if d["wall_s"] > 0 else 0.0
+            d["bad_lines"] = self._bad_lines()
+        return d
+
+    def _bad_lines(self) -> int:
+        return int(getattr(self.bus, "bad_lines", 0))
+
     def stop(self) -> None:
         self._stop.set()
         self._run_gate.set()
+        # A write waiting on a peer that reads nothing gives up too.
+        abort = getattr(self.bus, "abort_writes", None)
+        if abort is not None:
+            abort()
 
     @contextlib.contextmanager
     def paused(self) -> Iterator[Simulator]:
@@ -298,7 +323,7 @@ class BusRunner:
     # ------------------------------------------------------------ the loop
     def run(self, ticks: int | None = None) -> RunStats:
         """Run ``ticks`` ticks (None: until ``stop()``); returns the statistics."""
-        start = time.perf_counter()
+        start = self._run_started = time.perf_counter()
         done = 0
         period = DT
         deadline = start
@@ -339,6 +364,8 @@ class BusRunner:
                         self.stats.max_lateness_s = max(self.stats.max_lateness_s, late)
                         deadline = time.perf_counter()  # no burst to catch up
             self._answer_all()
+        except BusWriteAborted:
+            pass  # stop() gave up a write the peer did not take: stopped
         except (can.CanError, OSError) as e:
             raise RobotBusError(
                 f"the robot bus failed at tick {self.sim.tick}: {e}; did the firmware stop or "
@@ -348,6 +375,8 @@ class BusRunner:
             self._running.clear()
             self._parked.set()
             self.stats.wall_s += time.perf_counter() - start
+            self.stats.bad_lines = self._bad_lines()
+            self._run_started = None
         return self.stats
 
     def _send(self, frame_id: int, data: bytes) -> None:
@@ -514,10 +543,17 @@ class BusRunner:
             remaining = give_up - now
             if remaining <= 0:
                 missing = sorted(set(range(3)) - set(self._pending))
+                bad = self._bad_lines()
+                why = (
+                    f"; {bad} SLCAN lines that were no frame came instead (a frame is one "
+                    "line, ended by a lone \\r): check what the firmware writes to the bus"
+                    if bad
+                    else "; is the firmware running and answering every TickMarker? (raise "
+                    "--reply-timeout for slow targets)"
+                )
                 raise ReplyTimeoutError(
                     f"lockstep: no WheelCommand for motor(s) {missing} with TickEcho {n} within "
-                    f"{self.reply_timeout:g} s; is the firmware running and answering every "
-                    "TickMarker? (raise --reply-timeout for slow targets)"
+                    f"{self.reply_timeout:g} s" + why
                 )
             wait = min(remaining, 0.1, watchdog - now) if now < watchdog else min(remaining, 0.1)
             frame = self._next_frame(wait)
@@ -582,6 +618,16 @@ def open_bus(interface: str, channel: str, connect_timeout: float = 10.0) -> can
             if interface == "slcan":
                 return BufferedSlcanBus(channel)
             return can.Bus(interface=interface, channel=channel)
+        except can.CanInterfaceNotImplementedError as e:
+            raise RobotBusError(
+                f"--bus {interface}: {e}; use slcan, virtual or another python-can interface "
+                "installed here"
+            ) from None
+        except SerialChannelError as e:  # a serial device that does not open: no retry helps
+            raise RobotBusError(
+                f"cannot open the robot bus {interface} {channel}: {e}; give --channel a serial "
+                "device (/dev/ttyUSB0) or socket://HOST:PORT"
+            ) from None
         except ValueError as e:  # the channel itself is wrong: no retry makes it right
             if interface == "slcan":
                 raise RobotBusError(f"cannot open the robot bus {interface}: {e}") from None

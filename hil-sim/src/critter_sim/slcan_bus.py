@@ -32,6 +32,7 @@ import contextlib
 import select
 import socket
 import struct
+import threading
 import time
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -236,6 +237,18 @@ class SlcanLines:
                 self._lines([line], stamp)
 
 
+# How long a write waits for a peer that takes no bytes before the bus fails.
+WRITE_TIMEOUT_S = 10.0
+
+
+class SerialChannelError(can.CanInitializationError):
+    """A channel that is no socket:// URL did not open as a serial device."""
+
+
+class BusWriteAborted(can.CanOperationError):
+    """A write waiting for the peer was given up because a stop was asked for."""
+
+
 class BufferedSlcanBus(can.BusABC):
     """SLCAN over TCP or a serial port, reading in blocks and writing a tick's frames at once
     (module docstring). ``bitrate`` and ``sleep_after_open`` are python-can's: with a bitrate
@@ -243,7 +256,12 @@ class BufferedSlcanBus(can.BusABC):
 
     def __init__(self, channel: str, bitrate: int | None = None,
                  sleep_after_open: float = 0.0, connect_timeout: float = 1.0,
-                 **kwargs: Any) -> None:  # fmt: skip
+                 write_timeout: float = WRITE_TIMEOUT_S, **kwargs: Any) -> None:  # fmt: skip
+        if not write_timeout > 0:  # (NaN too)
+            raise ValueError(f"write_timeout must be a positive number of seconds, not "
+                             f"{write_timeout}")  # fmt: skip
+        self.write_timeout = write_timeout
+        self._abort = threading.Event()
         if bitrate is not None and bitrate not in _BITRATES:
             raise ValueError(f"bitrate {bitrate} is not an SLCAN bitrate; choose one of "
                              f"{', '.join(str(b) for b in _BITRATES)}")  # fmt: skip
@@ -251,6 +269,8 @@ class BufferedSlcanBus(can.BusABC):
         self._serial: Any = None
         if channel.startswith("socket://"):
             host, _, port = channel[len("socket://") :].rpartition(":")
+            if host.startswith("[") and host.endswith("]"):
+                host = host[1:-1]  # an IPv6 address, socket://[::1]:PORT
             if not host or not port.isdigit():
                 raise ValueError(f"channel {channel!r} is not socket://HOST:PORT")
             if not 0 < int(port) < 65536:
@@ -267,8 +287,8 @@ class BufferedSlcanBus(can.BusABC):
 
             try:
                 self._serial = serial.serial_for_url(channel, baudrate=115_200, timeout=0)
-            except (serial.SerialException, ValueError) as e:
-                raise can.CanInitializationError(f"cannot open {channel}: {e}") from e
+            except (serial.SerialException, ValueError, OSError) as e:
+                raise SerialChannelError(f"cannot open {channel!r}: {e}") from e
         self._lines = SlcanLines()
         self._out = bytearray()
         self._heads: dict[tuple[int, int], bytes] = {}
@@ -328,16 +348,34 @@ class BufferedSlcanBus(can.BusABC):
             self._out.clear()
             self._write(data)
 
+    def abort_writes(self) -> None:
+        """Make a write that waits for the peer to take bytes give up (BusWriteAborted): for a
+        stop asked for from another thread or a signal handler while the peer reads nothing."""
+        self._abort.set()
+
     def _write(self, data: bytes) -> None:
         try:
             if self._sock is not None:
                 view = memoryview(data)
+                stalled_since = None
                 while view:
                     try:
                         sent = self._sock.send(view)
                     except BlockingIOError:
-                        select.select([], [self._sock], [], 1.0)
+                        # The peer reads nothing and the socket's buffer is full.
+                        if self._abort.is_set():
+                            raise BusWriteAborted("a stop was asked for") from None
+                        now = time.monotonic()
+                        if stalled_since is None:
+                            stalled_since = now
+                        elif now - stalled_since > self.write_timeout:
+                            raise can.CanOperationError(
+                                f"the peer took no bytes for {self.write_timeout:g} s (it stopped "
+                                "reading the robot bus: a stopped or paused firmware?)"
+                            ) from None
+                        select.select([], [self._sock], [], 0.2)
                         continue
+                    stalled_since = None
                     view = view[sent:]
             else:
                 self._serial.write(data)
