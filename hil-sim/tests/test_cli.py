@@ -87,3 +87,40 @@ def test_bad_arguments_are_one_line_before_any_work(tmp_path):
         assert p.returncode == 2, (args, p.stderr)
         assert len(lines) == 1 and lines[0].startswith("error: ") and fragment in lines[0], p
     assert not (tmp_path / "no").exists()
+
+
+def test_outside_files_that_cannot_be_read_or_written_are_one_line_errors(tmp_path):
+    import json
+    from pathlib import Path
+
+    out = tmp_path / "top.png"
+    big = tmp_path / "big.csv"
+    big.write_text("tick,x,y,theta\n0,1,1," + "1" * 200_000 + "\n")
+    binary = tmp_path / "binary.csv"
+    binary.write_bytes(b"tick,x,y,theta\n\xff\xfe,1,1\n")
+    for path, says in ((big, "line 2 is not CSV"), (binary, "is not UTF-8")):
+        result = CliRunner().invoke(app, ["render", "--trajectory", str(path), "--out", str(out)])
+        assert result.exit_code == 2 and says in result.output, result.output
+        assert result.output.count("\n") == 1
+    if Path("/dev/full").exists():  # a device that takes no bytes: the write fails after the run
+        args = ["run", "--bus", "virtual", "--channel", "full", "--ticks", "20", "--realtime",
+                "--json", "--trajectory", "/dev/full"]  # fmt: skip
+        run = CliRunner().invoke(app, args)
+        assert run.exit_code == 2, run.output
+        assert json.loads(run.stdout)["ticks"] == 20  # the summary is kept
+        assert "cannot write the trajectory /dev/full" in run.stderr
+        oracle = CliRunner().invoke(app, ["oracle", "--sensor", "MagX", "--steps", "1",
+                                          "--trajectory", "/dev/full"])  # fmt: skip
+        assert oracle.exit_code == 2 and "cannot write the trajectory" in oracle.output
+
+
+def test_a_scenario_name_is_drawn_as_text(tmp_path):
+    from importlib import resources
+
+    lab = (resources.files("critter_sim") / "scenarios" / "lab.toml").read_text()
+    for name in (r"$\\frac{$", "cost $5 and $6", "$x^{1}^{2}$"):
+        sc = tmp_path / "named.toml"
+        sc.write_text(lab.replace('name = "lab"', f'name = "{name}"', 1))
+        result = CliRunner().invoke(app, ["render", "--scenario", str(sc), "--out",
+                                          str(tmp_path / "n.png")])  # fmt: skip
+        assert result.exit_code == 0, (name, result.output)

@@ -328,3 +328,38 @@ def test_poses_and_driving_stay_clear_of_a_turned_dock_in_a_corner():
         contact += sim.body.in_contact
         assert fine(sim.body.x, sim.body.y), (t, sim.body.x, sim.body.y)
     assert contact > 50  # it did meet the dock or the walls
+
+
+def test_a_pose_on_a_dock_that_nearly_fills_a_small_pen_goes_to_the_free_place_nearest():
+    """Where none of the dock's sides or corners has room inside the walls, the pose goes to
+    the nearest free place of the pen, not into the dock (where it stayed, wheels spinning)."""
+    import dataclasses
+
+    from critter_sim.physics import BODY_RADIUS, Box
+    from critter_sim.scenario import Pen, Pose, load_scenario
+
+    sc = load_scenario("lab")
+    sc = dataclasses.replace(
+        sc, pen=Pen(0.6, 0.8), start=Pose(0.27, 0.243, sc.start.heading_deg),
+        dock=dataclasses.replace(sc.dock, x=0.5115, y=0.5028, facing_deg=299.65, width=0.2691,
+                                 depth=0.356),
+    )  # fmt: skip
+    box = Box(0.5115, 0.5028, math.radians(299.65), 0.2691, 0.356)
+    sim = Simulator(sc, seed=1)
+    sim.set_pose(x=0.41, y=0.61, heading_deg=0)
+    x, y = sim.body.x, sim.body.y
+    assert box.push_out(x, y, BODY_RADIUS - 1e-6) is None, (x, y)
+    # The nearest: no free place of a finer grid is nearer by more than the grid's diagonal.
+    r = BODY_RADIUS
+    free = [
+        (i / 200, j / 200)
+        for i in range(121)
+        for j in range(161)
+        if r <= i / 200 <= 0.6 - r and r <= j / 200 <= 0.8 - r
+        and box.push_out(i / 200, j / 200, r) is None
+    ]  # fmt: skip
+    best = min(math.hypot(px - 0.41, py - 0.61) for px, py in free)
+    assert math.hypot(x - 0.41, y - 0.61) <= best + 0.015
+    for _ in range(300):
+        sim.step((25, -25, 0))
+        assert box.push_out(sim.body.x, sim.body.y, BODY_RADIUS - 1e-6) is None

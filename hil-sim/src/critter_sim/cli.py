@@ -222,8 +222,6 @@ def run(
         if control is not None:
             control.close()
         close_bus(can_bus)
-    if trajectory:
-        write_trajectory(trajectory, rows)
     summary = runner.stats.as_dict()
     summary["tick"] = sim.tick
     if as_json:
@@ -235,8 +233,17 @@ def run(
             f"{summary['frames_sent']}, commands {summary['commands_received']}, overruns "
             f"{summary['overruns']}"
         )
-    if error:
-        _fail(error)
+    # The trajectory after the summary, which one that cannot be written keeps.
+    failures = [error] if error else []
+    if trajectory:
+        try:
+            _write_trajectory(trajectory, rows)
+        except OSError as e:
+            failures.append(f"cannot write the trajectory {trajectory}: {e.strerror or e}")
+    for message in failures[:-1]:
+        typer.echo(f"error: {message}", err=True)
+    if failures:
+        _fail(failures[-1])
 
 
 @app.command()
@@ -341,6 +348,14 @@ def oracle(
 
 
 def write_trajectory(path: Path, rows) -> None:
+    """Write the path as a tick,x,y,theta CSV; exits with a one-line error if it cannot."""
+    try:
+        _write_trajectory(path, rows)
+    except OSError as e:
+        _fail(f"cannot write the trajectory {path}: {e.strerror or e}")
+
+
+def _write_trajectory(path: Path, rows) -> None:
     with path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["tick", "x", "y", "theta"])
@@ -353,19 +368,26 @@ def read_trajectory(path: Path) -> list[tuple[int, float, float, float]]:
     rows = []
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
-        missing = {"x", "y", "theta"} - set(reader.fieldnames or ())
-        if missing:
-            raise ValueError(f"{path}: the CSV header lacks {', '.join(sorted(missing))}")
-        for i, row in enumerate(reader, start=2):
-            try:
-                rows.append(
-                    (int(row.get("tick") or 0), float(row["x"]), float(row["y"]),
-                     float(row["theta"]))
-                )  # fmt: skip
-            except (TypeError, ValueError):
-                raise ValueError(f"{path}: line {i} is not numbers: {row}") from None
-            if not all(math.isfinite(v) for v in rows[-1][1:]):
-                raise ValueError(f"{path}: line {i} has a non-finite number")
+        try:
+            missing = {"x", "y", "theta"} - set(reader.fieldnames or ())
+            if missing:
+                raise ValueError(f"{path}: the CSV header lacks {', '.join(sorted(missing))}")
+            for i, row in enumerate(reader, start=2):
+                try:
+                    rows.append(
+                        (int(row.get("tick") or 0), float(row["x"]), float(row["y"]),
+                         float(row["theta"]))
+                    )  # fmt: skip
+                except (TypeError, ValueError):
+                    raise ValueError(f"{path}: line {i} is not numbers: {row}") from None
+                if not all(math.isfinite(v) for v in rows[-1][1:]):
+                    raise ValueError(f"{path}: line {i} has a non-finite number")
+        except UnicodeDecodeError:
+            raise ValueError(
+                f"{path} is not UTF-8 text: give a tick,x,y,theta CSV as run --trajectory writes"
+            ) from None
+        except csv.Error as e:
+            raise ValueError(f"{path}: line {reader.line_num + 1} is not CSV ({e})") from None
     return rows
 
 

@@ -215,15 +215,33 @@ class Body:
         r = BODY_RADIUS
         return min(max(x, r), self.pen_width - r), min(max(y, r), self.pen_height - r)
 
+    def _nearest_free(self, x: float, y: float, step: float = 0.01) -> tuple[float, float]:
+        """The place inside the walls and clear of the dock nearest (x, y), on a grid of
+        ``step`` (coarser in a pen of more than 400 steps a side); (x, y) if there is none."""
+        r = BODY_RADIUS
+        nx = max(1, int((self.pen_width - 2 * r) / step))
+        ny = max(1, int((self.pen_height - 2 * r) / step))
+        while nx * ny > 160_000:
+            nx, ny = max(1, nx // 2), max(1, ny // 2)
+        sx = (self.pen_width - 2 * r) / nx
+        sy = (self.pen_height - 2 * r) / ny
+        free = (
+            (r + i * sx, r + j * sy)
+            for i in range(nx + 1)
+            for j in range(ny + 1)
+            if self.clear_of_dock(r + i * sx, r + j * sy)
+        )
+        return min(free, key=lambda p: (p[0] - x) ** 2 + (p[1] - y) ** 2, default=(x, y))
+
     def clear_of_dock(self, x: float, y: float) -> bool:
         return self.dock is None or self.dock.push_out(x, y, BODY_RADIUS) is None
 
     def set_pose(self, x: float, y: float, theta: float, at_rest: bool = True) -> None:
         """Moves the body to (x, y) heading ``theta``, clamped inside the walls and outside
         the dock: a pose on the dock goes to the nearest place beside it that is inside the
-        walls too (a dock near a wall can leave only some of its sides free). In a pen with no
-        such place among them (a dock that nearly fills it) the pose stays where the walls
-        put it."""
+        walls too (a dock near a wall can leave only some of its sides free). Where none of
+        the dock's sides and corners has room (a dock that nearly fills a small pen), it goes
+        to the nearest free place of a 1 cm grid over the pen."""
         self.x, self.y = self.inside_walls(x, y)
         out = None if self.dock is None else self.dock.push_out(self.x, self.y, BODY_RADIUS)
         if out is not None:
@@ -232,6 +250,8 @@ class Body:
                 if self.clear_of_dock(cx, cy):
                     self.x, self.y = cx, cy
                     break
+            else:
+                self.x, self.y = self._nearest_free(self.x, self.y)
         self.theta = math.atan2(math.sin(theta), math.cos(theta))
         if at_rest:
             self.vx = self.vy = self.omega = 0.0

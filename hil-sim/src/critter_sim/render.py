@@ -196,7 +196,8 @@ def render_top_view(
     ax.set_aspect("equal")
     ax.set_xlabel("x (m, east)")
     ax.set_ylabel("y (m, north)")
-    ax.set_title(title or f"scenario {sc.name}: top view")
+    # A name is free text: a $ in it is a dollar sign, not the start of mathtext.
+    ax.set_title(title or f"scenario {sc.name}: top view".replace("$", r"\$"))
     ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.09), ncol=4, fontsize=8, frameon=False)
     fig.tight_layout()
     fig.savefig(out)
