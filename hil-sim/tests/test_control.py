@@ -62,6 +62,7 @@ def channel():
         lines.flush()
         return json.loads(lines.readline())
 
+    ask.port = server.port
     try:
         yield runner, bus, ask
     finally:
@@ -106,7 +107,15 @@ def test_control_channel_sets_pose_pauses_injects_faults_and_stops(channel):
         reply = ask(f'{{"op": "set_pose", "{key}": NaN}}'.encode())
         assert "must be a finite number" in reply["error"], reply
     # An integer too large for a float, JSON nested too deep, a bool for an index: replies.
-    assert "finite number" in ask(b'{"op": "set_pose", "x": 1' + b"0" * 400 + b"}")["error"]
+    assert "401 digits" in ask(b'{"op": "set_pose", "x": 1' + b"0" * 400 + b"}")["error"]
+    # A flag that is not a bool, a float for an index, bytes that are not UTF-8, a sensor
+    # index out of range: replies naming what is expected, the world unchanged.
+    silent = {"op": "silence_motor", "motor": 1, "silent": "false"}
+    assert '"silent" must be true or false' in ask(silent)["error"]
+    assert "must be 0, 1 or 2" in ask({"op": "silence_motor", "motor": 1.0})["error"]
+    assert ask({"op": "state"})["state"]["motors"][1]["silent"] is False
+    assert "not JSON: a request is UTF-8 text" in ask(b"\xff\xfe{}")["error"]
+    assert "out of range" in ask({"op": "unstick_sensor", "sensor": 12345})["error"]
     assert "nested too deep" in ask(b"[" * 100_000 + b"]" * 100_000)["error"]
     assert "must be 0, 1 or 2" in ask({"op": "silence_motor", "motor": True})["error"]
     assert "sensor name" in ask({"op": "stick_sensor", "sensor": True})["error"]
@@ -141,3 +150,28 @@ def test_a_world_parked_at_a_tick_stays_parked_through_changes_until_resumed(cha
     assert ask({"op": "state"})["parked"] is False
     for bad in (-1, "soon", 2.5, True, None):
         assert '"tick" must be' in ask({"op": "pause_at", "tick": bad})["error"]
+
+
+def test_an_endless_line_is_refused_and_a_client_gone_before_its_reply_is_dropped(channel):
+    """A line with no newline is not buffered for ever: past MAX_LINE the client gets one
+    error and is hung up on. A client that sends and resets its connection at once costs the
+    server nothing but that connection; the channel keeps answering others."""
+    import contextlib
+    import struct
+
+    from critter_sim.control import MAX_LINE
+
+    _runner, _bus, ask = channel
+    port = ask.port
+    endless = socket.create_connection(("127.0.0.1", port), timeout=5)
+    with endless:
+        with contextlib.suppress(OSError):  # the server may hang up before it all went out
+            endless.sendall(b"1" * (MAX_LINE + 4096))
+        reply = endless.makefile("rb").readline()
+    assert b"at most" in reply, reply
+    for _ in range(5):
+        gone = socket.create_connection(("127.0.0.1", port), timeout=5)
+        gone.sendall(b'{"op": "set_pose", "x": 1.3}\n' * 50)
+        gone.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, struct.pack("ii", 1, 0))
+        gone.close()
+    assert ask({"op": "state"})["ok"]

@@ -87,3 +87,46 @@ def test_any_frame_from_the_firmware_is_taken_or_counted(can_id, data, extended,
 
 SIM = Simulator("lab", seed=0)
 LAYOUT = RobotBusLayout()
+
+
+def test_the_api_refuses_bad_arguments_at_once_with_a_value_error():
+    """Arguments a script passes to the simulator's API are checked where they come in, not
+    found wrong ticks later (a flag string failed at the command's tick, leaving a tick
+    unanswered) or never (NaN timeouts waited for ever)."""
+    import math
+
+    import pytest
+
+    from critter_sim.drift import thesis_drift
+    from critter_sim.robot_bus import RobotBusError, open_bus
+
+    sim = Simulator("lab", seed=1)
+    for flags in (("brake", 0, 0), (1.5, 0, 0), (None, 0, 0), (2**70, 0, 0), (-1, 0, 0)):
+        with pytest.raises(ValueError, match="flags are bytes"):
+            sim.step((10, 10, 10), flags=flags)
+    sim.step((10, 10, 10))  # the refused steps left nothing behind
+    for motor in (-1, 3, 1.0, True):
+        with pytest.raises(ValueError, match="motors are 0, 1, 2"):
+            sim.motor_status(motor)
+        with pytest.raises(ValueError, match="motors are 0, 1, 2"):
+            sim.silence_motor(motor)
+        with pytest.raises(ValueError, match="motors are 0, 1, 2"):
+            sim.watchdog_stop(motor)
+    with pytest.raises(ValueError, match="True or False"):
+        sim.silence_motor(1, "false")
+    with pytest.raises(ValueError, match="out of range"):
+        sim.unstick_sensor(12345)
+    for start, says in (((math.nan, 1.0, 0.0), "finite"), ((1.0, 1.0, math.inf), "finite"),
+                        ((-3.0, 1.0, 0.0), "outside"), ((2.4, 2.3, 0.0), "dock")):  # fmt: skip
+        with pytest.raises(ValueError, match=says):
+            thesis_drift("lab", decisions=1, start=start)
+    bus = can.Bus(interface="virtual", channel="api-arguments")
+    try:
+        for timeout in (math.nan, -1.0, 0.0, math.inf):
+            with pytest.raises(ValueError, match="reply_timeout"):
+                BusRunner(Simulator("lab", seed=1), bus, reply_timeout=timeout)
+    finally:
+        bus.shutdown()
+    for timeout in (math.nan, -1.0, math.inf):
+        with pytest.raises(RobotBusError, match="connect_timeout"):
+            open_bus("slcan", "socket://127.0.0.1:1", connect_timeout=timeout)

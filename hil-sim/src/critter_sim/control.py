@@ -41,12 +41,21 @@ class ControlServer:
 
         class Handler(socketserver.StreamRequestHandler):
             def handle(self) -> None:
-                for line in self.rfile:
-                    if not line.strip():
-                        continue
-                    reply = server.handle_line(line)
-                    self.wfile.write((json.dumps(reply) + "\n").encode())
-                    self.wfile.flush()
+                try:
+                    while line := self.rfile.readline(MAX_LINE + 1):
+                        if len(line) > MAX_LINE:
+                            # No end in sight: refuse, and hang up rather than read on.
+                            self._reply({"ok": False, "error": f"a request line is at most "
+                                         f"{MAX_LINE} bytes"})  # fmt: skip
+                            return
+                        if line.strip():
+                            self._reply(server.handle_line(line))
+                except OSError:
+                    return  # the client went away (before its reply, say): nothing to answer
+
+            def _reply(self, reply: dict[str, Any]) -> None:
+                self.wfile.write((json.dumps(reply) + "\n").encode())
+                self.wfile.flush()
 
         socketserver.ThreadingTCPServer.allow_reuse_address = True
         self._server = socketserver.ThreadingTCPServer((host, port), Handler)
@@ -64,7 +73,10 @@ class ControlServer:
 
     def handle_line(self, line: bytes) -> dict[str, Any]:
         try:
-            request = json.loads(line)
+            try:
+                request = json.loads(line, parse_int=_parse_int)
+            except UnicodeDecodeError:
+                raise ControlError("not JSON: a request is UTF-8 text") from None
             if not isinstance(request, dict) or not isinstance(request.get("op"), str):
                 raise ControlError('a request is a JSON object with a string "op"')
             return {"ok": True, **self.handle(request)}
@@ -110,9 +122,11 @@ class ControlServer:
             return {"tick": sim.tick}
         if op == "silence_motor":
             motor = req.get("motor")
-            silent = bool(req.get("silent", True))
-            if isinstance(motor, bool) or motor not in (0, 1, 2):
+            silent = req.get("silent", True)
+            if isinstance(motor, bool) or not isinstance(motor, int) or motor not in (0, 1, 2):
                 raise ControlError('"motor" must be 0, 1 or 2')
+            if not isinstance(silent, bool):
+                raise ControlError('"silent" must be true or false')
             self._mutate(lambda s: s.silence_motor(motor, silent))
             return {}
         if op in ("stick_sensor", "unstick_sensor") and (
@@ -139,6 +153,18 @@ class ControlServer:
             f"unknown op {op!r}; ops: state, reading, stats, set_pose, pause, resume, pause_at, "
             "silence_motor, stick_sensor, unstick_sensor, frame_faults, stop"
         )
+
+
+# The longest request line taken (a request is a few dozen bytes).
+MAX_LINE = 1 << 20
+
+
+def _parse_int(digits: str) -> int:
+    # Python refuses integers of more than 4,300 digits with a hint for its own programmers;
+    # no request needs more than a few.
+    if len(digits) > 30:
+        raise ControlError(f"a number of {len(digits)} digits: no request takes one that long")
+    return int(digits)
 
 
 def _number(req: dict[str, Any], key: str, default: float | None = None) -> float:

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import collections
 import contextlib
+import math
 import operator
 import random
 import struct
@@ -183,6 +184,9 @@ class BusRunner:
         if not 0 <= pipeline <= ANSWER_LAG:
             raise ValueError(f"pipeline must be 0 (strict lockstep) to {ANSWER_LAG} ticks per "
                              f"write, not {pipeline}")  # fmt: skip
+        if isinstance(reply_timeout, bool) or not reply_timeout > 0 or reply_timeout == math.inf:
+            raise ValueError(f"reply_timeout must be a positive number of seconds, not "
+                             f"{reply_timeout!r}")  # fmt: skip
         self.pipeline = pipeline
         # Lockstep: ticks published and not answered yet (oldest first), and how many of them
         # are queued in the bus and not written yet.
@@ -612,6 +616,8 @@ def close_bus(bus: can.BusABC) -> None:
 def open_bus(interface: str, channel: str, connect_timeout: float = 10.0) -> can.BusABC:
     """Open the robot bus, retrying the connection until ``connect_timeout`` (the firmware is
     the TCP server and may still be starting)."""
+    if not 0 <= connect_timeout < math.inf:  # (NaN too)
+        raise RobotBusError(f"connect_timeout must be 0 or more seconds, not {connect_timeout}")
     give_up = time.monotonic() + connect_timeout
     while True:
         try:

@@ -123,7 +123,23 @@ class Scenario:
     lamps: tuple[Lamp, ...] = ()
 
     def with_start(self, x: float, y: float, heading_deg: float) -> Scenario:
-        return replace(self, start=Pose(x, y, heading_deg))
+        """This scenario with another start; ValueError for a start that is not a finite
+        number, or that leaves the body outside the walls or on the dock (as the loader's)."""
+        from critter_sim.physics import BODY_RADIUS, Box
+
+        for name, v in (("x", x), ("y", y), ("heading_deg", heading_deg)):
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+                raise ValueError(f"start {name} = {v!r} is not a finite number")
+        r = BODY_RADIUS
+        if not (r <= x <= self.pen.width - r and r <= y <= self.pen.height - r):
+            raise ValueError(
+                f"start ({x:g}, {y:g}) puts the robot (radius {r} m) outside the "
+                f"{self.pen.width:g} x {self.pen.height:g} m pen"
+            )
+        d = self.dock
+        if Box(d.x, d.y, math.radians(d.facing_deg), d.width, d.depth).push_out(x, y, r):
+            raise ValueError(f"start ({x:g}, {y:g}) overlaps the dock: choose another start")
+        return replace(self, start=Pose(float(x), float(y), float(heading_deg)))
 
     @property
     def window_segment(self) -> tuple[tuple[float, float], tuple[float, float]]:

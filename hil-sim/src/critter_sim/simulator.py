@@ -77,6 +77,16 @@ def _check_commands(wheel_commands: Sequence[int], flags: Sequence[int]) -> None
                 f"wheel command {m} is {c!r}; commands are integers in "
                 f"-{COMMAND_LIMIT}..{COMMAND_LIMIT} (Critterbot units)"
             )
+    for m, f in enumerate(flags):
+        if isinstance(f, bool) or not isinstance(f, int) or not 0 <= f <= 0xFF:
+            raise ValueError(f"flags {m} is {f!r}; flags are bytes, integers in 0..255")
+
+
+def _motor(motor: object) -> int:
+    """A motor index, 0, 1 or 2; ValueError for anything else (1.0 and True too)."""
+    if isinstance(motor, bool) or not isinstance(motor, int) or motor not in (0, 1, 2):
+        raise ValueError(f"motor {motor!r} does not exist; motors are 0, 1, 2")
+    return motor
 
 
 ANSWER_LAG = min(LATENCY_TICKS) - 1
@@ -228,6 +238,7 @@ class Simulator:
 
     def motor_status(self, motor: int) -> MotorStatus:
         """The MotorStatus that controller ``motor`` reports for the current tick."""
+        motor = _motor(motor)
         m = self.body.motors[motor]
         r = self._reading
         self._status_counter[motor] = (self._status_counter[motor] + 1) & 0xFF
@@ -286,8 +297,8 @@ class Simulator:
     def stick_sensor(self, sensor: int | str, value: int | None = None) -> None:
         """Make a sensor report a constant: ``value``, or its current reading."""
         k = sensor_index(sensor) if isinstance(sensor, str) else sensor
-        if not 0 <= k < SENSOR_COUNT:
-            raise ValueError(f"sensor index {k} is out of range 0..{SENSOR_COUNT - 1}")
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < SENSOR_COUNT:
+            raise ValueError(f"sensor index {k!r} is out of range 0..{SENSOR_COUNT - 1}")
         v = self._reading[k] if value is None else int(value)
         if not -32768 <= v <= 32767:
             raise ValueError(f"stuck value {v} does not fit the int16 sensor signal")
@@ -296,21 +307,21 @@ class Simulator:
 
     def unstick_sensor(self, sensor: int | str) -> None:
         k = sensor_index(sensor) if isinstance(sensor, str) else sensor
+        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < SENSOR_COUNT:
+            raise ValueError(f"sensor index {k!r} is out of range 0..{SENSOR_COUNT - 1}")
         self.stuck.pop(k, None)
 
     def watchdog_stop(self, motor: int) -> None:
         """Controller ``motor``'s command watchdog expired (no WheelCommand for a while; see
         ``physics.WATCHDOG_S``): it brakes its wheel to a stop by itself until a new command
         arrives. The bus runner calls this; see robot_bus.BusRunner."""
-        if motor not in (0, 1, 2):
-            raise ValueError(f"motor {motor} does not exist; motors are 0, 1, 2")
-        self.body.watchdog_stop(motor)
+        self.body.watchdog_stop(_motor(motor))
 
     def silence_motor(self, motor: int, silent: bool = True) -> None:
         """A controller fault: motor ``motor`` stops sending status frames and coasts to rest."""
-        if motor not in (0, 1, 2):
-            raise ValueError(f"motor {motor} does not exist; motors are 0, 1, 2")
-        self.body.motors[motor].silent = silent
+        if not isinstance(silent, bool):
+            raise ValueError(f"silent must be True or False, not {silent!r}")
+        self.body.motors[_motor(motor)].silent = silent
 
     def copy(self) -> Simulator:
         """An independent copy (same state, same future random numbers) for look-ahead."""
