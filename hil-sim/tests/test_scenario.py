@@ -166,3 +166,35 @@ def test_the_oracle_follows_magnetic_north_and_the_dock():
         sc = load_scenario(name)
         to_dock = _bearing_deg(sc.start.x, sc.start.y, sc.dock.x, sc.dock.y)
         assert _angle_between(_oracle_target(name, "IrBeacon0"), to_dock) < 30.0, name
+
+
+def test_files_that_are_no_scenario_and_too_many_entries_are_refused(tmp_path):
+    import os
+    from importlib import resources
+
+    from critter_sim.scenario import MAX_ENTRIES
+
+    lab = (resources.files("critter_sim") / "scenarios" / "lab.toml").read_text()
+    # A byte-order mark, as some editors write, is taken.
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + lab.encode())
+    assert load_scenario(bom).name == "lab"
+    # A device or a pipe is refused before it is read (/dev/zero never ends, a FIFO blocks).
+    fifo = tmp_path / "pipe.toml"
+    os.mkfifo(fifo)
+    for path in (fifo, "/dev/zero"):
+        with pytest.raises(ScenarioError, match="not a regular file"):
+            load_scenario(path)
+    big = tmp_path / "big.toml"
+    big.write_text(lab + "# " + "x" * (1 << 20) + "\n")
+    with pytest.raises(ScenarioError, match="over 1 MiB"):
+        load_scenario(big)
+    # Each [[...]] array has at most MAX_ENTRIES entries: each costs every tick.
+    heat = "[[heat]]\nx = 1.0\ny = 1.0\ntemperature_c = 40\nradius = 1\n"
+    lamp = "[[lamp]]\nx = 1.0\ny = 1.0\nbrightness = 10\n"
+    magnet = "[[magnetic.disturbance]]\nx = 1.0\ny = 1.0\nstrength = 5\ndirection_deg = 0\n"
+    for entry, field in ((heat, "heat"), (lamp, "lamp"), (magnet, "magnetic.disturbance")):
+        many = tmp_path / "many.toml"
+        many.write_text(lab + "\n" + entry * (MAX_ENTRIES + 1))
+        with pytest.raises(ScenarioError, match=rf"'{field}'.*at most {MAX_ENTRIES}"):
+            load_scenario(many)

@@ -176,6 +176,13 @@ NOISE_GROUPS = (
 )
 
 
+# Entries of each [[...]] array (heat sources, lamps, magnetic disturbances): each costs every
+# tick, so thousands would slow the simulator below real time without saying why.
+MAX_ENTRIES = 64
+# A scenario file is a few kilobytes.
+MAX_FILE_BYTES = 1 << 20
+
+
 class _Table:
     """One TOML table being read; remembers which keys were used to reject unknown ones."""
 
@@ -239,11 +246,15 @@ class _Table:
         value = self._get(key, _REQUIRED if required else {})
         return _Table(self.source, self._where(key), value)
 
-    def tables(self, key: str) -> list[_Table]:
+    def tables(self, key: str, at_most: int = MAX_ENTRIES) -> list[_Table]:
         value = self._get(key, [])
         if not isinstance(value, list):
             raise ScenarioError(
                 self.source, self._where(key), "expected an array of tables ([[...]])"
+            )
+        if len(value) > at_most:
+            raise ScenarioError(
+                self.source, self._where(key), f"{len(value)} entries; at most {at_most}"
             )
         return [_Table(self.source, f"{self._where(key)}[{i}]", v) for i, v in enumerate(value)]
 
@@ -403,7 +414,15 @@ def load_scenario(name_or_path: str | Path = "lab") -> Scenario:
         text = (resources.files("critter_sim") / "scenarios" / f"{text_source}.toml").read_text()
     else:
         try:
-            text = path.read_text(encoding="utf-8")
+            if path.exists() and not path.is_file():
+                raise ScenarioError(text_source, None, "is not a regular file: give a .toml file")
+            with path.open("rb") as f:
+                raw = f.read(MAX_FILE_BYTES + 1)
+            if len(raw) > MAX_FILE_BYTES:
+                raise ScenarioError(
+                    text_source, None, f"is over {MAX_FILE_BYTES >> 20} MiB: not a scenario file"
+                )
+            text = raw.decode("utf-8-sig")  # (a byte-order mark is taken, and dropped)
         except OSError as e:
             raise ScenarioError(text_source, None, f"cannot read it: {e.strerror}") from None
         except UnicodeDecodeError:
