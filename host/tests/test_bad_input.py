@@ -79,7 +79,12 @@ def test_damaged_weights_files_are_named_not_crashed_on(tmp_path: Path, log: Pat
     meta = json.loads(str(parts["meta"]))
     meta["experiment"]["learners"][0]["algorithm"] = "bogus"
     np.savez(tmp_path / "algo.npz", **{**parts, "meta": np.array(json.dumps(meta))})
+    np.savez(tmp_path / "short.npz", **{**parts, "theta": parts["theta"][:, :10],
+                                         "w": parts["w"][:, :10]})  # fmt: skip
+    np.savez(tmp_path / "wint64.npz", **{**parts, "w": parts["w"].astype(np.int64)})
     for name, fragment in [
+        ("short.npz", "its experiment's bank 2 learners x"),
+        ("wint64.npz", "int32 arrays of one shape"),
         ("trunc.npz", "is not a critter weights file"),
         ("empty.npz", "is not a critter weights file"),
         ("bare.npz", "one bare array"),
@@ -125,6 +130,8 @@ def test_damaged_log_columns_and_records_are_named(tmp_path: Path, log: Path) ->
         ("nan", column("MagX", lambda a: np.where(np.arange(len(a)) == 3, np.nan, a)),
          "non-finite"),
         ("nocol", lambda t: t.drop(["decision"]), "no column decision"),
+        ("mu0", column("mu_q15", lambda a: np.zeros_like(a)), "behaviour probability 0/32768"),
+        ("mubig", column("mu_q15", lambda a: np.full_like(a, 65535)), "not in (0, 1]"),
     ]  # fmt: skip
     for name, change, fragment in cases:
         bad = rewrite(log, tmp_path / f"{name}.parquet", table=change)
@@ -135,6 +142,18 @@ def test_damaged_log_columns_and_records_are_named(tmp_path: Path, log: Path) ->
          "logged_sensors"),
         ("gamma5", lambda m: m | {"experiment": m["experiment"] | {"learners": [
             m["experiment"]["learners"][0] | {"gamma": 5}]}}, "gamma = 5"),
+        ("gammabool", lambda m: m | {"experiment": m["experiment"] | {"learners": [
+            m["experiment"]["learners"][0] | {"gamma": True}]}}, "gamma = True is not a number"),
+        ("sensorfloat", lambda m: m | {"experiment": m["experiment"] | {"learners": [
+            m["experiment"]["learners"][0] | {"reward_sensor": 13.5}]}}, "reward sensor 13.5"),
+        ("nolearners", lambda m: m | {"experiment": m["experiment"] | {"learners": []}},
+         "no learners and no horde"),
+        ("rangehuge", lambda m: m | {"experiment": m["experiment"] | {"ranges": [
+            [-10**12, 10**12]] * 46}}, "not a raw sensor value"),
+        ("rangebig", lambda m: m | {"experiment": m["experiment"] | {"ranges": [
+            [0, 10**30]] * 46}}, "not a raw sensor value"),
+        ("epochinf", lambda m: m | {"epoch": float("inf")}, "not a log epoch"),
+        ("epochbig", lambda m: m | {"epoch": 1e300}, "not a log epoch"),
     ]:  # fmt: skip
         bad = rewrite(log, tmp_path / f"{name}.parquet", meta=meta)
         refused(run("replay", bad, "--out", tmp_path / "o.npz"), fragment)
@@ -279,3 +298,30 @@ def test_an_error_before_any_work_prints_only_itself(tmp_path: Path, log: Path) 
         assert result.exit_code == 2, result.output
         assert result.output.startswith("error: "), repr(result.output)
         assert result.output.count("\n") == 1, repr(result.output)
+
+
+def test_a_superscript_sensor_and_a_plot_of_no_known_kind_are_refused_before_work(
+    tmp_path: Path, log: Path
+) -> None:
+    bank = tmp_path / "sup.toml"
+    bank.write_text('format = "critter-bank"\nversion = 1\n[[learner]]\nreward_sensor = "²"\n')
+    refused(run("replay", log, "--bank", bank, "--out", tmp_path / "o.npz"),
+            "unknown sensor '²'")  # fmt: skip
+    for args in (
+        ["study", log, "--grid", "alpha_theta=0.1", "--threads", "--steps", "5",
+         "--orientations", "1", "--cache-dir", tmp_path / "c"],
+        ["reference", log, "--scenario", "lab"],
+    ):  # fmt: skip
+        refused(run(*args, "--plot", tmp_path / "x.xyz"), "ending in .png, .pdf, .svg")
+    assert not (tmp_path / "c").exists() or not any((tmp_path / "c").rglob("*.npz"))
+
+
+def test_a_study_of_one_evaluation_writes_json_a_strict_parser_reads(
+    tmp_path: Path, log: Path
+) -> None:
+    """One start heading has no standard error: null, not NaN (which is not JSON)."""
+    result = run("study", log, "--grid", "alpha_theta=0.1", "--threads", "--steps", "5",
+                 "--orientations", "1", "--cache-dir", tmp_path / "c", "--json")  # fmt: skip
+    assert result.exit_code == 0, result.output
+    data = json.loads(result.stdout, parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
+    assert data["rows"] and all(r["se"] is None for r in data["rows"])

@@ -60,9 +60,53 @@ def test_resume_recomputes_nothing_cached(tmp_path):
         assert runner._client is None
 
 
-def test_bad_scheduler_is_a_typed_error(tmp_path):
-    with pytest.raises(RunnerError, match="tcp://host:port"):
-        Runner(tmp_path, scheduler="localhost:8786")
+def test_a_damaged_cache_entry_is_computed_again(tmp_path):
+    """An entry cut short (a full disk, a kill), holding other bytes or no arrays is no result:
+    its task runs again and the entry is rewritten; the whole entries are kept as they are."""
+    tasks = [Task("toy", "square", x, square, dict(x=x)) for x in range(4)]
+    with Runner(tmp_path / "cache", workers=1, processes=False) as runner:
+        runner.run(tasks, "cfg")
+        files = [runner.path("cfg", t) for t in tasks]
+        files[0].write_bytes(b"")
+        files[1].write_bytes(files[1].read_bytes()[:40])
+        with open(files[2], "wb") as f:
+            np.savez(f)
+        results, stats = runner.run(tasks, "cfg")
+    assert (stats.cached, stats.computed) == (1, 3)
+    assert [int(results[t.key]["y"][0]) for t in tasks] == [0, 1, 4, 9]
+    with Runner(tmp_path / "cache", workers=1, processes=False) as runner:
+        assert runner.run(tasks, "cfg")[1].cached == 4
+
+
+def test_bad_scheduler_is_a_typed_error(tmp_path, monkeypatch):
+    import socket
+    import threading
+
+    import critter.runner
+
+    for address in ("localhost:8786", "tcp://", "inproc://x", "tcp://127.0.0.1:99999",
+                    "tcp://:8786"):  # fmt: skip
+        with pytest.raises(RunnerError, match="tcp://host:port"):
+            Runner(tmp_path, scheduler=address)
+    # A peer that takes the connection and says nothing, or sends garbage: a typed error
+    # within the handshake's timeout (the silent one used to keep the study waiting for ever).
+    monkeypatch.setattr(critter.runner, "SCHEDULER_TIMEOUT_S", 2.0)
+    for reply in (b"", bytes(range(256)) * 64):
+        server = socket.create_server(("127.0.0.1", 0))
+        held = []
+
+        def serve(server=server, reply=reply, held=held):
+            conn, _ = server.accept()
+            held.append(conn)
+            if reply:
+                conn.sendall(reply)
+
+        threading.Thread(target=serve, daemon=True).start()
+        address = f"tcp://127.0.0.1:{server.getsockname()[1]}"
+        runner = Runner(tmp_path, scheduler=address)
+        with pytest.raises(RunnerError, match="cannot reach the Dask scheduler"):
+            runner.client()
+        server.close()
     with pytest.raises(RunnerError, match="workers"):
         Runner(tmp_path, workers=0)
 

@@ -218,9 +218,13 @@ def experiment() -> Experiment:
 
 
 def test_weights_file_round_trips_exactly_and_checks_its_format(tmp_path: Path) -> None:
+    from critter.experiment import tile_coder
+
     rng = np.random.default_rng(1)
-    theta = rng.integers(-(2**31), 2**31, size=(2, 50), dtype=np.int32)
-    w = rng.integers(-(2**31), 2**31, size=(2, 50), dtype=np.int32)
+    coder = tile_coder(experiment())
+    shape = (len(experiment().learners), coder.n_state_features * coder.n_actions)
+    theta = rng.integers(-(2**31), 2**31, size=shape, dtype=np.int32)
+    w = rng.integers(-(2**31), 2**31, size=shape, dtype=np.int32)
     Weights(experiment(), theta, w, {"kind": "robot", "decisions": 7}).save(tmp_path / "w.npz")
     back = Weights.load(tmp_path / "w.npz")
     np.testing.assert_array_equal(back.theta, theta)

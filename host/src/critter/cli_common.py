@@ -113,11 +113,18 @@ def path_error(e: OSError) -> str:
     return f"{name}: {e.strerror or e}: check the path"
 
 
-def check_output(path: Path | None, option: str) -> None:
-    """Refuses, before any work, an output path that cannot be written: a directory, or one in
-    a directory that does not exist or cannot be written."""
+# The picture formats a --plot path may end in (matplotlib's savefig writes them).
+PLOT_SUFFIXES = (".png", ".pdf", ".svg")
+
+
+def check_output(path: Path | None, option: str, suffixes: tuple[str, ...] = ()) -> None:
+    """Refuses, before any work, an output path that cannot be written: a directory, one in
+    a directory that does not exist or cannot be written, or (with `suffixes`) a name that ends
+    in none of them."""
     if path is None:
         return
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise CritterError(f"{option} {path}: give a file name ending in {', '.join(suffixes)}")
     if path.is_dir():
         raise CritterError(f"{option} {path} is a directory: give a file path")
     parent = path.parent if str(path.parent) else Path(".")

@@ -43,10 +43,19 @@ class LearnerSpec:
             raise ValueError(f"algorithm {self.algorithm!r} is not one of {sorted(ALGORITHMS)}")
         if self.trace not in TRACES:
             raise ValueError(f"trace {self.trace!r} is not one of {sorted(TRACES)}")
-        if isinstance(self.reward_sensor, bool) or not 0 <= self.reward_sensor < SENSOR_COUNT:
+        sensor = self.reward_sensor
+        if (
+            isinstance(sensor, bool)
+            or not isinstance(sensor, int)
+            or not 0 <= sensor < SENSOR_COUNT
+        ):
             raise ValueError(
                 f"reward sensor {self.reward_sensor!r} is not in 0..{SENSOR_COUNT - 1}"
             )
+        for name in ("gamma", "lam", "alpha_theta", "alpha_w"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float):
+                raise ValueError(f"{name} = {v!r} is not a number")
         for name in ("gamma", "lam"):
             if not 0.0 <= getattr(self, name) <= 1.0:
                 raise ValueError(f"{name} = {getattr(self, name)!r} is outside [0, 1]")
@@ -54,6 +63,13 @@ class LearnerSpec:
             v = getattr(self, name)
             if not (0.0 <= v < float("inf")):
                 raise ValueError(f"{name} = {v!r} is not a finite step size >= 0")
+
+
+def _raw(value) -> int:
+    """A raw sensor value of a calibrated range: an int16 integer."""
+    if isinstance(value, bool) or not isinstance(value, int) or not -32768 <= value <= 32767:
+        raise ValueError(f"range bound {value!r} is not a raw sensor value (-32768..32767)")
+    return value
 
 
 @dataclass(frozen=True)
@@ -79,17 +95,20 @@ class Experiment:
     @classmethod
     def from_json(cls, d: dict) -> Experiment:
         try:
-            ranges = tuple((int(lo), int(hi)) for lo, hi in d["ranges"])
+            ranges = tuple((_raw(lo), _raw(hi)) for lo, hi in d["ranges"])
             if len(ranges) != SENSOR_COUNT:
                 raise ValueError(f"{len(ranges)} sensor ranges, not {SENSOR_COUNT}")
+            learners = tuple(LearnerSpec(**s) for s in d["learners"])
+            if not learners and d.get("horde") is None:
+                raise ValueError("no learners and no horde")
             return cls(
                 config_hash=int(d["config_hash"]),
                 firmware_version=str(d["firmware_version"]),
-                learners=tuple(LearnerSpec(**s) for s in d["learners"]),
+                learners=learners,
                 ranges=ranges,
                 horde=d.get("horde"),
             )
-        except (KeyError, TypeError, ValueError, AttributeError) as e:
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as e:
             raise CritterError(
                 f"the file's experiment record is incomplete ({e!r}): it was not written by "
                 "this critter version; pull it again"

@@ -314,7 +314,7 @@ def read_records(path: str | Path) -> tuple[Records, Experiment, int]:
     table, meta = read(path)
     try:
         return _records_of(table, meta)
-    except (KeyError, IndexError, TypeError, ValueError) as e:
+    except (KeyError, IndexError, TypeError, ValueError, OverflowError) as e:
         raise CritterError(
             f"{path} is a damaged critter log ({e}): pull it again with `critter logs pull`"
         ) from None
@@ -354,4 +354,12 @@ def _records_of(table, meta: dict) -> tuple[Records, Experiment, int]:
         sensors=sensors,
         logged=logged,
     )
-    return records, Experiment.from_json(meta.get("experiment")), int(meta["epoch"])
+    return records, Experiment.from_json(meta.get("experiment")), log_epoch(meta)
+
+
+def log_epoch(meta: dict) -> int:
+    """The log's epoch from its record: the robot's u16 epoch number."""
+    epoch = meta["epoch"]
+    if isinstance(epoch, bool) or not isinstance(epoch, int) or not 0 <= epoch <= 0xFFFF:
+        raise ValueError(f"epoch {epoch!r} is not a log epoch (an integer 0..65535)")
+    return epoch

@@ -68,7 +68,7 @@ GLOBAL_NAMES = {
 
 def sensor_of(text: str) -> int:
     """A sensor by name (MagX) or index (13)."""
-    if text.isdigit():
+    if text.isascii() and text.isdigit():
         i = int(text)
         if i < SENSOR_COUNT:
             return i

@@ -79,9 +79,13 @@ def decisions(records: Records) -> Iterator[Decision]:
                     f"log record {records.decision[i]} completes a transition whose start is "
                     "not in the log: the log has a gap; pull it again"
                 )
-            yield Decision(
-                i, False, int(records.action[prev]), int(records.mu_q15[prev]) / MU_ONE_Q15
-            )
+            mu = int(records.mu_q15[prev])
+            if not 0 < mu <= MU_ONE_Q15:
+                raise CritterError(
+                    f"log record {records.decision[prev]} holds behaviour probability "
+                    f"{mu}/{MU_ONE_Q15}, not in (0, 1]: the log is damaged; pull it again"
+                )
+            yield Decision(i, False, int(records.action[prev]), mu / MU_ONE_Q15)
         prev = i
 
 

@@ -17,6 +17,7 @@ import hashlib
 import json
 import os
 import time
+import zipfile
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -98,6 +99,62 @@ def load_result(path: Path) -> dict:
         return {k: data[k] for k in data.files}
 
 
+def load_cached(path: Path) -> dict | None:
+    """A cached result, or None where there is none or it is damaged (cut short by a full disk
+    or a kill, overwritten, empty): the task is then computed again and the entry rewritten."""
+    if not path.exists():
+        return None
+    try:
+        result = load_result(path)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile):
+        return None
+    return result or None
+
+
+# How long connecting to a scheduler, its handshake included, may take.
+SCHEDULER_TIMEOUT_S = 20.0
+
+
+def _check_scheduler_address(address: str) -> None:
+    """tcp://HOST:PORT or tls://HOST:PORT, the port in 1..65535; RunnerError otherwise."""
+    from urllib.parse import urlsplit
+
+    why = ""
+    try:
+        parts = urlsplit(address)
+        port = parts.port
+    except ValueError as e:
+        parts, port, why = None, None, f" ({e})"
+    if parts is None or parts.scheme not in ("tcp", "tls") or not parts.hostname or not port:
+        raise RunnerError(
+            f"--scheduler {address!r} is not a Dask scheduler address{why}; give "
+            "tcp://host:port (or leave it out for a local cluster)"
+        )
+
+
+def _connect(client_class, address: str, timeout: float):
+    """A Client of the scheduler at `address`, within `timeout` seconds: a peer that accepts
+    the connection and then says nothing would otherwise keep Dask's handshake waiting."""
+    import threading
+
+    box: list = []
+
+    def connect() -> None:
+        try:
+            box.append(client_class(address, timeout=timeout / 2))
+        except BaseException as e:  # handed to the caller
+            box.append(e)
+
+    t = threading.Thread(target=connect, daemon=True)
+    t.start()
+    t.join(timeout)
+    if not box:
+        raise TimeoutError(f"no scheduler handshake within {timeout:g} s")
+    if isinstance(box[0], BaseException):
+        raise box[0]
+    return box[0]
+
+
 class Runner:
     """Runs tasks on a Dask cluster, caching each result.
 
@@ -116,11 +173,8 @@ class Runner:
         processes: bool = True,
         progress: Callable[[int, int], None] | None = None,
     ) -> None:
-        if scheduler is not None and not scheduler.startswith(("tcp://", "tls://", "inproc://")):
-            raise RunnerError(
-                f"--scheduler {scheduler!r} is not a Dask scheduler address; give "
-                "tcp://host:port (or leave it out for a local cluster)"
-            )
+        if scheduler is not None:
+            _check_scheduler_address(scheduler)
         if workers is not None and workers < 1:
             raise RunnerError(f"--workers {workers} must be at least 1")
         self.cache_dir = Path(cache_dir)
@@ -154,11 +208,14 @@ class Runner:
                 )
                 self._client = Client(self._cluster)
             else:
-                self._client = Client(self.scheduler, timeout=10)
-        except (OSError, TimeoutError) as e:
+                self._client = _connect(Client, self.scheduler, SCHEDULER_TIMEOUT_S)
+        except Exception as e:  # whatever the peer sent or did not: it is no scheduler we can use
+            if self.scheduler is None:
+                raise
             raise RunnerError(
-                f"cannot reach the Dask scheduler {self.scheduler!r} ({e}); start one with "
-                "'dask scheduler' and 'dask worker tcp://host:port', or leave out --scheduler"
+                f"cannot reach the Dask scheduler {self.scheduler!r} ({type(e).__name__}: "
+                f"{e}); start one with 'dask scheduler' and 'dask worker tcp://host:port', or "
+                "leave out --scheduler"
             ) from None
         self.startup_seconds = time.perf_counter() - start
         return self._client
@@ -194,9 +251,9 @@ class Runner:
         results: dict = {}
         missing = []
         for t in tasks:
-            p = self.path(config, t)
-            if p.exists():
-                results[t.key] = load_result(p)
+            cached = load_cached(self.path(config, t))
+            if cached is not None:
+                results[t.key] = cached
                 stats.cached += 1
             else:
                 missing.append(t)

@@ -24,10 +24,12 @@ from rich.console import Console
 from rich.table import Table
 
 from critter.cli_common import (
+    PLOT_SUFFIXES,
     BaudOption,
     JsonOption,
     KeyOption,
     LinkOption,
+    check_output,
     command,
     connect,
     emit,
@@ -410,6 +412,7 @@ def register(app: typer.Typer) -> None:
                     f"weights checkpoint {w} does not exist: `critter weights pull` or "
                     "`critter replay` makes one"
                 )
+        check_output(plot_path, "--plot", PLOT_SUFFIXES)
         checkpoints: list[Path | None] = list(weights) if weights else [None]
         motion_signals()
         sim = SimControl(sim_control) if orient == Orient.sim else None

@@ -95,9 +95,27 @@ class Weights:
                 f"{path} holds weights in Q-formats {meta.get('q_formats')}, this learner core "
                 f"uses {q_formats()}: convert them or use the matching critter version"
             )
-        if theta.dtype != np.int32 or theta.shape != w.shape or theta.ndim != 2:
+        if (
+            theta.dtype != np.int32
+            or w.dtype != np.int32
+            or theta.shape != w.shape
+            or theta.ndim != 2
+        ):
             raise CritterError(f"{path}: theta and w must be int32 arrays of one shape")
-        return cls(Experiment.from_json(meta.get("experiment")), theta, w, meta.get("source", {}))
+        experiment = Experiment.from_json(meta.get("experiment"))
+        if experiment.learners:
+            # The thesis bank: a row per learner, a weight per feature of its tile coder.
+            from critter.experiment import tile_coder
+
+            coder = tile_coder(experiment)
+            shape = (len(experiment.learners), coder.n_state_features * coder.n_actions)
+            if theta.shape != shape:
+                raise CritterError(
+                    f"{path} is damaged: its weights are {theta.shape[0]} x {theta.shape[1]}, "
+                    f"its experiment's bank {shape[0]} learners x {shape[1]} features; pull "
+                    "them again"
+                )
+        return cls(experiment, theta, w, meta.get("source", {}))
 
     def theta_f64(self) -> np.ndarray:
         return self.theta / 2.0 ** q_formats()["theta"][1]

@@ -21,7 +21,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from critter.cli_common import check_output, command, make_output_dir
+from critter.cli_common import PLOT_SUFFIXES, check_output, command, make_output_dir
 from critter.errors import CritterError
 from critter.runner import DEFAULT_CACHE, Runner, Task, config_digest, rich_progress
 from critter.studies.cli import (
@@ -211,7 +211,8 @@ def run_study(
         r = results[t.key]["reward"]
         for i, k in enumerate(chosen):
             per = r[i]
-            se = float(per.std(ddof=1) / np.sqrt(per.size)) if per.size > 1 else float("nan")
+            # One evaluation has no standard error: null in the JSON (NaN is not JSON).
+            se = float(per.std(ddof=1) / np.sqrt(per.size)) if per.size > 1 else None
             rows.append(
                 {
                     **p,
@@ -263,7 +264,7 @@ def plot(result: dict, path: Path) -> Path:
             ax.errorbar(
                 [r[first] for r in rs],
                 [r["average_reward"] for r in rs],
-                yerr=[r["se"] for r in rs],
+                yerr=[0.0 if r["se"] is None else r["se"] for r in rs],
                 marker="o",
                 capsize=2,
                 label=label,
@@ -395,7 +396,7 @@ def register(app: typer.Typer) -> None:
             check_scenario(scenario)
             if seed < 0:
                 raise CritterError(f"--seed {seed}: simulator seeds are at least 0")
-            check_output(plot_path, "--plot")
+            check_output(plot_path, "--plot", PLOT_SUFFIXES)
             make_output_dir(Path(cache_dir), "--cache-dir")
             update, bar = rich_progress("study grid points")
             with bar, Runner(cache_dir, scheduler, workers, processes, update) as runner:
@@ -425,7 +426,7 @@ def register(app: typer.Typer) -> None:
                 *[f"{r[k]:g}" for k in g],
                 str(r["learner"]),
                 f"{r['average_reward']:.4f}",
-                f"{r['se']:.4f}",
+                "—" if r["se"] is None else f"{r['se']:.4f}",
             )
         Console().print(table)
         for k, b in result["best"].items():

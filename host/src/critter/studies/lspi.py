@@ -32,7 +32,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from critter.cli_common import check_output, command
+from critter.cli_common import PLOT_SUFFIXES, check_output, command
 from critter.errors import CritterError
 from critter.studies.cli import JsonOption, _fail, check_scenario
 
@@ -501,7 +501,7 @@ def register(app) -> None:
             scenario = scenario or "lab"
             check_scenario(scenario)
             check_output(out, "--out")
-            check_output(plot_path, "--plot")
+            check_output(plot_path, "--plot", PLOT_SUFFIXES)
             bar = Progress(transient=True, disable=as_json)
             with LazyProgress(bar) as lazy:
                 tasks: dict[str, int] = {}
