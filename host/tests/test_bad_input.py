@@ -306,7 +306,15 @@ def test_a_superscript_sensor_and_a_plot_of_no_known_kind_are_refused_before_wor
     bank = tmp_path / "sup.toml"
     bank.write_text('format = "critter-bank"\nversion = 1\n[[learner]]\nreward_sensor = "²"\n')
     refused(run("replay", log, "--bank", bank, "--out", tmp_path / "o.npz"),
-            "unknown sensor '²'")  # fmt: skip
+            "learner 0: unknown sensor '²'")  # fmt: skip
+    bank.write_text('format = "critter-bank"\nversion = 1\n[[learner]]\nreward_sensor = [1, 2]\n')
+    refused(run("replay", log, "--bank", bank, "--out", tmp_path / "o.npz"),
+            "learner 0: reward_sensor = [1, 2]")  # fmt: skip
+    refused(run("replay", log, "--bank", tmp_path, "--out", tmp_path / "o.npz"), "is a directory")
+    # A byte-order mark, as some editors write, is taken.
+    bank.write_bytes(b"\xef\xbb\xbf" + b'format = "critter-bank"\nversion = 1\n[[learner]]\n'
+                     b'reward_sensor = "MagX"\n')  # fmt: skip
+    assert run("replay", log, "--bank", bank, "--out", tmp_path / "bom.npz").exit_code == 0
     for args in (
         ["study", log, "--grid", "alpha_theta=0.1", "--threads", "--steps", "5",
          "--orientations", "1", "--cache-dir", tmp_path / "c"],

@@ -53,10 +53,13 @@ def _number(path: Path, i: int, key: str, value, lo: float, hi: float) -> float:
 
 def read_bank(path: Path, experiment: Experiment) -> Experiment:
     """The log's experiment with its learners replaced by the bank file's demons."""
+    if path.is_dir():
+        raise CritterError(f"bank file {path} is a directory: give the bank's .toml file")
     if not path.is_file():
         raise CritterError(f"bank file {path} does not exist: see `critter replay --help`")
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        # (utf-8-sig: a byte-order mark, as some editors write, is taken)
+        doc = tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise CritterError(f"cannot read bank file {path}: {e}") from None
     if doc.get("format") != BANK_FORMAT or doc.get("version") != BANK_VERSION:
@@ -97,7 +100,15 @@ def read_bank(path: Path, experiment: Experiment) -> Experiment:
                 f"0..{len(experiment.learners) - 1}"
             )
         spec = experiment.learners[base]
-        sensor = sensor_of(str(t["reward_sensor"]))
+        if not isinstance(t["reward_sensor"], str | int) or isinstance(t["reward_sensor"], bool):
+            raise CritterError(
+                f"{path}: learner {i}: reward_sensor = {t['reward_sensor']!r}: give a sensor "
+                'name ("MagX") or index'
+            )
+        try:
+            sensor = sensor_of(str(t["reward_sensor"]))
+        except CritterError as e:
+            raise CritterError(f"{path}: learner {i}: {e}") from None
         changes: dict = {"reward_sensor": sensor}
         for key, field, lo, hi in (
             ("gamma", "gamma", 0.0, 1.0),

@@ -161,10 +161,12 @@ class Horde:
 # ------------------------------------------------------------------ reading
 def read_horde(path: Path) -> Horde:
     """The horde file at `path`, every value checked; HordeError names the fix."""
+    if path.is_dir():
+        raise HordeError(f"horde file {path} is a directory: give the horde's .toml file")
     if not path.is_file():
         raise HordeError(f"horde file {path} does not exist: see `critter replay --help`")
     try:
-        doc = tomllib.loads(path.read_text(encoding="utf-8"))
+        doc = tomllib.loads(path.read_text(encoding="utf-8-sig"))
     except (OSError, UnicodeDecodeError) as e:
         raise HordeFormatError(f"cannot read horde file {path}: {e}") from None
     except tomllib.TOMLDecodeError as e:
@@ -176,7 +178,7 @@ def is_horde(path: Path) -> bool:
     """True if `path` declares format = "critter-horde" (any version), so that `--bank` can
     tell a horde from a bank file; False for anything else, which the bank reader then judges."""
     try:
-        return tomllib.loads(path.read_text(encoding="utf-8")).get("format") == HORDE_FORMAT
+        return tomllib.loads(path.read_text(encoding="utf-8-sig")).get("format") == HORDE_FORMAT
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return False
 
