@@ -47,13 +47,70 @@ def test_flags_beat_environment_beat_critter_toml(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize(
     ("link", "says"),
-    [("http://x:1", "tcp://host:port"), ("tcp://host", "needs a port"), ("tcp://h:0", "port")],
-)
+    [("http://x:1", "tcp://host:port"), ("tcp://host", "needs a port"), ("tcp://h:0", "port"),
+     ("tcp://127.0.0.1:²", "needs a port"), ("rfc2217://127.0.0.1", "rfc2217://host:port"),
+     ("/dev/tty\0x", "NUL")],
+)  # fmt: skip
 def test_bad_links_are_refused_before_anything_opens(tmp_path: Path, link: str, says: str) -> None:
     key = tmp_path / "k.key"
     key.write_text("00" * 32)
     with pytest.raises(CritterError, match=says):
         resolve(link, key, None, cwd=tmp_path, environ={})
+
+
+@pytest.mark.parametrize(
+    ("conf", "says"),
+    [("baud = 0", "baud 0 is out of range"), ("timeout = 0", "timeout 0 s is out of range"),
+     ("timeout = true", "timeout has the wrong type"), ('key = ""', "is not a key"),
+     ('key = "a\\u0000b"', "is not a key"), ('link = ""', "is not a link")],
+)  # fmt: skip
+def test_critter_toml_values_are_checked_not_replaced_by_defaults(
+    tmp_path: Path, conf: str, says: str
+) -> None:
+    """A 0 or a bool in critter.toml is refused, where an `or` chain took the default."""
+    key = tmp_path / "k.key"
+    key.write_text("00" * 32)
+    (tmp_path / "critter.toml").write_text(f'link = "tcp://h:1"\nkey = "k.key"\n{conf}\n'
+                                           if not conf.startswith(("key", "link")) else
+                                           f'{conf}\n')  # fmt: skip
+    link = None if conf.startswith("link") else "tcp://h:1"
+    with pytest.raises(CritterError, match=says):
+        resolve(link, None if conf.startswith("key") else key, None, cwd=tmp_path, environ={})
+
+
+def test_critter_toml_takes_a_byte_order_mark_and_a_home_key(tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.setenv("HOME", str(tmp_path))
+    (tmp_path / "k.key").write_text("00" * 32)
+    (tmp_path / "critter.toml").write_bytes(b'\xef\xbb\xbflink = "tcp://h:1"\nkey = "~/k.key"\n')
+    s = resolve(None, None, None, cwd=tmp_path, environ={})
+    assert s.key_file == (tmp_path / "k.key").resolve()
+    with pytest.raises(CritterError, match="is a directory"):
+        resolve("tcp://h:1", tmp_path, None, cwd=tmp_path, environ={})
+
+
+def test_a_command_in_a_removed_directory_still_ends_cleanly(tmp_path: Path) -> None:
+    """The run record is the one thing that cannot be written: a warning, not a traceback."""
+    import os
+    import subprocess
+    import sys
+
+    from critter.studies.logstudy import simulated_log
+
+    log = simulated_log(tmp_path / "log.parquet", decisions=50, calibration_seconds=0.5)
+    gone = tmp_path / "gone"
+    gone.mkdir()
+    script = (
+        "import os, sys; os.chdir(sys.argv[1]); os.rmdir(sys.argv[1]); "
+        "from critter.cli import app; "
+        "sys.argv = ['critter', 'replay', sys.argv[2], '--out', sys.argv[3]]; app()"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "CRITTER_RUNS"}
+    p = subprocess.run(
+        [sys.executable, "-c", script, str(gone), str(log), str(tmp_path / "r.npz")],
+        capture_output=True, text=True, env=env, timeout=120,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    assert "Traceback" not in p.stderr and "no run directory written" in p.stderr
 
 
 def test_missing_link_and_key_name_the_fix(tmp_path: Path) -> None:

@@ -181,3 +181,31 @@ def test_a_partial_log_left_by_a_killed_serve_is_finished_by_the_next(short_tmp:
         server.close_socket()
     assert Path(f"{left}.partial").exists()
     assert any("kept" in s and "exists beside it" in s for s in said), said
+
+
+@pytest.mark.parametrize(
+    ("sent", "says"),
+    [(b"\x86\xff\xfe garbage\n", "not critter serve's protocol"),
+     (b"[1, 2]\n", "not critter serve's protocol"),
+     (b"x" * (2 << 20), "without a line end")],
+)  # fmt: skip
+def test_a_socket_that_is_not_serve_is_named_as_such(short_tmp: Path, sent: bytes, says: str):
+    import threading
+
+    path = short_tmp / "other.sock"
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    server.bind(str(path))
+    server.listen(1)
+
+    def talk() -> None:
+        conn, _ = server.accept()
+        with conn, contextlib.suppress(OSError):
+            conn.sendall(sent)
+            conn.recv(1)  # until the client hangs up
+
+    threading.Thread(target=talk, daemon=True).start()
+    try:
+        with pytest.raises(CritterError, match=says):
+            ServedRobot.connect(path)
+    finally:
+        server.close()

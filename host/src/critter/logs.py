@@ -257,7 +257,7 @@ def _read_mcap(path: Path):
             logged=[int(s) for s in meta["logged_sensors"]],
         ),
         Experiment.from_json(meta["experiment"]),
-        int(meta["epoch"]),
+        log_epoch(meta),
     ).schema  # fmt: skip
     return pa.Table.from_pylist(rows, schema=like), meta
 
@@ -283,7 +283,15 @@ def read(path: str | Path):
 
             table = pq.read_table(path)
             meta = json.loads(table.schema.metadata[METADATA_KEY])
-    except (OSError, KeyError, TypeError, ValueError, ImportError, RuntimeError) as e:
+    except (
+        OSError,
+        KeyError,
+        TypeError,
+        ValueError,
+        OverflowError,
+        ImportError,
+        RuntimeError,
+    ) as e:
         raise CritterError(
             f"{path} is not a critter log ({e}): pull it with `critter logs pull`"
         ) from None

@@ -52,9 +52,10 @@ class Run:
         root = os.environ.get(RUNS_ENV, "")
         if root.lower() == "off":
             return None
-        base = Path(root) if root else Path.cwd() / RUN_ROOT
         stamp = datetime.fromtimestamp(self.started, UTC).strftime("%Y%m%dT%H%M%SZ")
         try:
+            # (Path.cwd() fails in a directory removed while the command ran)
+            base = Path(root) if root else Path.cwd() / RUN_ROOT
             base.mkdir(parents=True, exist_ok=True)
             n = 0
             while (d := base / f"{stamp}-{self.command}{f'-{n}' if n else ''}").exists():

@@ -138,6 +138,10 @@ def find_socket(serve: str | Path | None, *, explicit_link: bool = False) -> Pat
 
 
 # ---------------------------------------------------------------------- client side
+# The longest line serve sends is a frame in JSON, well under a kilobyte.
+MAX_LINE_BYTES = 1 << 20
+
+
 class ServedRobot(Robot):
     """A Robot whose link is a `critter serve`: the same operations, signed by serve."""
 
@@ -193,7 +197,21 @@ class ServedRobot(Robot):
             if i >= 0:
                 line = bytes(self._buf[:i])
                 del self._buf[: i + 1]
-                return json.loads(line)
+                try:
+                    msg = json.loads(line)
+                except ValueError:  # (not UTF-8 too)
+                    msg = None
+                if not isinstance(msg, dict):
+                    raise CritterError(
+                        f"{self.path} sent a line that is not critter serve's protocol: is it "
+                        "critter serve's socket?"
+                    )
+                return msg
+            if len(self._buf) > MAX_LINE_BYTES:
+                raise CritterError(
+                    f"{self.path} sent over {MAX_LINE_BYTES >> 20} MiB without a line end: it is "
+                    "not critter serve's socket"
+                )
             left = max(deadline - time.monotonic(), 0.0)
             try:
                 ready, _, _ = select.select([self.sock], [], [], left)

@@ -38,7 +38,7 @@ def _config_file(cwd: Path) -> dict:
     if not path.is_file():
         return {}
     try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        data = tomllib.loads(path.read_text(encoding="utf-8-sig"))  # (a byte-order mark taken)
     except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
         raise CritterError(f"cannot read {path}: {e}; fix or remove the file") from None
     unknown = sorted(set(data) - {"link", "baud", "key", "timeout"})
@@ -47,10 +47,13 @@ def _config_file(cwd: Path) -> dict:
             f"{path} has unknown keys {unknown}: it takes only link, baud, key and timeout"
         )
     for name, kind in (("link", str), ("key", str), ("baud", int), ("timeout", (int, float))):
-        if name in data and not isinstance(data[name], kind):
+        if name in data and (not isinstance(data[name], kind) or isinstance(data[name], bool)):
             raise CritterError(f"{path}: {name} has the wrong type")
+    for name in ("link", "key"):
+        if name in data and (not data[name] or "\0" in data[name]):
+            raise CritterError(f"{path}: {name} = {data[name]!r} is not a {name}: fix or remove it")
     if "key" in data:
-        data["key"] = str((path.parent / data["key"]).resolve())
+        data["key"] = str((path.parent / Path(data["key"]).expanduser()).resolve())
     return data
 
 
@@ -62,14 +65,18 @@ def check_link(link: str) -> str:
                 f"link {link!r}: use a serial device (/dev/ttyUSB0), tcp://host:port, "
                 "socket://host:port or rfc2217://host:port"
             )
-        if link.startswith(("tcp://", "socket://")):
+        if link.startswith(("tcp://", "socket://", "rfc2217://")):
             _host, sep, port = link.split("://", 1)[1].rpartition(":")
-            if not sep or not port.isdigit():
-                raise CritterError(f"link {link!r} needs a port: tcp://host:port")
+            if not sep or not (port.isascii() and port.isdigit()):
+                scheme = link.split("://", 1)[0]
+                raise CritterError(f"link {link!r} needs a port: {scheme}://host:port")
             if not 0 < int(port) < 65536:
                 raise CritterError(f"link {link!r}: the port {port} is not in 1..65535")
     elif not link:
         raise CritterError("the link is empty: pass --link /dev/ttyUSB0 or tcp://host:port")
+    if "\0" in link:
+        raise CritterError(f"link {link!r} holds a NUL character: pass --link /dev/ttyUSB0 or "
+                           "tcp://host:port")  # fmt: skip
     return link
 
 
@@ -96,15 +103,19 @@ def resolve(
             'no signing key: pass --key FILE, set CRITTER_KEY, or write key = "FILE" in '
             f"{CONFIG_FILE} (`critter keys new FILE` makes one)"
         )
-    key_file = Path(key_text)
+    key_file = Path(key_text).expanduser()
+    if key_file.is_dir():
+        raise CritterError(f"key file {key_file} is a directory: give the key file in it")
     if not key_file.is_file():
         raise CritterError(
             f"key file {key_file} does not exist: `critter keys new {key_file}` makes one"
         )
-    baud = baud or conf.get("baud") or DEFAULT_BAUD
+    # (`is None`, not `or`: a 0 from the file is out of range, not a request for the default)
+    if baud is None:
+        baud = conf.get("baud", DEFAULT_BAUD)
     if not 300 <= baud <= 12_000_000:
         raise CritterError(f"baud {baud} is out of range: use a rate such as 115200")
-    timeout_text = env.get("CRITTER_TIMEOUT") or conf.get("timeout") or DEFAULT_TIMEOUT_S
+    timeout_text = env.get("CRITTER_TIMEOUT") or conf.get("timeout", DEFAULT_TIMEOUT_S)
     try:
         timeout = float(timeout_text)
     except ValueError:

@@ -27,6 +27,8 @@ def open_transport(settings: Settings) -> Any:
     link = settings.link
     if link.startswith("tcp://"):
         host, _, port = link.removeprefix("tcp://").rpartition(":")
+        if host.startswith("[") and host.endswith("]"):
+            host = host[1:-1]  # an IPv6 address, tcp://[::1]:PORT
         try:
             sock = socket.create_connection((host or "127.0.0.1", int(port)), CONNECT_TIMEOUT_S)
         except OSError as e:
