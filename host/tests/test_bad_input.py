@@ -229,6 +229,8 @@ def test_files_and_values_are_checked_before_a_link_opens(tmp_path: Path, log: P
     refused(run("bank", "check", tmp_path / "absent.parquet", *nowhere), "does not exist")
     refused(run("params", "set", "learner.1.gamma=1.5", *nowhere), "outside [0, 1]")
     refused(run("replay", tmp_path), "is a directory")
+    refused(run("trial", "--learner", "0", "--orientations", "1", "--headings", "nan",
+                *nowhere), "--headings 'nan'")  # fmt: skip
     empty = rewrite(log, tmp_path / "empty.parquet", table=lambda t: t.slice(0, 0))
     refused(run("study", empty, "--grid", "alpha_theta=0.1", "--threads"), "no learned transition")
 

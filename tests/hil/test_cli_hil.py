@@ -298,6 +298,12 @@ def test_a_cut_pull_resumes_to_the_same_file_and_refuses_a_new_epoch(session) ->
         refused = cli("logs", "pull", str(out), code=2)
         assert "not the one" in refused.stderr and "restarted" in refused.stderr, refused.stderr
         assert partial.read_bytes() == wrong
+    # A resume record that does not read is named, with what to delete, and kept.
+    for damaged in ("{not json", "[1, 2]", '{"epoch": 1}'):
+        meta.write_text(damaged)
+        refused = cli("logs", "pull", str(out), code=2)
+        assert "is damaged" in refused.stderr and "delete it" in refused.stderr, refused.stderr
+        assert meta.read_text() == damaged
     partial.unlink()
     meta.unlink()
 

@@ -75,7 +75,18 @@ def pull(
     start = info.start
     data = bytearray()
     if data_path.exists() and meta_path.exists():
-        meta = json.loads(meta_path.read_text())
+        try:
+            meta = json.loads(meta_path.read_text(encoding="utf-8"))
+            if (
+                not isinstance(meta, dict)
+                or not isinstance(meta.get("start"), int)
+                or not {"epoch", "experiment"} <= meta.keys()
+            ):
+                raise ValueError("not a resume record")
+        except (OSError, ValueError, KeyError) as e:
+            raise CritterError(
+                f"{meta_path} is damaged ({e}): delete it and {data_path} to pull the log anew"
+            ) from None
         if meta["epoch"] != info.epoch or meta["experiment"] != experiment.to_json():
             raise CritterError(
                 f"{data_path} is of log epoch {meta['epoch']}, the robot's log is now epoch "

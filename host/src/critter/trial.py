@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import json
+import math
 import socket
 from dataclasses import dataclass
 from pathlib import Path
@@ -398,6 +399,8 @@ def register(app: typer.Typer) -> None:
         else:
             try:
                 heads = [float(h) for h in headings.split(",")]
+                if not all(math.isfinite(h) for h in heads):
+                    raise ValueError("not finite")
             except ValueError:
                 raise CritterError(
                     f"--headings {headings!r}: give degrees like 0,120,240"
