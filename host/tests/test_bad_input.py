@@ -175,6 +175,11 @@ def test_replay_never_writes_over_its_inputs_and_names_what_it_cannot_do(
             "past the log's")  # fmt: skip
     refused(run("replay", log, "--out", tmp_path / "missing" / "o.npz"), "does not exist")
     refused(run("replay", log, "--out", tmp_path), "is a directory")
+    # A checkpoint's file that cannot be written is refused before the replay reaches it.
+    (tmp_path / "c-100.npz").mkdir()
+    refused(run("replay", log, "--checkpoints", "100", "--out", tmp_path / "c.npz"),
+            "--checkpoints 100: its file")  # fmt: skip
+    assert not (tmp_path / "c.npz").exists()
     # Weights of another experiment (other ranges): said so, not "DIFFERS".
     other = rewrite(
         log,

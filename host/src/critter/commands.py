@@ -587,6 +587,8 @@ def register(app: typer.Typer) -> None:
                     f"--out would write {path} over an input of this replay: give another --out"
                 )
         check_output(out, "--out")
+        for n in marks:  # each checkpoint's file too, before the replay reaches it
+            check_output(checkpoint_path(n), f"--checkpoints {n}: its file")
         against = Weights.load(compare) if compare is not None else None
         if against is not None:
             check_same_experiment(
