@@ -235,11 +235,8 @@ def run(
         )
     # The trajectory after the summary, which one that cannot be written keeps.
     failures = [error] if error else []
-    if trajectory:
-        try:
-            _write_trajectory(trajectory, rows)
-        except OSError as e:
-            failures.append(f"cannot write the trajectory {trajectory}: {e.strerror or e}")
+    if trajectory and (failed := _trajectory_failure(trajectory, rows)):
+        failures.append(failed)
     for message in failures[:-1]:
         typer.echo(f"error: {message}", err=True)
     if failures:
@@ -349,10 +346,17 @@ def oracle(
 
 def write_trajectory(path: Path, rows) -> None:
     """Write the path as a tick,x,y,theta CSV; exits with a one-line error if it cannot."""
+    if failed := _trajectory_failure(path, rows):
+        _fail(failed)
+
+
+def _trajectory_failure(path: Path, rows) -> str | None:
+    """Write the path as a tick,x,y,theta CSV; the error to print if it cannot be written."""
     try:
         _write_trajectory(path, rows)
     except OSError as e:
-        _fail(f"cannot write the trajectory {path}: {e.strerror or e}")
+        return f"cannot write the trajectory {path}: {e.strerror or e}"
+    return None
 
 
 def _write_trajectory(path: Path, rows) -> None:

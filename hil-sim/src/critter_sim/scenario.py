@@ -51,6 +51,12 @@ class Dock:
     beacon_clock_error: float  # relative error of the dock's clock, so pulses drift past ticks
     beacon_intensity: float  # raw counts at 1 m, straight on
 
+    def box(self):
+        """The dock as the solid box the physics and the IR rays meet (physics.Box)."""
+        from critter_sim.physics import Box
+
+        return Box(self.x, self.y, math.radians(self.facing_deg), self.width, self.depth)
+
 
 @dataclass(frozen=True)
 class MagneticDisturbance:
@@ -125,7 +131,7 @@ class Scenario:
     def with_start(self, x: float, y: float, heading_deg: float) -> Scenario:
         """This scenario with another start; ValueError for a start that is not a finite
         number, or that leaves the body outside the walls or on the dock (as the loader's)."""
-        from critter_sim.physics import BODY_RADIUS, Box
+        from critter_sim.physics import BODY_RADIUS
 
         for name, v in (("x", x), ("y", y), ("heading_deg", heading_deg)):
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
@@ -136,8 +142,7 @@ class Scenario:
                 f"start ({x:g}, {y:g}) puts the robot (radius {r} m) outside the "
                 f"{self.pen.width:g} x {self.pen.height:g} m pen"
             )
-        d = self.dock
-        if Box(d.x, d.y, math.radians(d.facing_deg), d.width, d.depth).push_out(x, y, r):
+        if self.dock.box().push_out(x, y, r):
             raise ValueError(f"start ({x:g}, {y:g}) overlaps the dock: choose another start")
         return replace(self, start=Pose(float(x), float(y), float(heading_deg)))
 
@@ -314,10 +319,7 @@ def scenario_from_data(source: str, data: dict[str, Any]) -> Scenario:
     )
     b.done()
     t.done()
-    from critter_sim.physics import Box
-
-    box = Box(dock.x, dock.y, math.radians(dock.facing_deg), dock.width, dock.depth)
-    if box.push_out(start.x, start.y, BODY_RADIUS) is not None:
+    if dock.box().push_out(start.x, start.y, BODY_RADIUS) is not None:
         raise ScenarioError(
             source,
             "start",

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from critter_protocol.sensors import SENSOR_COUNT, SENSOR_NAMES, sensor_index
-from critter_sim.physics import COMMAND_LIMIT, DT, LATENCY_TICKS, Body, Box
+from critter_sim.physics import COMMAND_LIMIT, DT, LATENCY_TICKS, Body
 from critter_sim.scenario import Scenario, load_scenario
 from critter_sim.sensors import MAX_DELAY, SensorNode
 
@@ -82,6 +82,15 @@ def _check_commands(wheel_commands: Sequence[int], flags: Sequence[int]) -> None
             raise ValueError(f"flags {m} is {f!r}; flags are bytes, integers in 0..255")
 
 
+def _sensor(sensor: int | str) -> int:
+    """A sensor's index from its name or index; ValueError for an index out of range (or a
+    bool, a float)."""
+    k = sensor_index(sensor) if isinstance(sensor, str) else sensor
+    if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < SENSOR_COUNT:
+        raise ValueError(f"sensor index {k!r} is out of range 0..{SENSOR_COUNT - 1}")
+    return k
+
+
 def _motor(motor: object) -> int:
     """A motor index, 0, 1 or 2; ValueError for anything else (1.0 and True too)."""
     if isinstance(motor, bool) or not isinstance(motor, int) or motor not in (0, 1, 2):
@@ -121,10 +130,8 @@ class Simulator:
         # Each motor turns a little differently per unit of controller output (about 1.5%);
         # the closed-loop controller corrects it (physics.Body.advance).
         gains = tuple(float(g) for g in 1.0 + 0.015 * gain_rng.standard_normal(3))
-        d = scenario.dock
-        dock = Box(d.x, d.y, math.radians(d.facing_deg), d.width, d.depth)
         self.body = Body(scenario.pen.width, scenario.pen.height, gains,
-                         scenario.ambient.temperature_c, dock)  # fmt: skip
+                         scenario.ambient.temperature_c, scenario.dock.box())  # fmt: skip
         for m in self.body.motors:
             m.temperature_c = scenario.ambient.temperature_c + 1.5
         self.node = SensorNode(scenario)
@@ -296,9 +303,7 @@ class Simulator:
 
     def stick_sensor(self, sensor: int | str, value: int | None = None) -> None:
         """Make a sensor report a constant: ``value``, or its current reading."""
-        k = sensor_index(sensor) if isinstance(sensor, str) else sensor
-        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < SENSOR_COUNT:
-            raise ValueError(f"sensor index {k!r} is out of range 0..{SENSOR_COUNT - 1}")
+        k = _sensor(sensor)
         v = self._reading[k] if value is None else int(value)
         if not -32768 <= v <= 32767:
             raise ValueError(f"stuck value {v} does not fit the int16 sensor signal")
@@ -306,10 +311,7 @@ class Simulator:
         self._reading[k] = v
 
     def unstick_sensor(self, sensor: int | str) -> None:
-        k = sensor_index(sensor) if isinstance(sensor, str) else sensor
-        if isinstance(k, bool) or not isinstance(k, int) or not 0 <= k < SENSOR_COUNT:
-            raise ValueError(f"sensor index {k!r} is out of range 0..{SENSOR_COUNT - 1}")
-        self.stuck.pop(k, None)
+        self.stuck.pop(_sensor(sensor), None)
 
     def watchdog_stop(self, motor: int) -> None:
         """Controller ``motor``'s command watchdog expired (no WheelCommand for a while; see
