@@ -33,7 +33,7 @@ from pathlib import Path
 
 from critter.errors import CritterError
 from critter.experiment import Experiment
-from critter.params import ALGORITHMS, TRACES, sensor_of
+from critter.params import ALGORITHMS, TRACES, int_in, sensor_of
 
 BANK_FORMAT = "critter-bank"
 BANK_VERSION = 1
@@ -90,11 +90,7 @@ def read_bank(path: Path, experiment: Experiment) -> Experiment:
         if "reward_sensor" not in t:
             raise CritterError(f"{path}: learner {i} needs reward_sensor (a sensor name)")
         base = t.get("base", 0)
-        if (
-            isinstance(base, bool)
-            or not isinstance(base, int)
-            or not 0 <= base < len(experiment.learners)
-        ):
+        if not int_in(base, 0, len(experiment.learners) - 1):
             raise CritterError(
                 f"{path}: learner {i}: base must be one of the log's learners "
                 f"0..{len(experiment.learners) - 1}"

@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 
 from critter.errors import CritterError
-from critter.params import ALGORITHMS, TRACES
+from critter.params import ALGORITHMS, TRACES, int_in
 from critter_protocol.messages import Algorithm, ParameterId, TraceKind
 from critter_protocol.sensors import SENSOR_COUNT, SENSOR_NAMES
 
@@ -43,12 +43,7 @@ class LearnerSpec:
             raise ValueError(f"algorithm {self.algorithm!r} is not one of {sorted(ALGORITHMS)}")
         if self.trace not in TRACES:
             raise ValueError(f"trace {self.trace!r} is not one of {sorted(TRACES)}")
-        sensor = self.reward_sensor
-        if (
-            isinstance(sensor, bool)
-            or not isinstance(sensor, int)
-            or not 0 <= sensor < SENSOR_COUNT
-        ):
+        if not int_in(self.reward_sensor, 0, SENSOR_COUNT - 1):
             raise ValueError(
                 f"reward sensor {self.reward_sensor!r} is not in 0..{SENSOR_COUNT - 1}"
             )
@@ -67,7 +62,7 @@ class LearnerSpec:
 
 def _raw(value) -> int:
     """A raw sensor value of a calibrated range: an int16 integer."""
-    if isinstance(value, bool) or not isinstance(value, int) or not -32768 <= value <= 32767:
+    if not int_in(value, -32768, 32767):
         raise ValueError(f"range bound {value!r} is not a raw sensor value (-32768..32767)")
     return value
 

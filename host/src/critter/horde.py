@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 
 from critter.errors import CritterError
-from critter.params import TRACES
+from critter.params import TRACES, int_in
 from critter_protocol.sensors import SENSOR_COUNT, SENSOR_NAMES
 
 HORDE_FORMAT = "critter-horde"
@@ -239,7 +239,7 @@ def _keys(t: dict, allowed: set[str], place: str) -> None:
 
 
 def _sensor(value: object, place: str) -> int:
-    if isinstance(value, int) and not isinstance(value, bool) and 0 <= value < SENSOR_COUNT:
+    if int_in(value, 0, SENSOR_COUNT - 1):
         return value
     if isinstance(value, str) and value in SENSOR_NAMES:
         return SENSOR_NAMES.index(value)

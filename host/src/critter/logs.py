@@ -23,6 +23,7 @@ import numpy as np
 
 from critter.errors import CritterError
 from critter.experiment import Experiment, read_experiment
+from critter.params import int_in
 from critter.steplog import (
     CHUNK_BYTES,
     MU_ONE_Q15,
@@ -379,6 +380,6 @@ def _records_of(table, meta: dict) -> tuple[Records, Experiment, int]:
 def log_epoch(meta: dict) -> int:
     """The log's epoch from its record: the robot's u16 epoch number."""
     epoch = meta["epoch"]
-    if isinstance(epoch, bool) or not isinstance(epoch, int) or not 0 <= epoch <= 0xFFFF:
+    if not int_in(epoch, 0, 0xFFFF):
         raise ValueError(f"epoch {epoch!r} is not a log epoch (an integer 0..65535)")
     return epoch

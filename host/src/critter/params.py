@@ -66,6 +66,12 @@ GLOBAL_NAMES = {
 }
 
 
+def int_in(value: object, lo: int, hi: int) -> bool:
+    """Whether `value` is an integer (not a bool, not a float) in lo..hi, both included: the
+    check of an index or a count read from a file."""
+    return isinstance(value, int) and not isinstance(value, bool) and lo <= value <= hi
+
+
 def sensor_of(text: str) -> int:
     """A sensor by name (MagX) or index (13)."""
     if text.isascii() and text.isdigit():
