@@ -391,3 +391,16 @@ def test_a_singular_fixed_point_system_takes_least_squares(monkeypatch) -> None:
         np.linalg.solve(np.zeros((1, 1)), np.ones((1, 1)))
     theta = td_fixed_points(tr, np.ones((1, 1)), 1.0, 0.0, replacing=False)
     assert np.isfinite(theta).all() and (theta == 0.0).all()
+
+
+def test_the_hosts_trace_check_is_the_firmwares() -> None:
+    """The bounds of firmware/app/src/horde_bank.rs's a_prediction_trace_bound_matches_the_slot:
+    γ = 0.99, λ = 0.9 (as f32) keep an entry 117 steps, 6 features each: the 702 entries of a
+    prediction slot exactly; λ = 0.91 does not fit accumulating (130 steps), does replacing (108)."""
+    from critter.horde import f32, prediction_trace_steps
+
+    assert prediction_trace_steps(f32(0.99), f32(0.9), "accumulating") == 117
+    assert prediction_trace_steps(f32(0.99), f32(0.91), "accumulating") is None
+    assert prediction_trace_steps(f32(0.99), f32(0.91), "replacing") == 108
+    assert prediction_trace_steps(1.0, 1.0, "replacing") is None
+    assert prediction_trace_steps(0.8, 0.0, "accumulating") == 2

@@ -81,7 +81,7 @@ def test_the_thesis_firmware_says_it_has_no_horde(native_binary, harness, tmp_pa
         harness.stop_process(proc)
 
 
-def test_a_horde_that_does_not_fit_is_refused_and_changes_nothing(session) -> None:
+def test_a_horde_that_does_not_fit_is_refused_and_changes_nothing(session, monkeypatch) -> None:
     cli, work = session
     cli("idle")
     # `params get` lists the robot's other parameters; the demons are `bank show`'s.
@@ -93,10 +93,22 @@ def test_a_horde_that_does_not_fit_is_refused_and_changes_nothing(session) -> No
     big.write_text(HORDE.read_text() + '\n[[control]]\nsensor = "Light0"\ngoal = "maximize"\n'
                    "gamma = 0.5\n")  # fmt: skip
     assert "pool holds 92 and 108" in cli("bank", "set", str(big), code=2).stderr
-    # γλ whose trace outlives the prediction slot: the firmware refuses it and names it.
+    # γλ whose trace outlives the prediction slot: the host refuses it before it sends
+    # anything, so the robot's demons keep their weights and its log its epoch.
     long = work / "long.toml"
     long.write_text('format = "critter-horde"\nversion = 1\n[[prediction]]\nsensor = "Light0"\n'
                     "gamma = 0.999\nlambda = 0.95\n")  # fmt: skip
+    epoch = cli("logs", "list", "--json")["logs"][0]["epoch"]
+    refused = cli("bank", "set", str(long), code=2).stderr
+    assert "prediction Light0 γ=0.999" in refused and "lower its γ or λ" in refused
+    assert refused.count("\n") == 1
+    assert cli("logs", "list", "--json")["logs"][0]["epoch"] == epoch
+    assert cli("bank", "show", "--json")["config_hash"] == before["config_hash"]
+    # Past the host's check, the firmware refuses it too, names it, and puts the previous
+    # horde back (as a new experiment).
+    import critter.horde
+
+    monkeypatch.setattr(critter.horde, "prediction_trace_steps", lambda *_: 1)
     refused = cli("bank", "set", str(long), code=2).stderr
     assert "DemonTrace" in refused and "lower its gamma or lambda" in refused
     assert "demon 0 (Light0" in refused and "previous horde is back" in refused

@@ -659,7 +659,11 @@ mod tests {
         let mut c = DEFAULT_PREDICTION;
         c.gamma = 0.99;
         assert_eq!(check_demon(&c, false), Ok(()));
-        // λ = 0.91: an accumulating trace keeps its entries 129 steps, a replacing one 107.
+        // λ = 0.91: an accumulating trace keeps its entries 130 steps, a replacing one 108
+        // (host/tests/test_horde.py holds the host's copy of this check to the same bounds).
+        let (g, l) = (f64::from(0.99f32), f64::from(0.91f32));
+        assert_eq!(trace_steps(g, l, TraceKind::Accumulating), Some(130));
+        assert_eq!(trace_steps(g, l, TraceKind::Replacing), Some(108));
         c.lambda = 0.91;
         assert_eq!(check_demon(&c, false), Err(Argument::DemonTrace));
         c.trace = WireTrace::Replacing;

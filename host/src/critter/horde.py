@@ -480,6 +480,31 @@ def read_robot_horde(robot) -> Horde | None:
     return from_wire(configs)
 
 
+# A prediction slot's trace entries and the features a step adds to it, and the learner's
+# trace threshold (critter_learn::horde::PREDICTION_TRACE_CAPACITY, the firmware's
+# horde_bank::ACTIVE and critter_learn::learner::DEFAULT_TRACE_THRESHOLD).
+PREDICTION_TRACE_CAPACITY = 702
+PREDICTION_ACTIVE = 6
+TRACE_THRESHOLD = 1.0 / 65536.0
+
+
+def prediction_trace_steps(gamma: float, lam: float, trace: str) -> int | None:
+    """The robot's check of a prediction demon's trace (horde_bank::trace_steps and
+    check_demon, from the f32 values it holds): the steps a trace entry stays at or above the
+    threshold, or None when the entries that many steps add would not fit its slot."""
+    gl = gamma * lam
+    if gl >= 1.0:
+        return None
+    x = 1.0 / (1.0 - gl) if trace == "accumulating" else 1.0
+    steps = 1
+    while x >= TRACE_THRESHOLD:
+        x *= gl
+        steps += 1
+        if steps > PREDICTION_TRACE_CAPACITY:
+            return None
+    return steps if steps * PREDICTION_ACTIVE <= PREDICTION_TRACE_CAPACITY else None
+
+
 def set_robot_horde(robot, horde: Horde, progress=None) -> Horde:
     """Configures the robot's horde (Idle only; a new experiment) and reads it back; returns
     what the robot holds. HordeError if the firmware has no horde or its pool is too small."""
@@ -498,6 +523,16 @@ def set_robot_horde(robot, horde: Horde, progress=None) -> Horde:
             f"the horde has {n_c} control and {n_p} prediction demons; the board's pool holds "
             f"{cap.control} and {cap.prediction}: leave demons out of the horde file"
         )
+    for p in horde.prediction:
+        if prediction_trace_steps(f32(p.gamma), f32(p.lam), p.trace) is None:
+            # Refused here, before anything is sent: the robot refuses it too, but only once
+            # its shape is set, and its previous horde then comes back as a new experiment.
+            raise HordeError(
+                f"prediction {p.name} (λ={p.lam:.3g}, {p.trace} trace) would keep more trace "
+                f"entries alive than a prediction slot's {PREDICTION_TRACE_CAPACITY} "
+                f"({PREDICTION_ACTIVE} features a step): lower its γ or λ (γ = 0.99 with "
+                'λ = 0.9 fills a slot), or give it trace = "replacing"'
+            )
     before = read_robot_horde(robot)
     wire = to_wire(horde)
     names = [d.name for d in (*horde.control, *horde.prediction)]
