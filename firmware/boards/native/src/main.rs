@@ -97,7 +97,8 @@ const USAGE: &str =
   --horde        a horde the host configures (critter bank set), 92 control and 108
                  prediction demon slots, instead of the fixed thesis bank";
 
-fn parse_args() -> Result<Args, String> {
+/// The arguments, or None for `--help` (the usage, asked for: not an error).
+fn parse_args() -> Result<Option<Args>, String> {
     let mut host_port = None;
     let mut bus_port = None;
     let mut key_file = None;
@@ -130,17 +131,17 @@ fn parse_args() -> Result<Args, String> {
                     .map_err(|_| format!("--bind {v}: not an IP address\n{USAGE}"))?;
             }
             "--horde" => horde = true,
-            "-h" | "--help" => return Err(USAGE.to_string()),
+            "-h" | "--help" => return Ok(None),
             other => return Err(format!("unknown argument {other}\n{USAGE}")),
         }
     }
-    Ok(Args {
+    Ok(Some(Args {
         host_port: host_port.ok_or_else(|| format!("--host-port is required\n{USAGE}"))?,
         bus_port: bus_port.ok_or_else(|| format!("--bus-port is required\n{USAGE}"))?,
         key_file,
         bind,
         horde,
-    })
+    }))
 }
 
 /// The Error frame a second host connection gets before it is closed.
@@ -161,9 +162,13 @@ fn link_busy_frame() -> Vec<u8> {
 
 fn main() -> ExitCode {
     let args = match parse_args() {
-        Ok(a) => a,
+        Ok(Some(a)) => a,
+        Ok(None) => {
+            println!("{USAGE}");
+            return ExitCode::SUCCESS;
+        }
         Err(message) => {
-            eprintln!("{message}");
+            eprintln!("error: {message}");
             return ExitCode::from(2);
         }
     };
