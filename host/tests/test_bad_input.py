@@ -340,3 +340,32 @@ def test_a_study_of_one_evaluation_writes_json_a_strict_parser_reads(
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout, parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
     assert data["rows"] and all(r["se"] is None for r in data["rows"])
+
+
+def test_sim_control_names_a_port_that_is_no_simulator(monkeypatch: pytest.MonkeyPatch) -> None:
+    """--sim-control given the robot's own port (or anything that answers no JSON line) is
+    named at once and let go, rather than holding the robot's one host connection; an address
+    without a port is named as such."""
+    import socket
+    import threading
+
+    from critter import trial
+    from critter.errors import CritterError
+
+    nowhere = ["--link", "tcp://127.0.0.1:1"]
+    refused(run("trial", "--learner", "0", "--orient", "sim", "--sim-control", "localhost",
+                *nowhere), "'localhost' is not HOST:PORT")  # fmt: skip
+    monkeypatch.setattr(trial, "CONTROL_HELLO_S", 0.3)
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        held = []
+        taker = threading.Thread(target=lambda: held.append(server.accept()[0]), daemon=True)
+        taker.start()
+        port = server.getsockname()[1]
+        with pytest.raises(CritterError, match="does not answer as the simulator's control"):
+            trial.SimControl(f"127.0.0.1:{port}")
+        taker.join(5)
+        [conn] = held
+        with conn:
+            conn.settimeout(5)
+            assert b'"op": "stats"' in conn.recv(1 << 16)  # it was asked, then let go:
+            assert conn.recv(1 << 16) == b""

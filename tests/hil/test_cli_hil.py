@@ -323,10 +323,12 @@ def test_trial_one_learner_with_orient_sim(session) -> None:
     rec = cli(
         "trial", "--learner", "MagX", "--steps", "30", "--orientations", "3", "--trials", "2",
         "--orient", "sim", "--sim-control", f"127.0.0.1:{control_port}",
-        "--weights", str(work / "replay-500.npz"), "--weights", str(work / "robot.npz"),
+        "--weights", str(work / "robot.npz"), "--weights", str(work / "replay-500.npz"),
         "--plot", str(plot), "--json",
     )  # fmt: skip
-    first, second = rec["results"]
+    second, first = rec["results"]
+    # The checkpoints were pushed in turn; the robot's own weights are back.
+    assert cli("weights", "pull", str(work / "after-trial.npz"), "--json")["weights_crc"] == own
     assert first["decisions"] == 500 and second["decisions"] >= DECISIONS
     for r in rec["results"]:
         assert r["learner"] == 1 and len(r["evaluations"]) == 6
@@ -343,6 +345,7 @@ def test_sigint_during_learn_leaves_the_robot_idle_with_wheels_stopped(session) 
     cli, _work, control_port, env = session
     critter = shutil.which("critter") or str(Path(sys.executable).parent / "critter")
     proc = subprocess.Popen(
+    own = cli("weights", "pull", str(work / "before-trial.npz"), "--json")["weights_crc"]
         [critter, "learn", "--decisions", "1000000"],
         env={**os.environ, **env},
         stdout=subprocess.PIPE,

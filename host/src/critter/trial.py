@@ -15,6 +15,7 @@ import enum
 import json
 import math
 import socket
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -36,7 +37,13 @@ from critter.cli_common import (
     emit,
     motion_signals,
 )
-from critter.commands import check_same_experiment, leave_idle, progress_bar, push_weights
+from critter.commands import (
+    check_same_experiment,
+    leave_idle,
+    progress_bar,
+    pull_weights,
+    push_weights,
+)
 from critter.errors import CritterError
 from critter.experiment import Experiment, read_experiment
 from critter.orient import Spinner
@@ -88,19 +95,36 @@ def average_return(rewards: np.ndarray, gamma: float) -> float:
     return total / len(rewards)
 
 
+# Seconds the simulator's control channel has to answer its first request.
+CONTROL_HELLO_S = 3.0
+
+
 class SimControl:
     """The simulator's test-control channel: one JSON request per line (critter_sim.control)."""
 
     def __init__(self, address: str) -> None:
+        fix = "start critter-sim with --control-port PORT and pass --sim-control HOST:PORT"
         host, _, port = address.removeprefix("tcp://").rpartition(":")
+        if not (port.isascii() and port.isdigit() and 0 < int(port) < 65536):
+            raise CritterError(f"--sim-control {address!r} is not HOST:PORT: {fix}")
         try:
             self.sock = socket.create_connection((host or "127.0.0.1", int(port)), 3.0)
-        except (OSError, ValueError) as e:
+        except OSError as e:
             raise CritterError(
-                f"cannot reach the simulator's control channel at {address}: {e}; start "
-                "critter-sim with --control-port PORT and pass --sim-control HOST:PORT"
+                f"cannot reach the simulator's control channel at {address}: {e}; {fix}"
             ) from None
         self.file = self.sock.makefile("rw")
+        # Something else on that port (the robot's own host link, say) answers no JSON line,
+        # and would keep the connection it was given.
+        try:
+            self.sock.settimeout(CONTROL_HELLO_S)
+            self(op="stats")
+            self.sock.settimeout(None)
+        except CritterError:
+            self.close()
+            raise CritterError(
+                f"{address} does not answer as the simulator's control channel: {fix}"
+            ) from None
 
     def __call__(self, **request) -> dict:
         try:
@@ -212,11 +236,14 @@ def run_trials(
     experiment = read_experiment(robot)
     results = []
     total = len(checkpoints) * len(learners) * trials * orientations
+    # Checkpoints are pushed in turn; the robot's own weights go back when the trials end, so
+    # that a later `learn` goes on from what its step log replays to.
+    own = pull_weights(robot)[0] if any(p is not None for p in checkpoints) else None
     spinner = None
-    if orient == Orient.spin:
-        spinner = Spinner(robot)
-        spinner.survey()
     try:
+        if orient == Orient.spin:
+            spinner = Spinner(robot)
+            spinner.survey()
         return _run_trials(
             robot, experiment, results, total, learners, checkpoints, steps, orientations,
             trials, orient, headings, sim, spinner, quiet,
@@ -224,6 +251,24 @@ def run_trials(
     finally:
         if spinner is not None:
             spinner.close()
+        if own is not None:
+            _restore_weights(robot, own, experiment)
+
+
+def _restore_weights(robot: Robot, own: Weights, experiment: Experiment) -> None:
+    """The robot's own weights back after a trial of checkpoints; if the link fails, they are
+    saved, and the one line says how to push them."""
+    try:
+        robot.stop_to_idle()
+        push_weights(robot, own, experiment, Path("the robot's own weights"))
+    except CritterError as e:
+        keep = Path(f"robot-weights-{int(time.time())}.npz")
+        own.save(keep)
+        typer.echo(
+            f"could not put the robot's own weights back after the trials ({e}): they are in "
+            f"{keep}; `critter weights push {keep}` puts them back",
+            err=True,
+        )
 
 
 def _run_trials(
