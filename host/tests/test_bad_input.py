@@ -211,6 +211,9 @@ def test_keys_horde_and_bank_refusals(tmp_path: Path, log: Path) -> None:
     bank.write_text('format = "critter-bank"\nversion = 1\n[[learner]]\n'
                     'reward_sensor = "Light0"\nalgorithm = ["td"]\n')  # fmt: skip
     refused(run("replay", log, "--bank", bank), "algorithm must be one of")
+    # a --bank that is missing is named before the --report that only a horde takes
+    refused(run("replay", log, "--bank", tmp_path / "nosuch.toml", "--report", tmp_path / "r"),
+            "nosuch.toml does not exist")  # fmt: skip
 
 
 def test_demo_resume_and_studies_check_their_input_before_any_work(
@@ -234,6 +237,10 @@ def test_files_and_values_are_checked_before_a_link_opens(tmp_path: Path, log: P
     refused(run("bank", "check", tmp_path / "absent.parquet", *nowhere), "does not exist")
     refused(run("params", "set", "learner.1.gamma=1.5", *nowhere), "outside [0, 1]")
     refused(run("replay", tmp_path), "is a directory")
+    # before the robot moves for the calibration's 15 s, not after
+    refused(run("calibrate", "--out", tmp_path / "none" / "r.toml", *nowhere), "does not exist")
+    refused(run("calibrate", "--out", tmp_path / "r.toml", "--upload", tmp_path / "u.toml",
+                *nowhere), "not both")  # fmt: skip
     refused(run("trial", "--learner", "0", "--orientations", "1", "--headings", "nan",
                 *nowhere), "--headings 'nan'")  # fmt: skip
     empty = rewrite(log, tmp_path / "empty.parquet", table=lambda t: t.slice(0, 0))

@@ -351,9 +351,15 @@ def register(app: typer.Typer) -> None:
     @app.command()
     @command
     def calibrate(
-        out: Annotated[Path, typer.Option(help="Where to save the ranges.")] = Path("ranges.toml"),
+        out: Annotated[
+            Path | None,
+            typer.Option(
+                help="Where to save the ranges. Default: ranges.toml.", show_default=False
+            ),
+        ] = None,
         upload: Annotated[
-            Path | None, typer.Option(help="Send these saved ranges instead of calibrating.")
+            Path | None,
+            typer.Option(help="Send these saved ranges instead of calibrating (saves none)."),
         ] = None,
         timeout: Annotated[float, typer.Option(help="Seconds to wait for the routine.")] = 120.0,
         link: LinkOption = None,
@@ -363,7 +369,15 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """The §5.2.8 calibration: each action for 5 s while every sensor's range is recorded;
         prints and saves the ranges (`--upload FILE` sends saved ones instead)."""
+        if upload is not None and out is not None:
+            raise CritterError(
+                "give --out or --upload, not both: --upload sends saved ranges and saves none"
+            )
         uploaded = read_ranges(upload) if upload is not None else None
+        out = Path("ranges.toml") if out is None else out
+        if uploaded is None:
+            # before the robot moves: a path that cannot be written would lose the ranges
+            check_output(out, "--out")
         motion_signals()
         with connect(link, key, baud) as robot:
             try:
@@ -577,6 +591,9 @@ def register(app: typer.Typer) -> None:
             raise CritterError(
                 "--compare checks a replay of the robot's own bank against its weights: leave "
                 "out --bank (or --compare)"
+            if bank_file is not None:
+                # a --bank that does not read is what to fix first (a horde file meant, perhaps)
+                read_bank(bank_file, experiment)
             )
         marks = parse_checkpoints(checkpoints)
         checkpoint_path = lambda n: out.with_name(f"{out.stem}-{n}{out.suffix}")  # noqa: E731
