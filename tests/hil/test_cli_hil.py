@@ -25,6 +25,7 @@ import pytest
 from typer.testing import CliRunner
 
 from critter.cli import app
+from critter.logs import METADATA_KEY
 
 pytestmark = [pytest.mark.hil, pytest.mark.slow]
 
@@ -153,6 +154,28 @@ def test_calibrate_learn_pull_log_and_replay_bit_exact(session) -> None:
     assert csv["records"] == pulled["records"]
     mcap = cli("logs", "pull", str(work / "log.mcap"), "--format", "mcap", "--json")
     assert mcap["records"] == pulled["records"] and mcap["format"] == "mcap"
+    # OUT is replaced by the same log pulled again, not by another experiment's, nor is a file
+    # of another kind written over (--force replaces either).
+    assert cli("logs", "pull", str(log), "--json")["records"] == pulled["records"]
+    notes = work / "notes.parquet"
+    notes.write_text("not a log")
+    refused = cli("logs", "pull", str(notes), code=2)
+    assert refused.stderr.count("\n") == 1 and "is not a critter log" in refused.stderr
+    assert notes.read_text() == "not a log"
+    older = work / "older.parquet"
+    meta = json.loads(table.schema.metadata[METADATA_KEY])
+    pq.write_table(
+        table.replace_schema_metadata(
+            {METADATA_KEY: json.dumps({**meta, "epoch": meta["epoch"] ^ 1})}
+        ),
+        older,
+    )
+    refused = cli("logs", "pull", str(older), code=2)
+    assert "holds the log of another experiment" in refused.stderr and "--force" in refused.stderr
+    assert pq.read_table(older).num_rows == table.num_rows
+    assert cli("logs", "pull", str(older), "--force", "--json")["epoch"] == meta["epoch"]
+    refused = cli("logs", "pull", str(work), code=2)
+    assert f"OUT {work} is a directory" in refused.stderr
 
     weights = cli("weights", "pull", str(work / "robot.npz"), "--json")
     assert weights["decisions"] == learned["learners"][0]["steps"]
@@ -320,6 +343,7 @@ def test_trial_one_learner_with_orient_sim(session) -> None:
     )  # fmt: skip
     assert bad.stderr.startswith("error: ") and "is not a critter weights file" in bad.stderr
     assert bad.stderr.count("\n") == 1
+    own = cli("weights", "pull", str(work / "before-trial.npz"), "--json")["weights_crc"]
     rec = cli(
         "trial", "--learner", "MagX", "--steps", "30", "--orientations", "3", "--trials", "2",
         "--orient", "sim", "--sim-control", f"127.0.0.1:{control_port}",
@@ -345,7 +369,6 @@ def test_sigint_during_learn_leaves_the_robot_idle_with_wheels_stopped(session) 
     cli, _work, control_port, env = session
     critter = shutil.which("critter") or str(Path(sys.executable).parent / "critter")
     proc = subprocess.Popen(
-    own = cli("weights", "pull", str(work / "before-trial.npz"), "--json")["weights_crc"]
         [critter, "learn", "--decisions", "1000000"],
         env={**os.environ, **env},
         stdout=subprocess.PIPE,

@@ -469,25 +469,34 @@ def register(app: typer.Typer) -> None:
             str, typer.Option("--format", help="parquet, csv or mcap (JSON messages, robot time).")
         ] = "parquet",
         log: Annotated[int, typer.Option(help="Which log.")] = 0,
+        force: Annotated[
+            bool,
+            typer.Option("--force", help="Replace OUT even if it holds another experiment's log."),
+        ] = False,
         link: LinkOption = None,
         key: KeyOption = None,
         baud: BaudOption = None,
         as_json: JsonOption = False,
     ) -> None:
         """Pull the step log, every reply's and chunk's CRC and sequence checked; pulling again
-        after a cut resumes from OUT.partial."""
+        after a cut resumes from OUT.partial. OUT is replaced only by the same log pulled
+        again (`--force` replaces another)."""
         if fmt not in logfiles.FORMATS:
             raise CritterError(f"--format {fmt!r}: use one of {', '.join(logfiles.FORMATS)}")
+        check_output(out, "OUT")
         t0 = time.monotonic()
-        with connect(link, key, baud) as robot, progress_bar(as_json) as bar:
-            task = bar.add_task("log", total=None)
-            result = logfiles.pull(
-                robot,
-                out,
-                fmt=fmt,
-                log=log,
-                progress=lambda done, total: bar.update(task, completed=done, total=total),
-            )
+        with connect(link, key, baud) as robot:
+            if not force:
+                logfiles.check_replaces(robot, out, log)
+            with progress_bar(as_json) as bar:
+                task = bar.add_task("log", total=None)
+                result = logfiles.pull(
+                    robot,
+                    out,
+                    fmt=fmt,
+                    log=log,
+                    progress=lambda done, total: bar.update(task, completed=done, total=total),
+                )
         seconds = time.monotonic() - t0
         rec = {
             "path": str(out),
@@ -582,6 +591,9 @@ def register(app: typer.Typer) -> None:
             emit(as_json, rec, lambda: print_horde(rec))
             return
         if report is not None:
+            if bank_file is not None:
+                # a --bank that does not read is what to fix first (a horde file meant, perhaps)
+                read_bank(bank_file, experiment)
             raise CritterError(
                 "--report is for a horde's replay; a bank's replay writes weights (--out): "
                 "leave out --report"
@@ -591,9 +603,6 @@ def register(app: typer.Typer) -> None:
             raise CritterError(
                 "--compare checks a replay of the robot's own bank against its weights: leave "
                 "out --bank (or --compare)"
-            if bank_file is not None:
-                # a --bank that does not read is what to fix first (a horde file meant, perhaps)
-                read_bank(bank_file, experiment)
             )
         marks = parse_checkpoints(checkpoints)
         checkpoint_path = lambda n: out.with_name(f"{out.stem}-{n}{out.suffix}")  # noqa: E731

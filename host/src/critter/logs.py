@@ -66,7 +66,8 @@ def pull(
     log: int = 0,
     progress: Callable[[int, int], None] | None = None,
 ) -> PullResult:
-    """Pull log `log` to `out`; resumes from `out.partial` when one of the same epoch exists."""
+    """Pull log `log` to `out`; resumes from `out.partial` when one of the same epoch exists
+    (`check_replaces` first keeps a file at `out` that is not the same log)."""
     logs = robot.list_logs().logs
     info = next((i for i in logs if i.log == log), None)
     if info is None:
@@ -140,6 +141,29 @@ def pull(
         records=len(records),
         overwritten_chunks=info.overwritten,
     )
+
+
+def check_replaces(robot, out: Path, log: int = 0) -> None:
+    """CritterError if a file at `out` is anything but the robot's log `log` (its epoch and
+    experiment) pulled before, which a pull again only extends: another experiment's log, or a
+    file of another kind, is kept (`critter logs pull` replaces it with `--force`)."""
+    if not (out.exists() or out.is_symlink()):
+        return
+    info = next((i for i in robot.list_logs().logs if i.log == log), None)
+    if info is None:
+        raise CritterError(f"the robot has no log {log}: `critter logs list` shows its logs")
+    epoch, experiment = info.epoch, read_experiment(robot)
+    keep = "give another path, or --force to replace it"
+    try:
+        _table, meta = read(out)
+        old = log_epoch(meta)
+    except (CritterError, KeyError, ValueError):
+        raise CritterError(f"{out} exists and is not a critter log: {keep}") from None
+    if old != epoch or meta.get("experiment") != experiment.to_json():
+        raise CritterError(
+            f"{out} holds the log of another experiment (epoch {old}); the robot's log is "
+            f"epoch {epoch}: {keep}"
+        )
 
 
 def _check_same_log(robot, log: int, info, start: int, data: bytearray, data_path: Path) -> None:
