@@ -396,7 +396,8 @@ def test_a_singular_fixed_point_system_takes_least_squares(monkeypatch) -> None:
 def test_the_hosts_trace_check_is_the_firmwares() -> None:
     """The bounds of firmware/app/src/horde_bank.rs's a_prediction_trace_bound_matches_the_slot:
     γ = 0.99, λ = 0.9 (as f32) keep an entry 117 steps, 6 features each: the 702 entries of a
-    prediction slot exactly; λ = 0.91 does not fit accumulating (130 steps), does replacing (108)."""
+    prediction slot exactly; λ = 0.91 does not fit accumulating (130 steps), does replacing
+    (108)."""
     from critter.horde import f32, prediction_trace_steps
 
     assert prediction_trace_steps(f32(0.99), f32(0.9), "accumulating") == 117
