@@ -88,6 +88,16 @@ def test_help_explains_units():
         (["fixed-point", "--lambda", "-0.1"], "between 0 and 1"),
         (["distribution", "--domain", "randomwalk", "--behaviour", "1.2"], "in [0, 1]"),
         (["fixed-point", "--domain", "randomwalk", "--behaviour", "1.0"], "not unique"),
+        # the figures' and the settling study's options, checked before the runs
+        (["figure-4-2", "--out", "f.txt"], "ending in .png"),
+        (["figure-4-2", "--steps", "5"], "at least 10"),
+        (["figure-4-2", "--seed", "-1"], "--seed -1"),
+        (["figure-6-3", "--alpha", "-1"], "--alpha -1: give a finite step size"),
+        (["figure-6-3", "--eta", "nan"], "--eta nan"),
+        (["figure-6-3", "--seed", "-1"], "--seed -1"),
+        (["settle-episodes", "--episodes", "500"], "fewer than one --window"),
+        (["settle-episodes", "--tolerance", "0"], "--tolerance 0"),
+        (["settle-episodes", "--alpha", "inf"], "--alpha inf"),
     ],
 )
 def test_bad_input_exits_2_with_an_error_naming_the_fix(args, fix):

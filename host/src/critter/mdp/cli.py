@@ -4,13 +4,14 @@ from __future__ import annotations
 
 import enum
 import json
+import math
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
 import typer
 
-from critter.cli_common import command
+from critter.cli_common import PLOT_SUFFIXES, check_output, command
 from critter.mdp import domains
 from critter.mdp.errors import MdpInputError
 from critter.mdp.exact import FiniteMdp, state_action_distribution, td_fixed_point
@@ -79,6 +80,18 @@ def check_lambda(lam: float) -> float:
     if not 0.0 <= lam <= 1.0:
         raise MdpInputError(f"--lambda {lam:g} is outside [0, 1]; give λ between 0 and 1")
     return lam
+
+
+def check_seed(seed: int) -> int:
+    if not 0 <= seed < 2**64:
+        raise MdpInputError(f"--seed {seed}: give a whole number from 0 to 2^64 - 1")
+    return seed
+
+
+def check_step(name: str, value: float) -> float:
+    if not (math.isfinite(value) and value >= 0):
+        raise MdpInputError(f"--{name} {value:g}: give a finite step size of at least 0")
+    return value
 
 
 def fail(err: Exception) -> typer.Exit:
@@ -282,6 +295,10 @@ def figure_4_2_command(
     try:
         check_positive("runs", runs)
         check_positive("steps", steps)
+        if steps < 10:
+            raise MdpInputError(f"--steps {steps}: give at least 10 (one bin of the curve)")
+        check_seed(seed)
+        check_output(out, "--out", PLOT_SUFFIXES)
         curves = experiments.figure_4_2(runs=runs, steps=steps, scalar=scalar.value, seed=seed)
     except MdpInputError as err:
         raise fail(err) from None
@@ -340,6 +357,10 @@ def figure_6_3_command(
     try:
         check_lambda(lam)
         check_positive("episodes", episodes)
+        check_step("alpha", alpha)
+        check_step("eta", eta)
+        check_seed(seed)
+        check_output(out, "--out", PLOT_SUFFIXES)
         trace = experiments.gridworld_weights(
             kind=kind.value, lam=lam, alpha_theta=alpha, eta=eta, episodes=episodes,
             scalar=scalar.value, seed=seed,
@@ -419,6 +440,16 @@ def settle_episodes_command(
         check_lambda(lam)
         check_positive("episodes", episodes)
         check_positive("window", window)
+        check_step("alpha", alpha)
+        check_step("eta", eta)
+        check_seed(seed)
+        if episodes < window:
+            raise MdpInputError(
+                f"--episodes {episodes} is fewer than one --window of {window}: give more "
+                "episodes or a smaller window"
+            )
+        if not (math.isfinite(tolerance) and tolerance > 0):
+            raise MdpInputError(f"--tolerance {tolerance:g}: give a finite distance above 0")
         with Progress(console=Console(stderr=True), transient=True) as bar:
             task = bar.add_task(f"{kind.value} episodes", total=episodes)
             trace = experiments.gridworld_weights(
