@@ -230,6 +230,11 @@ def test_demo_resume_and_studies_check_their_input_before_any_work(
     refused(run("reference", log, "--out", tmp_path / "missing" / "r.json"), "does not exist")
     refused(run("reference", log, "--levels", tmp_path / "nonexist.json"),
             "not a demo results.json")  # fmt: skip
+    # a seed the run streams cannot take, before the cluster starts (it failed every task)
+    for chapter in ("chapter4", "chapter6"):
+        refused(run("experiment", chapter, "--seed", "-1", "--cache-dir", tmp_path / "c"),
+                "--seed -1")  # fmt: skip
+    assert not (tmp_path / "c").exists()
 
 
 def test_files_and_values_are_checked_before_a_link_opens(tmp_path: Path, log: Path) -> None:

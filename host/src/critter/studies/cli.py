@@ -66,6 +66,13 @@ def _positive(name: str, value: int) -> None:
         raise CritterError(f"--{name} {value} must be at least 1")
 
 
+def _seed(value: int) -> int:
+    # (each run's stream is seeded from it and the run's number, within 64 bits)
+    if not 0 <= value < 2**63:
+        raise CritterError(f"--seed {value}: give a whole number from 0 to 2^63 - 1")
+    return value
+
+
 def _scalar(value: str) -> str:
     if value not in ("f64", "fixed"):
         raise CritterError(f"--scalar {value!r} is not known; use f64 or fixed")
@@ -114,7 +121,11 @@ def chapter4_command(
         if steps < 10:
             raise CritterError(f"--steps {steps}: give at least 10 (one 10-step bin)")
         cfg = c4.Config(
-            runs=runs, steps=steps, runs_per_task=runs_per_task, seed=seed, scalar=_scalar(scalar)
+            runs=runs,
+            steps=steps,
+            runs_per_task=runs_per_task,
+            seed=_seed(seed),
+            scalar=_scalar(scalar),
         )
         update, bar = rich_progress("chapter 4 tasks")
         with bar, Runner(cache_dir, scheduler, workers, processes, update) as runner:
@@ -232,7 +243,7 @@ def chapter6_command(
             td_episodes=td_episodes,
             sample_episodes=sample_episodes,
             replacing_steps=replacing_steps,
-            seed=seed,
+            seed=_seed(seed),
             scalar=_scalar(scalar),
         )
         update, bar = rich_progress("chapter 6 tasks")
