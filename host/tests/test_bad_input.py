@@ -381,3 +381,19 @@ def test_sim_control_names_a_port_that_is_no_simulator(monkeypatch: pytest.Monke
             conn.settimeout(5)
             assert b'"op": "stats"' in conn.recv(1 << 16)  # it was asked, then let go:
             assert conn.recv(1 << 16) == b""
+
+
+def test_a_study_of_a_horde_log_is_refused(tmp_path: Path, log: Path) -> None:
+    """A log pulled from a horde firmware has no thesis bank to study: named, not an empty
+    table with exit 0."""
+    from critter.horde import horde_to_json, read_horde
+
+    root = Path(__file__).resolve().parents[2]
+    horde = horde_to_json(read_horde(root / "host" / "hordes" / "horde.toml"))
+
+    def as_horde(m: dict) -> dict:
+        m["experiment"] = {**m["experiment"], "learners": [], "horde": horde}
+        return m
+
+    hlog = rewrite(log, tmp_path / "horde.parquet", meta=as_horde)
+    refused(run("study", hlog, "--grid", "alpha_theta=0.1", "--threads"), "horde firmware")

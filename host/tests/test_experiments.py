@@ -311,3 +311,23 @@ def test_committed_results_are_generated():
             assert (root / fig).is_file(), fig
     report = root / "EXPERIMENTS.md"
     assert report.read_text() == render(out, report)
+
+
+def test_a_grid_that_changes_nothing_has_no_best_point() -> None:
+    from critter.studies.logstudy import best_points
+
+    grid = {"alpha_theta": [0.05, 0.1]}
+    rows = [
+        {"alpha_theta": 0.05, "learner": 0, "average_reward": 0.5},
+        {"alpha_theta": 0.1, "learner": 0, "average_reward": 0.5},
+        {"alpha_theta": 0.05, "learner": 1, "average_reward": 0.4},
+        {"alpha_theta": 0.1, "learner": 1, "average_reward": 0.7},
+    ]
+    best = best_points(rows, grid, [0, 1])
+    assert best[0]["tie"] and best[0]["alpha_theta"] == 0.05
+    assert not best[1]["tie"] and best[1] == {
+        "alpha_theta": 0.1,
+        "average_reward": 0.7,
+        "tie": False,
+    }
+    assert not best_points(rows[:1], grid, [0])[0]["tie"]  # one point: best by default, no tie

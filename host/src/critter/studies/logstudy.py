@@ -169,6 +169,11 @@ def run_study(
     records, experiment, _ = read_records(log)
     if not any(not d.start for d in decisions(records)):
         raise CritterError(f"{log} holds no learned transition: pull a log of a learning run")
+    if experiment.horde is not None or not experiment.learners:
+        raise CritterError(
+            f"{log} was pulled from a horde firmware: a study replays a thesis bank's learners; "
+            "`critter replay LOG --bank horde.toml` learns and scores a horde's demons"
+        )
     n = len(experiment.learners)
     chosen = list(range(n)) if learners is None else learners
     bad = [k for k in chosen if not 0 <= k < n]
@@ -223,11 +228,7 @@ def run_study(
                     "per_start": [float(x) for x in per],
                 }
             )
-    best = {}
-    for k in chosen:
-        mine = [r for r in rows if r["learner"] == k]
-        b = max(mine, key=lambda r: r["average_reward"])
-        best[k] = {name: b[name] for name in grid} | {"average_reward": b["average_reward"]}
+    best = best_points(rows, grid, chosen)
     return {
         "log": str(log),
         "grid": grid,
@@ -240,6 +241,22 @@ def run_study(
         "best": best,
         "stats": stats.to_json(),
     }
+
+
+def best_points(rows: list[dict], grid: dict, chosen: list[int]) -> dict[int, dict]:
+    """Per learner, the grid point of the highest average reward (the first of equals), and
+    `tie`: whether every point of a grid of more than one came out the same, so that no point
+    is best (a policy the grid does not change)."""
+    best = {}
+    for k in chosen:
+        mine = [r for r in rows if r["learner"] == k]
+        b = max(mine, key=lambda r: r["average_reward"])
+        tie = len(mine) > 1 and all(r["average_reward"] == b["average_reward"] for r in mine)
+        best[k] = {name: b[name] for name in grid} | {
+            "average_reward": b["average_reward"],
+            "tie": tie,
+        }
+    return best
 
 
 def plot(result: dict, path: Path) -> Path:
@@ -430,6 +447,12 @@ def register(app: typer.Typer) -> None:
             )
         Console().print(table)
         for k, b in result["best"].items():
+            if b["tie"]:
+                typer.echo(
+                    f"learner {k}: the same at every grid point ({b['average_reward']:.4f}): "
+                    "no point is best"
+                )
+                continue
             typer.echo(
                 f"learner {k}: best "
                 + ", ".join(f"{n}={b[n]:g}" for n in g)
