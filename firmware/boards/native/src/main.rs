@@ -205,7 +205,12 @@ fn main() -> ExitCode {
     ) {
         (Ok(h), Ok(b)) => (h, b),
         (Err(e), _) | (_, Err(e)) => {
-            eprintln!("error: cannot listen: {e}; pick free ports or pass 0");
+            let fix = if e.kind() == std::io::ErrorKind::AddrNotAvailable {
+                "--bind an address of this machine (127.0.0.1, or 0.0.0.0 for all)"
+            } else {
+                "pick free ports or pass 0"
+            };
+            eprintln!("error: cannot listen on {}: {e}; {fix}", args.bind);
             return ExitCode::from(2);
         }
     };
