@@ -876,7 +876,8 @@ def run_learning(
                     delta=f"|δ| {deltas}",
                 )
                 robot.pump(0.2)
-            bar.update(task, completed=decisions)
+            # what the robot learned: short of N when another client stopped it
+            bar.update(task, completed=max(0, min(steps - start[0], decisions)))
     except KeyboardInterrupt:
         leave_idle(robot)
     status = robot.stop_to_idle()
