@@ -304,6 +304,59 @@ def test_learn_fails_when_the_robot_stops_short_and_waits_for_another_run() -> N
     assert busy.sent == []
 
 
+class StalledStandIn(LearningStandIn):
+    """A robot whose LearnFor leaves it held in a safety stop with the bus silent: Stopped,
+    `bus_timeout`, no tick and no step after the first `moving` status reads."""
+
+    def __init__(self, moving: int):
+        from critter_protocol.messages import Fault, ModeKind
+
+        super().__init__(ModeKind.Idle, lambda s: s)
+        self.moving, self.stopped = moving, []
+        self.fault = int(Fault.BUS_TIMEOUT)
+
+    def status(self):
+        from critter_protocol.messages import ModeKind
+
+        if self.mode == ModeKind.Idle:
+            return self.ns(mode=self.mode, learners=1, tick=7, faults=0)
+        if self.moving > 0:
+            self.moving -= 1
+            self.steps += 1
+            return self.ns(mode=self.mode, learners=1, tick=7, faults=0)
+        return self.ns(mode=ModeKind.Stopped, learners=1, tick=7, faults=self.fault)
+
+    def set_mode(self, mode):
+        from critter_protocol.messages import ModeKind
+
+        self.sent.append(mode)
+        self.mode = ModeKind.Learning
+
+    def stop_to_idle(self):
+        from critter_protocol.messages import ModeKind
+
+        self.stopped.append(self.steps)
+        self.mode = ModeKind.Idle
+        return self.status()
+
+
+def test_learn_stops_when_no_decision_is_learned_for_the_stall_time() -> None:
+    """A robot bus gone silent (a stopped simulator) holds the robot in its safety stop, in
+    Learning: learn stops it (Idle) after --stall seconds without a learned decision and says
+    how far it got, where it waited for ever."""
+    from critter.commands import run_learning
+    from critter.errors import CritterError
+
+    robot = StalledStandIn(moving=3)
+    with pytest.raises(
+        CritterError, match=r"0.3 s \(robot Stopped, faults bus_timeout.*after 3 of 500"
+    ):
+        run_learning(robot, 500, timeout=None, quiet=True, stall=0.3)
+    assert robot.stopped == [1003]
+    refused(run("learn", "--decisions", "5", "--stall", "inf", "--link", "tcp://127.0.0.1:1"),
+            "finite number of seconds")  # fmt: skip
+
+
 def test_an_error_before_any_work_prints_only_itself(tmp_path: Path, log: Path) -> None:
     # No empty progress display before the error, on a console that is not a terminal.
     bad = tmp_path / "bad.parquet"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 import tomllib
 from collections.abc import Callable
@@ -412,8 +413,18 @@ def register(app: typer.Typer) -> None:
             ),
         ],
         timeout: Annotated[
-            float | None, typer.Option(help="Give up after this many seconds.")
+            float | None,
+            typer.Option(help="Give up after this many seconds. Default: no limit.", min=0),
         ] = None,
+        stall: Annotated[
+            float,
+            typer.Option(
+                help="Give up after this many seconds without a learned decision (a robot "
+                "stopped by a fault that does not clear, such as a silent robot bus); 0: wait "
+                "for ever.",
+                min=0,
+            ),
+        ] = STALL_S,
         link: LinkOption = None,
         key: KeyOption = None,
         baud: BaudOption = None,
@@ -421,9 +432,13 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """Learn online under the behaviour policy for N decisions; Ctrl-C leaves the robot Idle
         with the wheels stopped."""
+        if not math.isfinite(stall) or (timeout is not None and not math.isfinite(timeout)):
+            raise CritterError("--timeout and --stall take a finite number of seconds")
         motion_signals()
         with connect(link, key, baud) as robot:
-            rec = run_learning(robot, decisions, timeout, quiet=as_json)
+            rec = run_learning(
+                robot, decisions, timeout, quiet=as_json, stall=stall if stall > 0 else None
+            )
         emit(as_json, rec, lambda: print_learning(rec))
 
     # ------------------------------------------------------------------ logs
@@ -815,16 +830,23 @@ def print_ranges(ranges: dict[int, tuple[int, int]], saved: Path | None) -> None
         typer.echo(f"saved {saved}")
 
 
+# Seconds `learn` waits without a learned decision before it stops the robot and says so.
+STALL_S = 30.0
+
+
 def run_learning(
     robot: Robot,
     decisions: int,
     timeout: float | None,
     quiet: bool,
     started: Callable[[], None] | None = None,
+    stall: float | None = STALL_S,
 ) -> dict:
     """Learn for exactly `decisions` learning updates, counted by the robot (Mode::LearnFor:
     the firmware returns to Idle with the wheels stopped at the last one); Idle on Ctrl-C or a
-    timeout too. `started` runs once the robot learns (as in `run_calibration`)."""
+    timeout too, and when no decision is learned for `stall` seconds (None: wait for ever): a
+    robot held in a safety stop by a fault that does not clear (a silent robot bus, say). `started` runs once the robot
+    learns (as in `run_calibration`)."""
     s = robot.status()
     if s.mode in (ModeKind.Calibrating, ModeKind.Learning, ModeKind.Evaluating):
         # Another client's run (through `critter serve`): a LearnFor now would cut it short.
@@ -836,6 +858,7 @@ def run_learning(
     start = [robot.learner_status(k).steps for k in range(n)]
     t0 = time.monotonic()
     deadline = None if timeout is None else t0 + timeout
+    progressed, last = t0, start[0]
     robot.set_mode(Mode.LearnFor(decisions=decisions))
     if started is not None:
         started()
@@ -864,6 +887,19 @@ def run_learning(
                     raise CritterError(
                         f"learned {steps - start[0]} of {decisions} decisions in {timeout:g} s: "
                         "the robot is Idle; is the robot bus (or simulator) running?"
+                    )
+                if steps != last:
+                    progressed, last = now, steps
+                elif stall is not None and now - progressed > stall:
+                    # A safety stop that does not clear (no motors or sensors on the bus: a
+                    # stopped simulator) would hold the robot in Learning for ever.
+                    robot.stop_to_idle()
+                    raise CritterError(
+                        f"no decision learned for {stall:g} s (robot "
+                        f"{ModeKind(status.mode).name}, faults "
+                        f"{', '.join(faults_of(status.faults)) or 'none'}, tick {status.tick}), "
+                        f"after {steps - start[0]} of {decisions}: the robot is Idle; is the "
+                        "robot bus (or simulator) running? (--stall sets the wait)"
                     )
                 deltas = " ".join(
                     f"{robot.learner_status(k).recent_abs_delta_q16 / Q16:.3f}" for k in range(n)
