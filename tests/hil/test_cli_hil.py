@@ -556,3 +556,22 @@ def test_orient_spin_reaches_headings_the_simulator_confirms(session, harness) -
     assert abs(apart(north, truth[120][0]) - 120) <= bound, truth
     assert abs(apart(north, truth[240][0]) - 240) <= bound, truth
     assert min(apart(north, truth[0][1]), apart(truth[0][1], north)) <= bound, truth
+
+
+def test_learn_on_a_robot_whose_bus_is_silent_stops_after_the_stall_time(
+    native_binary, harness, tmp_path
+) -> None:
+    """A firmware with no simulator on its robot bus: learn puts it in Idle after --stall
+    seconds without a learned decision and names the bus, where it waited for ever."""
+    proc, host_port, _bus = harness.start_native(native_binary)
+    try:
+        cli = Cli({"CRITTER_LINK": f"tcp://127.0.0.1:{host_port}",
+                   "CRITTER_KEY": str(harness.key_file), "CRITTER_RUNS": "off"})  # fmt: skip
+        t0 = time.monotonic()
+        stalled = cli("learn", "--decisions", "10", "--stall", "2", code=2).stderr
+        assert time.monotonic() - t0 < 30
+        assert "no decision learned for 2 s" in stalled and "bus_timeout" in stalled, stalled
+        assert "after 0 of 10" in stalled and "the robot is Idle" in stalled
+        assert cli("status", "--once", "--json")["mode"] in ("Idle", "Stopped")
+    finally:
+        harness.stop_process(proc)
