@@ -238,7 +238,9 @@ def run_trials(
     total = len(checkpoints) * len(learners) * trials * orientations
     # Checkpoints are pushed in turn; the robot's own weights go back when the trials end, so
     # that a later `learn` goes on from what its step log replays to.
-    own = pull_weights(robot)[0] if any(p is not None for p in checkpoints) else None
+    # (A horde's demons have no weights file: its checkpoints are refused below.)
+    pushes = experiment.horde is None and any(p is not None for p in checkpoints)
+    own = pull_weights(robot)[0] if pushes else None
     spinner = None
     try:
         if orient == Orient.spin:
