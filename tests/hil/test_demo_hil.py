@@ -7,6 +7,7 @@ kept and marked partial)."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import socket
 import subprocess
@@ -130,11 +131,16 @@ def _port_open(port: int) -> bool:
 
 
 def test_ctrl_c_during_learning_stops_everything_and_keeps_partial_results(native_binary, tmp_path):
+    """Ctrl-C as a terminal sends it: SIGINT to the demo's whole process group. The firmware and
+    the simulator, in groups of their own, are left to the demo, which puts the robot in Idle
+    before it stops them (in the demo's group, the firmware died first and Idle could not be
+    confirmed)."""
     out = tmp_path / "demo-out"
     proc = subprocess.Popen(
         [CRITTER, "demo", "--quick", "--decisions", "100000", "--checkpoints", "100000",
          "--out", str(out)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        start_new_session=True,
     )  # fmt: skip
     try:
         deadline = time.monotonic() + 120
@@ -144,13 +150,14 @@ def test_ctrl_c_during_learning_stops_everything_and_keeps_partial_results(nativ
             assert time.monotonic() < deadline, "the demo did not reach learning"
             time.sleep(0.2)
         time.sleep(3.0)
-        proc.send_signal(signal.SIGINT)
+        os.killpg(proc.pid, signal.SIGINT)
         _stdout, stderr = proc.communicate(timeout=60)
     finally:
         if proc.poll() is None:
             proc.kill()
     assert proc.returncode == 130, stderr[-2000:]
     assert "interrupted" in stderr and "partial" in stderr
+    assert "could not confirm" not in stderr and "Traceback" not in stderr, stderr[-2000:]
     results = json.loads((out / "results.json").read_text())
     jsonschema.validate(results, json.loads(SCHEMA.read_text()))
     assert results["partial"] is True

@@ -62,7 +62,9 @@ def _stop(proc: subprocess.Popen | None, sig: int = signal.SIGTERM, wait: float 
 @dataclass
 class Pair:
     """A running firmware and its simulator. `stop()` ends both (the simulator first, so it
-    writes its trajectory)."""
+    writes its trajectory). Each runs in a process group of its own, so that a Ctrl-C at the
+    terminal, which reaches the demo's whole group, leaves them to the demo: it puts every
+    robot in Idle before it stops them."""
 
     index: int
     board: str
@@ -122,7 +124,7 @@ class Pair:
             self.firmware = subprocess.Popen(
                 [str(image), "--host-port", "0", "--bus-port", "0", "--key-file",
                  str(self.key_file)],
-                stdout=subprocess.PIPE, stderr=err, text=True,
+                stdout=subprocess.PIPE, stderr=err, text=True, process_group=0,
             )  # fmt: skip
             assert self.firmware.stdout is not None
             line = self.firmware.stdout.readline().split()
@@ -146,7 +148,7 @@ class Pair:
             self.firmware = subprocess.Popen(
                 [str(ROOT / "firmware" / "boards" / "qemu" / "run-qemu.sh"), str(image),
                  str(self.host_port), str(self.bus_port)],
-                stdout=err, stderr=subprocess.STDOUT, text=True,
+                stdout=err, stderr=subprocess.STDOUT, text=True, process_group=0,
             )  # fmt: skip
         self.control_port = free_port()
         sim = shutil.which("critter-sim") or str(Path(sys.executable).parent / "critter-sim")
@@ -161,6 +163,7 @@ class Pair:
             stdout=(self.logs / f"{self.name}-sim.json").open("w"),
             stderr=(self.logs / f"{self.name}-sim.log").open("w"),
             text=True,
+            process_group=0,
         )
         self._wait_up()
         return self
