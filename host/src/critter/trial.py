@@ -232,6 +232,7 @@ def run_trials(
     headings: list[float],
     sim: SimControl | None,
     quiet: bool,
+    restore: bool = True,
 ) -> list[dict]:
     experiment = read_experiment(robot)
     results = []
@@ -239,7 +240,7 @@ def run_trials(
     # Checkpoints are pushed in turn; the robot's own weights go back when the trials end, so
     # that a later `learn` goes on from what its step log replays to.
     # (A horde's demons have no weights file: its checkpoints are refused below.)
-    pushes = experiment.horde is None and any(p is not None for p in checkpoints)
+    pushes = restore and experiment.horde is None and any(p is not None for p in checkpoints)
     own = pull_weights(robot)[0] if pushes else None
     spinner = None
     try:
@@ -427,6 +428,14 @@ def register(app: typer.Typer) -> None:
                 "weights)."
             ),
         ] = None,
+        restore: Annotated[
+            bool,
+            typer.Option(
+                "--restore/--no-restore",
+                help="After --weights checkpoints, put the robot's own weights back (default), "
+                "or leave the last checkpoint on it (a robot that learns no more).",
+            ),
+        ] = True,
         plot_path: Annotated[
             Path | None, typer.Option("--plot", help="Write a learning-curve PNG.")
         ] = None,
@@ -505,6 +514,7 @@ def register(app: typer.Typer) -> None:
                         heads,
                         sim,
                         as_json,
+                        restore,
                     )
                 except KeyboardInterrupt:
                     leave_idle(robot)

@@ -36,7 +36,7 @@ from critter.demo.procs import ROOT, Pair
 from critter.errors import CritterError
 from critter.experiment import read_experiment
 from critter.steplog import Flag
-from critter.trial import CI_METHOD, SETTLE_TICKS, summary
+from critter.trial import CI_METHOD, summary
 from critter.weights import Weights
 from critter_protocol.messages import Fault, Mode, ModeKind
 from critter_protocol.sensors import SENSOR_COUNT, SENSOR_NAMES
@@ -152,6 +152,14 @@ class Config:
         d["out"] = str(self.out)
         d["resume"] = None if self.resume is None else str(self.resume)
         return d
+
+
+def _oracle_worker_init() -> None:
+    """The oracle's worker process leaves Ctrl-C to the demo, which cancels what it has not
+    started: with the demo's own handlers (inherited by fork) a Ctrl-C at the terminal raised
+    KeyboardInterrupt inside the pool and printed its traceback. SIGTERM ends it quietly."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def critter_exe() -> str:
@@ -467,33 +475,30 @@ class Demo:
                     jobs[p.index].append(("trial", c, assignment[p.index]))
         jobs[random_pair.index].append(("random", None, None))
         evaluations = cfg.trials * cfg.orientations
-        per_eval = cfg.steps * 10 + SETTLE_TICKS + 40
+        # Counted in evaluations done, as each set of trials ends (its ticks would count the
+        # world's time between evaluations too).
         expected = {
-            i: sum(len(j[2]) * evaluations * per_eval if j[0] == "trial" else evaluations * per_eval
-                   for j in js)
+            i: sum(len(j[2]) * evaluations if j[0] == "trial" else evaluations for j in js)
             for i, js in jobs.items()
-        }  # fmt: skip
+        }
+        self.evaluations_done = dict.fromkeys(expected, 0)
         self.trial_results: dict[tuple[int, int], dict] = {}
-        oracle_pool = cf.ProcessPoolExecutor(max_workers=1)
+        oracle_pool = cf.ProcessPoolExecutor(max_workers=1, initializer=_oracle_worker_init)
         oracle_futures = self.oracle_futures = self._submit_oracle(oracle_pool)
         pool = cf.ThreadPoolExecutor(len(self.pairs))
         try:
             with _bar() as bar:
                 tasks = {
-                    p.index: bar.add_task(f"{p.name} trials (ticks)", total=expected[p.index])
+                    p.index: bar.add_task(f"{p.name} trials (evaluations)", total=expected[p.index])
                     for p in self.pairs
                 }
                 oracle_task = bar.add_task("oracle (evaluations)", total=len(oracle_futures))
-                starts = {p.index: p.sim_tick() or 0 for p in self.pairs}
                 futures = [pool.submit(self._run_jobs, p, jobs[p.index]) for p in self.pairs]
                 while not all(f.done() for f in futures):
                     if any(f.done() and f.exception() is not None for f in futures):
                         break  # one pair failed: the others stop too (finally, below)
                     for p in self.pairs:
-                        t = p.sim_tick()
-                        if t is not None:
-                            done = min(t - starts[p.index], expected[p.index])
-                            bar.update(tasks[p.index], completed=done)
+                        bar.update(tasks[p.index], completed=self.evaluations_done[p.index])
                     bar.update(oracle_task, completed=sum(f.done() for f in oracle_futures))
                     time.sleep(0.5)
                 for f in futures:
@@ -590,7 +595,7 @@ class Demo:
                str(cfg.orientations), "--trials", str(cfg.trials), "--orient", "sim",
                "--sim-control", pair.sim_control, "--headings",
                ",".join(f"{h:g}" for h in self.results["headings_deg"]), "--weights",
-               str(self.checkpoints[c]), "--json"]  # fmt: skip
+               str(self.checkpoints[c]), "--no-restore", "--json"]  # fmt: skip
         cmd += ["--learner", str(k)]
         proc = self._child(cmd, env=pair.env())
         out, err = proc.communicate()
@@ -651,6 +656,8 @@ class Demo:
                         f"log's {logged.sum():.4f} disagree by more than one step's reward",
                     )
             self.trial_results[(k, c)] = r
+            with self.lock:
+                self.evaluations_done[pair.index] += len(r["evaluations"])
         if at != len(rows):
             raise DemoError(
                 "trials", f"{pair.name}: {len(rows) - at} evaluating records belong to no trial"
@@ -673,6 +680,8 @@ class Demo:
                     run["trial"] = t
                     run["pair"] = pair.index
                     self.results["random_runs"].append(run)
+                    with self.lock:
+                        self.evaluations_done[pair.index] += 1
 
     # ------------------------------------------------------------------ collect
     def _collect(self) -> None:
