@@ -86,6 +86,12 @@ def test_a_partial_report_says_so_and_where_it_stopped(tmp_path):
     r = _results(partial=True)
     md = report.write(r, tmp_path)["md"].read_text()
     assert "PARTIAL RESULTS" in md and "`trials`" in md
+    # Stopped before any evaluation: said so, not "0 of 0 learners ... beats random: no".
+    r = _results(partial=True)
+    r["learners"] = []
+    (tmp_path / "none").mkdir()
+    md = report.write(r, tmp_path / "none")["md"].read_text()
+    assert "No learner was evaluated before the run stopped." in md and "0 of 0" not in md
 
 
 @pytest.mark.parametrize(
@@ -213,3 +219,17 @@ def test_the_run_facts_count_safety_stops_inside_evaluations_and_name_idle_ones(
     md = report.write(r, tmp_path)["md"].read_text()
     assert f"| safety stops during evaluations | 3 faulted decisions in 1 of {n} evaluations" in md
     assert "link_timeout_stops 4 (host-link silences over the timeout in any mode, Idle" in md
+
+
+def test_a_heading_error_is_measured_only_against_a_resting_oracle():
+    """results.json and the table agree: a spinning oracle has no heading to rest at, so no
+    learner is given a heading error against where it stopped."""
+    for mode, expect in (("rest", 30.0), ("spin-left", None)):
+        r = _results()
+        lr = r["learners"][0]
+        lr["oracle"]["mode"] = mode
+        lr["checkpoints"][-1]["evaluations"][0]["final_heading_deg"] = 120.0
+        report.analyse(r)
+        assert lr["heading_error_deg"] == expect
+        ev = lr["checkpoints"][-1]["evaluations"][0]
+        assert ev.get("heading_error_deg") == expect

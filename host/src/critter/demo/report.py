@@ -102,8 +102,10 @@ def analyse(results: dict) -> None:
             v = verdict(e.get("records", {}).get("action", []))
             e["verdict"] = v
             per.append(v["verdict"])
+            # Only where the oracle rests (a spinning oracle's heading is where it stopped).
             target = lr["oracle"].get("target_heading_deg")
-            if target is not None and e.get("final_heading_deg") is not None:
+            resting = lr["oracle"].get("mode") == "rest"
+            if resting and target is not None and e.get("final_heading_deg") is not None:
                 err = abs(_wrap_deg(e["final_heading_deg"] - target))
                 e["heading_error_deg"] = err
                 errors.append(err)
@@ -371,7 +373,9 @@ def markdown(results: dict, figures: dict[str, bool]) -> str:
         "starts a new experiment.",
     ]
     s = results.get("summary")
-    if s:
+    if s and not s["learners"]:
+        lines += ["", "No learner was evaluated before the run stopped."]
+    elif s:
         lines += [
             "",
             f"**{s['learners_at_bar']} of {s['learners']} learners** reach a score of "
@@ -380,7 +384,7 @@ def markdown(results: dict, figures: dict[str, bool]) -> str:
         ]
     lines += ["", "## Learners", ""]
     cps = sorted({cp["decisions"] for lr in results["learners"] for cp in lr["checkpoints"]})
-    head = ["learner", "reward"] + [f"{d:,}" for d in cps]
+    head = ["learner", "reward sensor"] + [f"{d:,}" for d in cps]
     head += ["oracle", "random", "score", "beats random", "verdict", "heading error",
              "feature ceiling"]  # fmt: skip
     lines.append("| " + " | ".join(head) + " |")
