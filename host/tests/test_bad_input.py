@@ -349,7 +349,7 @@ def test_learn_stops_when_no_decision_is_learned_for_the_stall_time() -> None:
 
     robot = StalledStandIn(moving=3)
     with pytest.raises(
-        CritterError, match=r"0.3 s \(robot Stopped, faults bus_timeout.*after 3 of 500"
+        CritterError, match=r"0.3 s, after 3 of 500 \(the robot was Stopped with faults bus_timeout"
     ):
         run_learning(robot, 500, timeout=None, quiet=True, stall=0.3)
     assert robot.stopped == [1003]

@@ -437,7 +437,12 @@ def register(app: typer.Typer) -> None:
         motion_signals()
         with connect(link, key, baud) as robot:
             rec = run_learning(
-                robot, decisions, timeout, quiet=as_json, stall=stall if stall > 0 else None
+                robot,
+                decisions,
+                timeout,
+                quiet=as_json,
+                stall=stall if stall > 0 else None,
+                stall_fix=" (--stall sets the wait)",
             )
         emit(as_json, rec, lambda: print_learning(rec))
 
@@ -841,11 +846,13 @@ def run_learning(
     quiet: bool,
     started: Callable[[], None] | None = None,
     stall: float | None = STALL_S,
+    stall_fix: str = "",
 ) -> dict:
     """Learn for exactly `decisions` learning updates, counted by the robot (Mode::LearnFor:
     the firmware returns to Idle with the wheels stopped at the last one); Idle on Ctrl-C or a
     timeout too, and when no decision is learned for `stall` seconds (None: wait for ever): a
-    robot held in a safety stop by a fault that does not clear (a silent robot bus, say). `started` runs once the robot
+    robot held in a safety stop by a fault that does not clear (a silent robot bus, say);
+    `stall_fix` ends that error (the option that sets the wait). `started` runs once the robot
     learns (as in `run_calibration`)."""
     s = robot.status()
     if s.mode in (ModeKind.Calibrating, ModeKind.Learning, ModeKind.Evaluating):
@@ -895,11 +902,11 @@ def run_learning(
                     # stopped simulator) would hold the robot in Learning for ever.
                     robot.stop_to_idle()
                     raise CritterError(
-                        f"no decision learned for {stall:g} s (robot "
-                        f"{ModeKind(status.mode).name}, faults "
-                        f"{', '.join(faults_of(status.faults)) or 'none'}, tick {status.tick}), "
-                        f"after {steps - start[0]} of {decisions}: the robot is Idle; is the "
-                        "robot bus (or simulator) running? (--stall sets the wait)"
+                        f"no decision learned for {stall:g} s, after {steps - start[0]} of "
+                        f"{decisions} (the robot was {ModeKind(status.mode).name} with faults "
+                        f"{', '.join(faults_of(status.faults)) or 'none'} at tick "
+                        f"{status.tick}); it is Idle now: is the robot bus (or simulator) "
+                        f"running?{stall_fix}"
                     )
                 deltas = " ".join(
                     f"{robot.learner_status(k).recent_abs_delta_q16 / Q16:.3f}" for k in range(n)
