@@ -132,9 +132,8 @@ def _port_open(port: int) -> bool:
 
 def test_ctrl_c_during_learning_stops_everything_and_keeps_partial_results(native_binary, tmp_path):
     """Ctrl-C as a terminal sends it: SIGINT to the demo's whole process group. The firmware and
-    the simulator, in groups of their own, are left to the demo, which puts the robot in Idle
-    before it stops them (in the demo's group, the firmware died first and Idle could not be
-    confirmed)."""
+    the simulator ignore it and are left to the demo, which puts the robot in Idle before it
+    stops them (the firmware used to die first, and Idle could not be confirmed)."""
     out = tmp_path / "demo-out"
     proc = subprocess.Popen(
         [CRITTER, "demo", "--quick", "--decisions", "100000", "--checkpoints", "100000",

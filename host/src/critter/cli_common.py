@@ -53,10 +53,12 @@ def _interrupt(signum: int, frame: object) -> None:
 
 
 def motion_signals() -> None:
-    """A command that moves the robot must always answer Ctrl-C (and SIGTERM) by stopping it,
-    even when started with SIGINT ignored (a background job of a non-interactive shell)."""
+    """A command that moves the robot must always answer Ctrl-C (and SIGTERM, and the hangup of
+    its terminal) by stopping it, even when started with SIGINT ignored (a background job of a
+    non-interactive shell)."""
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGHUP, _interrupt)
 
 
 # `critter --serve PATH`, set by the top-level callback for the command that follows.

@@ -41,6 +41,11 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+# Runs a command with SIGINT ignored: an ignored signal stays ignored through exec (the native
+# firmware keeps it so; Python, critter-sim, installs no handler for a SIGINT it finds ignored).
+IGNORE_CTRL_C = ["/bin/sh", "-c", 'trap "" INT; exec "$@"', "sh"]
+
+
 def _drain(stream, path: Path) -> None:
     with path.open("a") as out:
         for line in stream:
@@ -62,9 +67,11 @@ def _stop(proc: subprocess.Popen | None, sig: int = signal.SIGTERM, wait: float 
 @dataclass
 class Pair:
     """A running firmware and its simulator. `stop()` ends both (the simulator first, so it
-    writes its trajectory). Each runs in a process group of its own, so that a Ctrl-C at the
-    terminal, which reaches the demo's whole group, leaves them to the demo: it puts every
-    robot in Idle before it stops them."""
+    writes its trajectory). Both ignore SIGINT (`IGNORE_CTRL_C`), so that a Ctrl-C at the
+    terminal, which reaches the demo's whole process group, leaves them to the demo: it puts
+    every robot in Idle before it stops them. They stay in the demo's group, so a hangup or a
+    SIGTERM to the group ends them with it. (QEMU takes SIGINT itself: a Ctrl-C ends it, and
+    the demo then finds its firmware gone.)"""
 
     index: int
     board: str
@@ -122,9 +129,9 @@ class Pair:
         err = (self.logs / f"{self.name}-firmware.log").open("w")
         if self.board == "native":
             self.firmware = subprocess.Popen(
-                [str(image), "--host-port", "0", "--bus-port", "0", "--key-file",
-                 str(self.key_file)],
-                stdout=subprocess.PIPE, stderr=err, text=True, process_group=0,
+                [*IGNORE_CTRL_C, str(image), "--host-port", "0", "--bus-port", "0",
+                 "--key-file", str(self.key_file)],
+                stdout=subprocess.PIPE, stderr=err, text=True,
             )  # fmt: skip
             assert self.firmware.stdout is not None
             line = self.firmware.stdout.readline().split()
@@ -148,7 +155,7 @@ class Pair:
             self.firmware = subprocess.Popen(
                 [str(ROOT / "firmware" / "boards" / "qemu" / "run-qemu.sh"), str(image),
                  str(self.host_port), str(self.bus_port)],
-                stdout=err, stderr=subprocess.STDOUT, text=True, process_group=0,
+                stdout=err, stderr=subprocess.STDOUT, text=True,
             )  # fmt: skip
         self.control_port = free_port()
         sim = shutil.which("critter-sim") or str(Path(sys.executable).parent / "critter-sim")
@@ -159,11 +166,10 @@ class Pair:
         if self.park_at is not None:
             cmd += ["--pause-at", str(self.park_at)]
         self.sim = subprocess.Popen(
-            cmd,
+            [*IGNORE_CTRL_C, *cmd],
             stdout=(self.logs / f"{self.name}-sim.json").open("w"),
             stderr=(self.logs / f"{self.name}-sim.log").open("w"),
             text=True,
-            process_group=0,
         )
         self._wait_up()
         return self
