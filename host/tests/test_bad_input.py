@@ -450,3 +450,18 @@ def test_a_study_of_a_horde_log_is_refused(tmp_path: Path, log: Path) -> None:
 
     hlog = rewrite(log, tmp_path / "horde.parquet", meta=as_horde)
     refused(run("study", hlog, "--grid", "alpha_theta=0.1", "--threads"), "horde firmware")
+
+
+def test_reference_takes_a_demo_runs_own_evaluation_sizes(tmp_path: Path) -> None:
+    """`make demo QUICK=1 REFERENCE=1` runs `critter reference OUT` with no sizes: it takes the
+    demo's (50 decisions, one heading), where it refused its own default of 250; sizes given
+    that differ from the demo's are still refused."""
+    demo = tmp_path / "demo-out"
+    demo.mkdir()
+    (demo / "results.json").write_text(
+        json.dumps({"config": {"scenario": "lab", "steps": 50, "orientations": 1}})
+    )
+    (demo / "log.parquet").write_bytes(b"not parquet")
+    (demo / "robot.npz").write_bytes(b"")
+    refused(run("reference", demo), "log.parquet is not a critter log")
+    refused(run("reference", demo, "--steps", "250"), "--steps 250 differs from the demo's 50")

@@ -447,8 +447,19 @@ def register(app) -> None:
             Path | None,
             typer.Option(help="A demo's results.json: score against its random and oracle."),
         ] = None,
-        steps: Annotated[int, typer.Option(help="Decisions per evaluation (§5.2.8: 250).")] = 250,
-        orientations: Annotated[int, typer.Option(help="Start headings per seed.")] = 3,
+        steps: Annotated[
+            int | None,
+            typer.Option(
+                help="Decisions per evaluation. Default: the demo's, or 250 (§5.2.8).",
+                show_default=False,
+            ),
+        ] = None,
+        orientations: Annotated[
+            int | None,
+            typer.Option(
+                help="Start headings per seed. Default: the demo's, or 3.", show_default=False
+            ),
+        ] = None,
         seeds: Annotated[int, typer.Option(help="Simulator seeds 0..N-1 of the evaluations.")] = 3,
         lam: Annotated[
             float | None,
@@ -475,7 +486,7 @@ def register(app) -> None:
         from critter.runner import LazyProgress
 
         try:
-            if steps < 1 or orientations < 1 or seeds < 1:
+            if any(v is not None and v < 1 for v in (steps, orientations, seeds)):
                 raise CritterError("--steps, --orientations and --seeds must be at least 1")
             if lam is not None and not 0.0 <= lam <= 1.0:
                 raise CritterError(f"--lambda {lam} is outside [0, 1]")
@@ -485,6 +496,10 @@ def register(app) -> None:
                 log, robot = log / "log.parquet", robot or log / "robot.npz"
                 scenario = scenario or demo["config"]["scenario"]
                 demo_steps = demo["config"].get("steps")
+                # a QUICK demo's sizes unless told otherwise (`make demo QUICK=1 REFERENCE=1`)
+                steps = demo_steps if steps is None else steps
+                if orientations is None:
+                    orientations = demo["config"].get("orientations")
                 if steps != demo_steps:
                     raise CritterError(
                         f"--steps {steps} differs from the demo's {demo_steps}: its random and "
@@ -498,6 +513,8 @@ def register(app) -> None:
                 raise CritterError(
                     f"{log} is not a file: give a pulled step log or a `make demo` OUT directory"
                 )
+            steps = 250 if steps is None else steps
+            orientations = 3 if not isinstance(orientations, int) else orientations
             scenario = scenario or "lab"
             check_scenario(scenario)
             check_output(out, "--out")
