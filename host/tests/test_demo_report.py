@@ -233,3 +233,19 @@ def test_a_heading_error_is_measured_only_against_a_resting_oracle():
         assert lr["heading_error_deg"] == expect
         ev = lr["checkpoints"][-1]["evaluations"][0]
         assert ev.get("heading_error_deg") == expect
+
+
+def test_a_new_run_in_an_earlier_runs_out_replaces_only_the_demos_own_files(tmp_path):
+    """An earlier run's results.json must not outlive a failed new one, nor its checkpoints,
+    reference and run directories stay beside the new files; anything else in OUT is kept, and
+    a run resumed from OUT itself keeps everything."""
+    from critter.demo.pipeline import Config, Demo
+
+    out = tmp_path / "demo-out"
+    (out / "runs" / "20261224T000000Z-replay").mkdir(parents=True)
+    for name in ("results.json", "report.md", "replay-5000.npz", "reference.png", "notes.txt"):
+        (out / name).write_text("earlier")
+    Demo(Config.quick_config(out=out, resume=str(out)))._clear_earlier_run()
+    assert (out / "results.json").exists() and (out / "runs").exists()
+    Demo(Config.quick_config(out=out))._clear_earlier_run()
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]

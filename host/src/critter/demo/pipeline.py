@@ -154,6 +154,13 @@ class Config:
         return d
 
 
+# What a run writes into OUT (and so what a new run there replaces).
+EARLIER_RUN_FILES = (
+    "results.json", "report.md", "report.html", "fig53.png", "fig54.png", "aliasing.png",
+    "reference.png", "robot.npz", "log.parquet", "ranges.toml", "replay*.npz", "logs", "runs",
+)  # fmt: skip
+
+
 def _oracle_worker_init() -> None:
     """The oracle's worker process leaves Ctrl-C to the demo, which cancels what it has not
     started: with the demo's own handlers (inherited by fork) a Ctrl-C at the terminal raised
@@ -240,6 +247,11 @@ class Demo:
             raise DemoError(name, f"exit code {e.exit_code}") from None
         except CritterError as e:
             raise DemoError(name, str(e)) from None
+        except OSError as e:
+            # a socket to a firmware or a simulator that ended (its log in logs/ says why)
+            raise DemoError(
+                name, f"{e.strerror or e}: did a firmware or simulator end? see {self.logs}"
+            ) from None
         finally:
             seconds = time.monotonic() - t
             self.results["facts"]["phases"][name] = round(seconds, 3)
@@ -259,6 +271,7 @@ class Demo:
 
     def run(self) -> int:
         self.out.mkdir(parents=True, exist_ok=True)
+        self._clear_earlier_run()
         self.logs.mkdir(parents=True, exist_ok=True)
         try:
             if self.cfg.resume is not None:
@@ -286,9 +299,38 @@ class Demo:
             self._collect_partial()
             self.finish()
             return 1
+        except Exception as e:
+            # Unforeseen: every robot and process stopped and what was measured kept all the
+            # same, then the error goes on to be reported as one.
+            self.results["failed"] = {
+                "phase": self._current_phase(),
+                "reason": f"unexpected {type(e).__name__}: {e}",
+            }
+            self.shutdown()
+            with contextlib.suppress(Exception):
+                self._collect_partial()
+                self.finish()
+            raise
         self.shutdown()
         self.finish()
         return 0
+
+    def _clear_earlier_run(self) -> None:
+        """An OUT that holds an earlier run gets this one's files only: the earlier run's own
+        files go first (its results.json would otherwise outlive a failed run, and its
+        checkpoints, reference and run directories stay beside the new ones). Not when this
+        run resumes from OUT itself."""
+        if not (self.out / "results.json").is_file():
+            return
+        if self.cfg.resume is not None and Path(self.cfg.resume).resolve() == self.out.resolve():
+            return
+        console.print(f"{self.out} holds an earlier run: its files are replaced")
+        for name in EARLIER_RUN_FILES:
+            for path in self.out.glob(name):
+                if path.is_dir() and not path.is_symlink():
+                    shutil.rmtree(path)
+                else:
+                    path.unlink()
 
     def _collect_partial(self) -> None:
         if hasattr(self, "trial_results") and not self.results["learners"]:
