@@ -454,7 +454,7 @@ def test_a_study_of_a_horde_log_is_refused(tmp_path: Path, log: Path) -> None:
 
 def test_reference_takes_a_demo_runs_own_evaluation_sizes(tmp_path: Path) -> None:
     """`make demo QUICK=1 REFERENCE=1` runs `critter reference OUT` with no sizes: it takes the
-    demo's (50 decisions, one heading), where it refused its own default of 250; sizes given
+    demo's 50 decisions an evaluation, where it refused its own default of 250; --steps given
     that differ from the demo's are still refused."""
     demo = tmp_path / "demo-out"
     demo.mkdir()

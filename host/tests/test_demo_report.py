@@ -92,6 +92,12 @@ def test_a_partial_report_says_so_and_where_it_stopped(tmp_path):
     (tmp_path / "none").mkdir()
     md = report.write(r, tmp_path / "none")["md"].read_text()
     assert "No learner was evaluated before the run stopped." in md and "0 of 0" not in md
+    # Or stopped in the trials before any set ended: the learners listed, none evaluated.
+    r = _results(partial=True)
+    r["learners"][0]["checkpoints"] = []
+    (tmp_path / "none-yet").mkdir()
+    md = report.write(r, tmp_path / "none-yet")["md"].read_text()
+    assert "No learner was evaluated before the run stopped." in md and "0 of 1" not in md
 
 
 @pytest.mark.parametrize(

@@ -58,7 +58,9 @@ def motion_signals() -> None:
     non-interactive shell)."""
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
-    signal.signal(signal.SIGHUP, _interrupt)
+    # (a hangup that `nohup` asked to be ignored stays ignored)
+    if signal.getsignal(signal.SIGHUP) is not signal.SIG_IGN:
+        signal.signal(signal.SIGHUP, _interrupt)
 
 
 # `critter --serve PATH`, set by the top-level callback for the command that follows.

@@ -507,7 +507,7 @@ def register(app: typer.Typer) -> None:
         t0 = time.monotonic()
         with connect(link, key, baud) as robot:
             if not force:
-                logfiles.check_replaces(robot, out, log)
+                logfiles.check_replaces(robot, out, log, fmt)
             with progress_bar(as_json) as bar:
                 task = bar.add_task("log", total=None)
                 result = logfiles.pull(

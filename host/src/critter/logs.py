@@ -143,10 +143,11 @@ def pull(
     )
 
 
-def check_replaces(robot, out: Path, log: int = 0) -> None:
-    """CritterError if a file at `out` is anything but the robot's log `log` (its epoch and
-    experiment) pulled before, which a pull again only extends: another experiment's log, or a
-    file of another kind, is kept (`critter logs pull` replaces it with `--force`)."""
+def check_replaces(robot, out: Path, log: int = 0, fmt: str = "parquet") -> None:
+    """CritterError if a file at `out` is anything but a log in `fmt` of the robot's log `log`
+    (its epoch and experiment record) pulled before, which a pull again only extends: another
+    experiment's log, or a file of another kind, is kept (`critter logs pull` replaces it with
+    `--force`)."""
     if not (out.exists() or out.is_symlink()):
         return
     info = next((i for i in robot.list_logs().logs if i.log == log), None)
@@ -155,15 +156,28 @@ def check_replaces(robot, out: Path, log: int = 0) -> None:
     epoch, experiment = info.epoch, read_experiment(robot)
     keep = "give another path, or --force to replace it"
     try:
-        _table, meta = read(out)
+        meta = _file_record(out, fmt)
+        if meta.get("format") != LOG_FILE_FORMAT:
+            raise ValueError("not a critter log")
         old = log_epoch(meta)
-    except (CritterError, KeyError, ValueError):
+    except (CritterError, OSError, KeyError, TypeError, ValueError, AttributeError, RuntimeError):
         raise CritterError(f"{out} exists and is not a critter log: {keep}") from None
     if old != epoch or meta.get("experiment") != experiment.to_json():
         raise CritterError(
             f"{out} holds the log of another experiment (epoch {old}); the robot's log is "
             f"epoch {epoch}: {keep}"
         )
+
+
+def _file_record(path: Path, fmt: str) -> dict:
+    """The experiment record of a log file written in `fmt` (whatever its name ends in)."""
+    if fmt == "csv":
+        return json.loads(path.with_name(path.name + ".json").read_text(encoding="utf-8"))
+    if fmt == "mcap":
+        return _read_mcap(path)[1]
+    import pyarrow.parquet as pq
+
+    return json.loads(pq.read_schema(path).metadata[METADATA_KEY])
 
 
 def _check_same_log(robot, log: int, info, start: int, data: bytearray, data_path: Path) -> None:

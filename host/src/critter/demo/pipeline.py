@@ -23,6 +23,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from critter import logs as logfiles
 from critter import params
+from critter.cli_common import path_error
 from critter.commands import (
     CALIBRATION_TICKS,
     pull_weights,
@@ -164,8 +165,10 @@ EARLIER_RUN_FILES = (
 def _oracle_worker_init() -> None:
     """The oracle's worker process leaves Ctrl-C to the demo, which cancels what it has not
     started: with the demo's own handlers (inherited by fork) a Ctrl-C at the terminal raised
-    KeyboardInterrupt inside the pool and printed its traceback. SIGTERM ends it quietly."""
+    KeyboardInterrupt inside the pool and printed its traceback. A hangup is the demo's too;
+    SIGTERM ends it quietly."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
@@ -248,6 +251,8 @@ class Demo:
         except CritterError as e:
             raise DemoError(name, str(e)) from None
         except OSError as e:
+            if e.filename is not None:
+                raise DemoError(name, path_error(e)) from None
             # a socket to a firmware or a simulator that ended (its log in logs/ says why)
             raise DemoError(
                 name, f"{e.strerror or e}: did a firmware or simulator end? see {self.logs}"
@@ -309,6 +314,7 @@ class Demo:
             self.shutdown()
             with contextlib.suppress(Exception):
                 self._collect_partial()
+            with contextlib.suppress(Exception):
                 self.finish()
             raise
         self.shutdown()

@@ -373,7 +373,7 @@ def markdown(results: dict, figures: dict[str, bool]) -> str:
         "starts a new experiment.",
     ]
     s = results.get("summary")
-    if s and not s["learners"]:
+    if s and not any(lr["checkpoints"] for lr in results["learners"]):
         lines += ["", "No learner was evaluated before the run stopped."]
     elif s:
         lines += [
