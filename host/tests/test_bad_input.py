@@ -465,3 +465,22 @@ def test_reference_takes_a_demo_runs_own_evaluation_sizes(tmp_path: Path) -> Non
     (demo / "robot.npz").write_bytes(b"")
     refused(run("reference", demo), "log.parquet is not a critter log")
     refused(run("reference", demo, "--steps", "250"), "--steps 250 differs from the demo's 50")
+
+
+def test_a_moving_command_answers_a_hangup_unless_nohup_ignores_it() -> None:
+    import signal
+
+    from critter.cli_common import _interrupt, motion_signals
+
+    saved = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)}
+    try:
+        signal.signal(signal.SIGHUP, signal.SIG_IGN)  # as `nohup` starts a command
+        motion_signals()
+        assert signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+        assert signal.getsignal(signal.SIGINT) is _interrupt
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)
+        motion_signals()
+        assert signal.getsignal(signal.SIGHUP) is _interrupt
+    finally:
+        for s, h in saved.items():
+            signal.signal(s, h)
