@@ -72,6 +72,8 @@ def test_make_demo_quick_runs_every_phase_and_the_replay_is_bit_exact(quick_run)
     assert "PARTIAL" not in md and "**identical**" in md
     for pair in results["facts"]["pairs"].values():
         assert pair["idle"] is True
+    # Each set of trials' run directory is in OUT, not in the working directory.
+    assert sum("-trial" in d.name for d in (out / "runs").iterdir()) == 8
 
 
 def test_every_evaluation_reward_is_recomputed_from_its_step_log_records(quick_run):

@@ -645,7 +645,9 @@ class Demo:
                ",".join(f"{h:g}" for h in self.results["headings_deg"]), "--weights",
                str(self.checkpoints[c]), "--no-restore", "--json"]  # fmt: skip
         cmd += ["--learner", str(k)]
-        proc = self._child(cmd, env=pair.env())
+        # its run directory beside the demo's others in OUT, not in the working directory
+        runs = str((self.out / "runs").resolve())
+        proc = self._child(cmd, env={**pair.env(), "CRITTER_RUNS": runs})
         out, err = proc.communicate()
         self._done(proc)
         if proc.returncode != 0:
