@@ -68,10 +68,7 @@ def pull(
 ) -> PullResult:
     """Pull log `log` to `out`; resumes from `out.partial` when one of the same epoch exists
     (`check_replaces` first keeps a file at `out` that is not the same log)."""
-    logs = robot.list_logs().logs
-    info = next((i for i in logs if i.log == log), None)
-    if info is None:
-        raise CritterError(f"the robot has no log {log}: `critter logs list` shows its logs")
+    info = _log_info(robot, log)
     experiment = read_experiment(robot)
     data_path, meta_path = _partial_paths(out)
     start = info.start
@@ -143,6 +140,14 @@ def pull(
     )
 
 
+def _log_info(robot, log: int):
+    """The robot's LogInfo of log `log` (epoch, byte range), or a CritterError naming the fix."""
+    info = next((i for i in robot.list_logs().logs if i.log == log), None)
+    if info is None:
+        raise CritterError(f"the robot has no log {log}: `critter logs list` shows its logs")
+    return info
+
+
 def check_replaces(robot, out: Path, log: int = 0, fmt: str = "parquet") -> None:
     """CritterError if a file at `out` is anything but a log in `fmt` of the robot's log `log`
     (its epoch and experiment record) pulled before, which a pull again only extends: another
@@ -150,10 +155,7 @@ def check_replaces(robot, out: Path, log: int = 0, fmt: str = "parquet") -> None
     `--force`)."""
     if not (out.exists() or out.is_symlink()):
         return
-    info = next((i for i in robot.list_logs().logs if i.log == log), None)
-    if info is None:
-        raise CritterError(f"the robot has no log {log}: `critter logs list` shows its logs")
-    epoch, experiment = info.epoch, read_experiment(robot)
+    epoch, experiment = _log_info(robot, log).epoch, read_experiment(robot)
     keep = "give another path, or --force to replace it"
     try:
         meta = _file_record(out, fmt)
