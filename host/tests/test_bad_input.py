@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -354,6 +355,81 @@ def test_learn_stops_when_no_decision_is_learned_for_the_stall_time() -> None:
         run_learning(robot, 500, timeout=None, quiet=True, stall=0.3)
     assert robot.stopped == [1003]
     refused(run("learn", "--decisions", "5", "--stall", "inf", "--link", "tcp://127.0.0.1:1"),
+            "finite number of seconds")  # fmt: skip
+
+
+class CalibratingStandIn:
+    """The calls `run_calibration` makes of a robot, with the real `Robot.wait_for`: the robot
+    calibrates for ever, its tick moving `tick_step` a status read (0: nothing drives it)."""
+
+    def __init__(self, tick_step: int, idle_fails: bool = False):
+        from critter_protocol.messages import Fault, ModeKind
+
+        self.mode, self.tick, self.tick_step = ModeKind.Idle, 40, tick_step
+        self.faults = 0 if tick_step else int(Fault.BUS_TIMEOUT)
+        self.stopped: list[int] = []
+        self.idle_fails = idle_fails
+
+    def wait_for(self, *args, **kwargs):
+        from critter.robot import Robot
+
+        return Robot.wait_for(self, *args, **kwargs)
+
+    def status(self):
+        from types import SimpleNamespace
+
+        from critter_protocol.messages import ModeKind
+
+        if self.mode == ModeKind.Calibrating:
+            self.tick += self.tick_step
+        return SimpleNamespace(mode=self.mode, tick=self.tick, faults=self.faults)
+
+    def set_mode(self, mode):
+        from critter_protocol.messages import ModeKind
+
+        self.mode = ModeKind.Calibrating
+
+    def pump(self, seconds, until=None):
+        time.sleep(0.01)
+
+    def stop_to_idle(self):
+        from critter.errors import CritterError
+        from critter_protocol.messages import ModeKind
+
+        self.stopped.append(self.tick)
+        if self.idle_fails:
+            raise CritterError("no answer")
+        self.mode = ModeKind.Idle
+        return self.status()
+
+
+def test_calibration_that_times_out_or_stands_still_leaves_the_robot_idle() -> None:
+    """A routine that does not finish in --timeout, or whose tick stands still for --stall
+    seconds (no simulator on the bus), puts the robot in Idle and says so, where it was left
+    calibrating (and waited out the whole timeout with nothing driving it)."""
+    from critter.commands import run_calibration
+    from critter.errors import CritterError
+
+    slow = CalibratingStandIn(tick_step=1)
+    with pytest.raises(CritterError, match=r"timed out after 0.3 s .* The robot is Idle now\.$"):
+        run_calibration(slow, 0.3, quiet=True, stall=5.0)
+    assert len(slow.stopped) == 1 and slow.stopped[0] > 40
+    still = CalibratingStandIn(tick_step=0)
+    t0 = time.monotonic()
+    with pytest.raises(
+        CritterError,
+        match=r"tick stood at 40 for 0.3 s while calibrating \(mode Calibrating, faults "
+        r"bus_timeout\).* The robot is Idle now\.$",
+    ):
+        run_calibration(still, 30.0, quiet=True, stall=0.3)
+    assert still.stopped == [40] and time.monotonic() - t0 < 5
+    # No stall limit: only the timeout ends it.
+    with pytest.raises(CritterError, match=r"timed out after 0\.5 s"):
+        run_calibration(CalibratingStandIn(tick_step=0), 0.5, quiet=True, stall=None)
+    deaf = CalibratingStandIn(tick_step=0, idle_fails=True)
+    with pytest.raises(CritterError, match=r"for 0.3 s .* did not confirm Idle: no answer$"):
+        run_calibration(deaf, 30.0, quiet=True, stall=0.3)
+    refused(run("calibrate", "--stall", "inf", "--link", "tcp://127.0.0.1:1"),
             "finite number of seconds")  # fmt: skip
 
 

@@ -562,7 +562,8 @@ def test_learn_on_a_robot_whose_bus_is_silent_stops_after_the_stall_time(
     native_binary, harness, tmp_path
 ) -> None:
     """A firmware with no simulator on its robot bus: learn puts it in Idle after --stall
-    seconds without a learned decision and names the bus, where it waited for ever."""
+    seconds without a learned decision and names the bus, where it waited for ever; calibrate
+    after --stall seconds of a still tick."""
     proc, host_port, _bus = harness.start_native(native_binary)
     try:
         cli = Cli({"CRITTER_LINK": f"tcp://127.0.0.1:{host_port}",
@@ -573,5 +574,14 @@ def test_learn_on_a_robot_whose_bus_is_silent_stops_after_the_stall_time(
         assert "no decision learned for 2 s" in stalled and "bus_timeout" in stalled, stalled
         # ("it is Idle now" is said only once stop_to_idle has seen Idle)
         assert "after 0 of 10" in stalled and "it is Idle now" in stalled
+        # calibrate too stops once the tick stands still, where it waited out its 120 s and
+        # left the robot calibrating
+        t0 = time.monotonic()
+        out = tmp_path / "ranges.toml"
+        stalled = cli("calibrate", "--out", str(out), "--stall", "2", code=2).stderr
+        assert time.monotonic() - t0 < 30
+        assert "tick stood at" in stalled and "bus_timeout" in stalled, stalled
+        assert stalled.rstrip().endswith("The robot is Idle now."), stalled
+        assert not out.exists()
     finally:
         harness.stop_process(proc)

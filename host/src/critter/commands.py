@@ -47,6 +47,8 @@ console = Console(stderr=True)
 Q16 = 65536.0
 # Calibration (§5.2.8): each of the 3 actions for 5 s at 100 ticks/s.
 CALIBRATION_TICKS = 3 * 500
+# Seconds `calibrate` waits for the robot's tick to move before it stops the routine.
+CALIBRATE_STALL_S = 15.0
 TICKS_PER_DECISION = 10
 
 
@@ -362,7 +364,17 @@ def register(app: typer.Typer) -> None:
             Path | None,
             typer.Option(help="Send these saved ranges instead of calibrating (saves none)."),
         ] = None,
-        timeout: Annotated[float, typer.Option(help="Seconds to wait for the routine.")] = 120.0,
+        timeout: Annotated[
+            float, typer.Option(help="Seconds to wait for the routine.", min=0)
+        ] = 120.0,
+        stall: Annotated[
+            float,
+            typer.Option(
+                help="Give up after this many seconds with the robot's tick standing still "
+                "(nothing drives it: no simulator, a silent robot bus); 0: only --timeout.",
+                min=0,
+            ),
+        ] = CALIBRATE_STALL_S,
         link: LinkOption = None,
         key: KeyOption = None,
         baud: BaudOption = None,
@@ -374,6 +386,8 @@ def register(app: typer.Typer) -> None:
             raise CritterError(
                 "give --out or --upload, not both: --upload sends saved ranges and saves none"
             )
+        if not math.isfinite(stall) or not math.isfinite(timeout):
+            raise CritterError("--timeout and --stall take a finite number of seconds")
         uploaded = read_ranges(upload) if upload is not None else None
         out = Path("ranges.toml") if out is None else out
         if uploaded is None:
@@ -389,7 +403,7 @@ def register(app: typer.Typer) -> None:
                         )
                         robot.keepalive()
                 else:
-                    run_calibration(robot, timeout, quiet=as_json)
+                    run_calibration(robot, timeout, quiet=as_json, stall=stall or None)
                 ranges = robot.ranges(range(SENSOR_COUNT))
             except KeyboardInterrupt:
                 leave_idle(robot)
@@ -761,30 +775,52 @@ def run_calibration(
     quiet: bool,
     started: Callable[[], None] | None = None,
     on_status: Callable[[Status], None] | None = None,
+    stall: float | None = CALIBRATE_STALL_S,
 ) -> None:
     """§5.2.8 on the robot, until it is Idle again; `started` runs once the robot calibrates
-    (a lockstep world held until then is let go there), `on_status` on every status read."""
+    (a lockstep world held until then is let go there), `on_status` on every status read. The
+    robot is put Idle when the routine times out or its tick stands still for `stall` seconds
+    (None: no such limit): nothing drives it (no simulator, a silent robot bus)."""
     robot.set_mode(Mode.Calibrate())
     if started is not None:
         started()
     with progress_bar(quiet) as bar:
         task = bar.add_task("calibrating (ticks)", total=CALIBRATION_TICKS)
         first: list[int] = []
+        moved = [time.monotonic(), -1]
 
         def show(s) -> None:
             if on_status is not None:
                 on_status(s)
+            now = time.monotonic()
+            if s.tick != moved[1]:
+                moved[:] = [now, s.tick]
+            elif stall is not None and now - moved[0] > stall and s.mode != ModeKind.Idle:
+                raise CritterError(
+                    f"the robot's tick stood at {s.tick} for {stall:g} s while calibrating "
+                    f"(mode {ModeKind(s.mode).name}, faults "
+                    f"{', '.join(faults_of(s.faults)) or 'none'}): nothing drives it; is the "
+                    "robot bus (or simulator) running?"
+                )
             if s.mode == ModeKind.Calibrating:
                 first[:] = first or [s.tick]
                 bar.update(task, completed=min(s.tick - first[0], CALIBRATION_TICKS))
 
-        robot.wait_for(
-            lambda s: s.mode == ModeKind.Idle,
-            timeout,
-            "calibration to finish",
-            on_status=show,
-            poll_s=0.1,
-        )
+        try:
+            robot.wait_for(
+                lambda s: s.mode == ModeKind.Idle,
+                timeout,
+                "calibration to finish",
+                on_status=show,
+                poll_s=0.1,
+            )
+        except CritterError as e:
+            # Not left calibrating: a robot that starts moving later would spin unattended.
+            try:
+                robot.stop_to_idle()
+            except CritterError as idle_error:
+                raise CritterError(f"{e} The robot did not confirm Idle: {idle_error}") from e
+            raise CritterError(f"{e} The robot is Idle now.") from e
         bar.update(task, completed=CALIBRATION_TICKS)
 
 
