@@ -227,6 +227,35 @@ def test_bad_arguments_exit_2(args, message, tmp_path):
     assert "Traceback" not in result.output
 
 
+def test_experiment_outputs_are_checked_before_any_work(tmp_path):
+    """A report that is no Markdown file or cannot be written, or a figures directory that
+    cannot be made, is refused before the run, where the report was written (or failed) only
+    after it."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("x")
+    cache = tmp_path / "cache"
+    for args, message in (
+        (["chapter4", "--report", str(tmp_path / "rep.xyz")], "ending in .md"),
+        (["chapter6", "--report", str(blocker / "r.md")], "a-file is a file: give a directory"),
+        (["chapter6", "--report", str(blocker / "sub" / "r.md")], "cannot be made or written"),
+        (["chapter4", "--out-dir", str(blocker)], "is a file: give a directory"),
+        (["chapter6", "--report", str(tmp_path)], "ending in .md"),
+    ):
+        result = cli.invoke(app, ["experiment", *args, "--cache-dir", str(cache)])
+        assert result.exit_code == 2, (args, result.output)
+        assert message in result.output, (args, result.output)
+        assert not cache.exists(), args  # no task ran
+    # A report in a directory that does not exist yet is made, as before.
+    result = cli.invoke(
+        app,
+        ["experiment", "chapter4", "--runs", "1", "--steps", "10", "--workers", "1",
+         "--out-dir", str(tmp_path / "figs"), "--report", str(tmp_path / "new" / "r.md"),
+         "--cache-dir", str(cache)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "new" / "r.md").read_text().startswith("#")
+
+
 # ------------------------------------------------------------------ critter study
 @pytest.fixture(scope="module")
 def sim_log(tmp_path_factory):

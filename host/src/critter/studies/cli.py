@@ -10,7 +10,7 @@ from typing import Annotated
 
 import typer
 
-from critter.cli_common import command
+from critter.cli_common import check_output, command, make_output_dir
 from critter.errors import CritterError
 from critter.runner import DEFAULT_CACHE, Runner, rich_progress
 
@@ -118,6 +118,7 @@ def chapter4_command(
     try:
         for name, v in (("runs", runs), ("steps", steps), ("runs-per-task", runs_per_task)):
             _positive(name, v)
+        _check_outputs(out_dir, report)
         if steps < 10:
             raise CritterError(f"--steps {steps}: give at least 10 (one 10-step bin)")
         cfg = c4.Config(
@@ -171,6 +172,17 @@ def chapter4_command(
         typer.echo(json.dumps(data, default=str))
         return
     _print_verdicts("chapter 4", data, report)
+
+
+def _check_outputs(out_dir: Path, report: Path) -> None:
+    """Before any work: the figures' directory and the report's are made (with their parents)
+    and writable, and the report is a Markdown file, so that a long run is not lost at its
+    end."""
+    make_output_dir(out_dir, "--out-dir")
+    if report.suffix.lower() != ".md":
+        raise CritterError(f"--report {report}: give a Markdown file name ending in .md")
+    make_output_dir(report.parent if str(report.parent) else Path("."), "--report's directory")
+    check_output(report, "--report", (".md",))
 
 
 def _reduced(sizes: dict[str, tuple[int, int]]) -> list[str]:
@@ -236,6 +248,7 @@ def chapter6_command(
             ("replacing-steps", replacing_steps),
         ):
             _positive(name, v)
+        _check_outputs(out_dir, report)
         cfg = c6.Config(
             runs=runs,
             episodes=episodes,
