@@ -1,8 +1,8 @@
 """`make demo QUICK=1`: the whole demo pipeline at the CI size (2,000 decisions, one checkpoint,
 one orientation, one trial, 50 decisions per evaluation) on the native firmware and the
 simulator, then its results.json against the committed schema and every number against the
-step-log records it carries; and Ctrl-C during learning (robot Idle, processes ended, results
-kept and marked partial)."""
+step-log records it carries; Ctrl-C during learning (robot Idle, processes ended, results
+kept and marked partial); and a demo killed outright (its pair's processes end with it)."""
 
 from __future__ import annotations
 
@@ -169,6 +169,66 @@ def test_ctrl_c_during_learning_stops_everything_and_keeps_partial_results(nativ
     # Both of the pair's processes ended, and nothing listens on its ports any more.
     assert all(code is not None for code in pair["exit_codes"].values()), pair["exit_codes"]
     assert not _port_open(pair["host_port"]) and not _port_open(pair["control_port"])
+
+
+def _children(pid: int) -> dict[int, str]:
+    """The live processes whose parent is `pid`, with their command lines."""
+    found = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if int(fields[1]) == pid and fields[0] != "Z":
+                cmdline = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ")
+                found[int(stat.parent.name)] = cmdline.decode(errors="replace")
+        except (OSError, IndexError, ValueError):
+            continue
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (OSError, IndexError):
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads the process table from /proc")
+def test_a_killed_demo_takes_its_firmware_and_simulator_with_it(native_binary, tmp_path):
+    """SIGKILL leaves the demo no chance to stop its pair: the firmware and the simulator end by
+    their parent-death signal, where they ran on, orphaned, holding their ports."""
+    from critter.demo.procs import DIE_WITH_DEMO
+
+    if not DIE_WITH_DEMO:
+        pytest.skip("setpriv (util-linux) is missing: a killed demo's children outlive it")
+    out = tmp_path / "demo-out"
+    proc = subprocess.Popen(
+        [CRITTER, "demo", "--quick", "--decisions", "100000", "--checkpoints", "100000",
+         "--out", str(out)],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+    )  # fmt: skip
+    pair: dict[int, str] = {}
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "ranges.toml").exists():
+            assert proc.poll() is None, "the demo ended before it calibrated"
+            assert time.monotonic() < deadline, "the demo did not reach learning"
+            time.sleep(0.2)
+        pair = {pid: cmd for pid, cmd in _children(proc.pid).items() if "critter-" in cmd}
+        assert any("critter-native" in c for c in pair.values()), pair
+        assert any("critter-sim" in c for c in pair.values()), pair
+        proc.kill()
+        proc.wait(timeout=10)
+        deadline = time.monotonic() + 15
+        while any(_alive(pid) for pid in pair) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not [cmd for pid, cmd in pair.items() if _alive(pid)], "outlived the demo"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in pair:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
 
 
 def test_a_seed_calibrates_and_learns_the_same_bit_for_bit(native_binary, tmp_path):

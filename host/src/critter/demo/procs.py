@@ -45,6 +45,13 @@ def free_port() -> int:
 # firmware keeps it so; Python, critter-sim, installs no handler for a SIGINT it finds ignored).
 IGNORE_CTRL_C = ["/bin/sh", "-c", 'trap "" INT; exec "$@"', "sh"]
 
+# Ends a pair's process with SIGTERM when the demo dies, a SIGKILL included, where a killed
+# demo left its firmware and simulator running: Linux's parent-death signal, set by
+# util-linux's setpriv before it execs (the setting stays through exec). It follows the
+# thread that started the child, so only children started on the demo's main thread take it.
+# Where setpriv is missing, a killed demo's children outlive it.
+DIE_WITH_DEMO = ["setpriv", "--pdeathsig", "TERM", "--"] if shutil.which("setpriv") else []
+
 
 def _drain(stream, path: Path) -> None:
     with path.open("a") as out:
@@ -70,7 +77,8 @@ class Pair:
     writes its trajectory). Both ignore SIGINT (`IGNORE_CTRL_C`), so that a Ctrl-C at the
     terminal, which reaches the demo's whole process group, leaves them to the demo: it puts
     every robot in Idle before it stops them. They stay in the demo's group, so a hangup or a
-    SIGTERM to the group ends them with it. (QEMU takes SIGINT itself: a Ctrl-C ends it, and
+    SIGTERM to the group ends them with it, and a demo killed outright ends them by their
+    parent-death signal (`DIE_WITH_DEMO`). (QEMU takes SIGINT itself: a Ctrl-C ends it, and
     the demo then finds its firmware gone.)"""
 
     index: int
@@ -129,7 +137,7 @@ class Pair:
         err = (self.logs / f"{self.name}-firmware.log").open("w")
         if self.board == "native":
             self.firmware = subprocess.Popen(
-                [*IGNORE_CTRL_C, str(image), "--host-port", "0", "--bus-port", "0",
+                [*DIE_WITH_DEMO, *IGNORE_CTRL_C, str(image), "--host-port", "0", "--bus-port", "0",
                  "--key-file", str(self.key_file)],
                 stdout=subprocess.PIPE, stderr=err, text=True,
             )  # fmt: skip
@@ -153,8 +161,8 @@ class Pair:
                 raise CritterError("qemu-system-arm is missing: `make setup` installs it")
             self.host_port, self.bus_port = free_port(), free_port()
             self.firmware = subprocess.Popen(
-                [str(ROOT / "firmware" / "boards" / "qemu" / "run-qemu.sh"), str(image),
-                 str(self.host_port), str(self.bus_port)],
+                [*DIE_WITH_DEMO, str(ROOT / "firmware" / "boards" / "qemu" / "run-qemu.sh"),
+                 str(image), str(self.host_port), str(self.bus_port)],
                 stdout=err, stderr=subprocess.STDOUT, text=True,
             )  # fmt: skip
         self.control_port = free_port()
@@ -166,7 +174,7 @@ class Pair:
         if self.park_at is not None:
             cmd += ["--pause-at", str(self.park_at)]
         self.sim = subprocess.Popen(
-            [*IGNORE_CTRL_C, *cmd],
+            [*DIE_WITH_DEMO, *IGNORE_CTRL_C, *cmd],
             stdout=(self.logs / f"{self.name}-sim.json").open("w"),
             stderr=(self.logs / f"{self.name}-sim.log").open("w"),
             text=True,
