@@ -73,6 +73,23 @@ def test_the_example_horde_is_the_issues_200_demons() -> None:
     assert [d.gamma for d in h.prediction[:3]] == [f32(0.8), f32(0.95), f32(0.99)]
 
 
+def test_a_horde_file_written_back_shows_each_f32_as_its_shortest_decimal(tmp_path) -> None:
+    """`bank show --toml` writes what the robot holds, f32 values, as a horde file: each is
+    the shortest decimal that reads back as the same f32 (γ = 0.95, where the f64 repr wrote
+    0.949999988079071), and the file reads back as the same horde."""
+    horde = hordes.read_horde(EXAMPLE)
+    text = hordes.horde_toml(horde)
+    assert "gamma = 0.95\n" in text and "gamma = 0.99\n" in text, text[:800]
+    assert "99999" not in text and "00000" not in text, text[:800]
+    back = tmp_path / "back.toml"
+    back.write_text(text)
+    assert hordes.read_horde(back) == horde
+    for x in (0.95, 1.0, 0.0, 1e-5, 0.1 / 457, 0.05 / 6065, 0.3, 2.0**-20):
+        v = hordes.f32(x)
+        assert hordes.f32(float(hordes.f32_text(v))) == v, x
+    assert hordes.f32_text(hordes.f32(0.1 / 457)) == "0.00021881839"
+
+
 def test_tables_expand_in_order_with_defaults() -> None:
     h = parse_horde(
         {

@@ -434,6 +434,16 @@ def horde_from_json(d: dict) -> Horde:
         ) from None
 
 
+def f32_text(x: float) -> str:
+    """The shortest decimal that reads back as the same f32 (0.95, not 0.949999988079071):
+    how a horde file shows an f32 parameter. The f64 repr is the fallback, should the decimal
+    not read back through f64 to the same f32."""
+    text = str(np.float32(x))
+    if not math.isfinite(x) or f32(float(text)) != f32(x):
+        return repr(x)
+    return text
+
+
 def horde_toml(horde: Horde) -> str:
     """The horde as a horde file, one table per demon (what `critter bank show --toml` writes,
     and what `critter bank set` reads back)."""
@@ -443,10 +453,10 @@ def horde_toml(horde: Horde) -> str:
             "[[control]]",
             f'sensor = "{SENSOR_NAMES[c.sensor]}"',
             f'goal = "{c.goal}"',
-            f"gamma = {c.gamma!r}",
-            f"lambda = {c.lam!r}",
-            f"alpha_theta = {c.alpha_theta!r}",
-            f"alpha_w = {c.alpha_w!r}",
+            f"gamma = {f32_text(c.gamma)}",
+            f"lambda = {f32_text(c.lam)}",
+            f"alpha_theta = {f32_text(c.alpha_theta)}",
+            f"alpha_w = {f32_text(c.alpha_w)}",
             f'trace = "{c.trace}"',
             "",
         ]
@@ -454,10 +464,10 @@ def horde_toml(horde: Horde) -> str:
         lines += [
             "[[prediction]]",
             f'sensor = "{SENSOR_NAMES[p.sensor]}"',
-            f"gamma = {p.gamma!r}",
-            f"lambda = {p.lam!r}",
-            f"alpha_theta = {p.alpha_theta!r}",
-            *([f"alpha_w = {p.alpha_w!r}"] if p.algorithm == "gq" else []),
+            f"gamma = {f32_text(p.gamma)}",
+            f"lambda = {f32_text(p.lam)}",
+            f"alpha_theta = {f32_text(p.alpha_theta)}",
+            *([f"alpha_w = {f32_text(p.alpha_w)}"] if p.algorithm == "gq" else []),
             f'algorithm = "{p.algorithm}"',
             f'trace = "{p.trace}"',
             "",
