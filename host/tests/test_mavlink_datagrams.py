@@ -1,7 +1,9 @@
-"""The MAVLink bridge parses each UDP datagram on its own (critter.mavlink.parse_datagram)."""
+"""The MAVLink bridge: each UDP datagram parsed on its own (critter.mavlink.parse_datagram), long
+STATUSTEXTs in chunks, and whole numbers for the choices and counts a PARAM_SET sets."""
 
 from __future__ import annotations
 
+import pytest
 from pymavlink import mavutil
 
 from critter.mavlink import parse_datagram
@@ -27,3 +29,40 @@ def test_a_datagram_of_several_packets_and_one_of_noise() -> None:
     assert [m.param_index for m in parse_datagram(ML.MAVLink, both)] == [3, 4]
     assert parse_datagram(ML.MAVLink, b"\xfd\x00garbage\xfe\xff" * 20) == []
     assert parse_datagram(ML.MAVLink, b"") == []
+
+
+def test_a_long_statustext_is_cut_into_chunks_between_characters() -> None:
+    from critter.mavlink import text_chunks
+
+    assert text_chunks("fault bus_timeout raised") == [b"fault bus_timeout raised"]
+    message = "L1_GAMMA refused: learner.1.gamma: 1.5 is outside [0, 1): give γ below 1"
+    chunks = text_chunks(message)
+    assert len(chunks) == 2 and all(len(c) <= 50 for c in chunks)
+    assert b"".join(chunks).decode() == message
+    # γ is two bytes: a chunk ends before it rather than through it.
+    cut = text_chunks("x" * 49 + "γ" + "y")
+    assert cut == [b"x" * 49, "γy".encode()]
+    # A text that fills its last chunk is ended by an empty one (a receiver ends at a short
+    # chunk); one of exactly 50 bytes is a single full STATUSTEXT.
+    assert text_chunks("z" * 100) == [b"z" * 50, b"z" * 50, b""]
+    assert text_chunks("z" * 50) == [b"z" * 50]
+
+
+def test_a_choice_or_a_count_from_param_set_must_be_whole() -> None:
+    from critter import params
+    from critter.errors import CritterError
+    from critter.mavlink import as_text
+
+    algo = params.Name("learner", learner=1, field="algorithm")
+    assert as_text(algo, 1.0) == list(params.ALGORITHMS)[1]
+    for name, value in (
+        (algo, 0.4),
+        (params.Name("learner", learner=1, field="reward_sensor"), 13.6),
+        (params.Name("safety_timeout"), 250.7),
+        (params.Name("telemetry_period"), 2.5),
+    ):
+        with pytest.raises(CritterError, match="not a whole number"):
+            as_text(name, value)
+    with pytest.raises(CritterError, match=r"not one of 0\.\.2"):
+        as_text(algo, 3.0)
+    assert as_text(params.Name("safety_timeout"), 250.0) == "250"

@@ -470,6 +470,62 @@ def test_mavlink_bridge_is_seen_by_a_ground_station_and_sets_parameters(session)
         gcs.write(bytes(packet)[:9])
         gcs.mav.param_request_read_send(1, 1, b"SAFETY_MS", -1)
         assert param("SAFETY_MS").param_value == safety
+        ml = mavutil.mavlink
+
+        def ack(command: int):
+            deadline = time.monotonic() + 10
+            while time.monotonic() < deadline:
+                m = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=1)
+                if m is not None and m.command == command:
+                    return m
+            raise AssertionError(f"no COMMAND_ACK for command {command}")
+
+        # Every command gets its COMMAND_ACK: accepted for what the bridge answers, unsupported
+        # for the rest (it sent none, so a ground station retried and timed out).
+        gcs.mav.command_long_send(1, 1, ml.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+        assert ack(ml.MAV_CMD_COMPONENT_ARM_DISARM).result == ml.MAV_RESULT_UNSUPPORTED
+        # MAV_CMD_REQUEST_MESSAGE answers with the message asked for, or refuses it.
+        gcs.mav.command_long_send(1, 1, ml.MAV_CMD_REQUEST_MESSAGE, 0, 30, 0, 0, 0, 0, 0, 0)
+        assert ack(ml.MAV_CMD_REQUEST_MESSAGE).result == ml.MAV_RESULT_UNSUPPORTED
+        gcs.mav.command_long_send(
+            1, 1, ml.MAV_CMD_REQUEST_MESSAGE, 0, ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION,
+            0, 0, 0, 0, 0, 0,
+        )  # fmt: skip
+        assert ack(ml.MAV_CMD_REQUEST_MESSAGE).result == ml.MAV_RESULT_ACCEPTED
+        ident = gcs.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=10)
+        assert ident is not None and ident.uid == firmware["config_hash"]
+        # A PARAM_SET addressed to another vehicle (system 42) or component leaves this robot
+        # alone; one to the broadcast system is this robot's.
+        gcs.mav.param_set_send(42, 7, b"TELEM_PERIOD", 9.0, ml.MAV_PARAM_TYPE_REAL32)
+        gcs.mav.param_set_send(1, 7, b"TELEM_PERIOD", 9.0, ml.MAV_PARAM_TYPE_REAL32)
+        time.sleep(0.5)
+        gcs.mav.param_request_read_send(1, 1, b"TELEM_PERIOD", -1)
+        assert param("TELEM_PERIOD").param_value == 3.0
+        gcs.mav.param_set_send(0, 0, b"TELEM_PERIOD", 4.0, ml.MAV_PARAM_TYPE_REAL32)
+        assert param("TELEM_PERIOD").param_value == 4.0
+        gcs.mav.param_set_send(1, 1, b"TELEM_PERIOD", 3.0, ml.MAV_PARAM_TYPE_REAL32)
+        assert param("TELEM_PERIOD").param_value == 3.0
+        # A choice or a count that is not a whole number is refused, not rounded (L1_ALGO 0.4
+        # became gq, a new experiment); the refusal, longer than one STATUSTEXT, comes whole
+        # in chunks of one id.
+        gcs.mav.param_request_read_send(1, 1, b"L1_ALGO", -1)
+        algo = param("L1_ALGO").param_value
+        gcs.mav.param_set_send(1, 1, b"L1_ALGO", 0.4, ml.MAV_PARAM_TYPE_REAL32)
+        assert param("L1_ALGO").param_value == algo
+        gcs.mav.param_set_send(1, 1, b"L1_GAMMA", 1.5, ml.MAV_PARAM_TYPE_REAL32)
+        chunks: dict[int, list] = {}
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline:
+            m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
+            if m is not None and m.id:
+                chunks.setdefault(m.id, []).append(m)
+                if len(m.text.encode()) < 50:
+                    break
+        whole = ["".join(c.text for c in sorted(cs, key=lambda c: c.chunk_seq))
+                 for cs in chunks.values()]  # fmt: skip
+        assert any(t.startswith("L1_GAMMA refused:") and "1.5" in t and len(t) > 50
+                   for t in whole), whole  # fmt: skip
+        assert param("L1_GAMMA").param_value == pytest.approx(0.98, abs=1e-6)
         assert bridge.poll() is None, bridge.communicate()
     finally:
         bridge.terminate()

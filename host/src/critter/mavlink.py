@@ -6,7 +6,12 @@ the robot.
 - SYS_STATUS: errors_count1 = the fault bits, errors_comm = host-link CRC errors;
 - NAMED_VALUE_FLOAT per learner k: `L{k}_DELTA` (recent |δ|) and `L{k}_REW` (its normalized
   reward sensor in the latest telemetry);
-- STATUSTEXT when a fault is raised or clears, and for refused parameter writes;
+- STATUSTEXT when a fault is raised or clears, and for refused parameter writes (in MAVLink 2
+  chunks past 50 bytes);
+- COMMAND_ACK for every COMMAND_LONG and COMMAND_INT: AUTOPILOT_VERSION on
+  MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, and MAV_CMD_REQUEST_MESSAGE for it, HEARTBEAT or
+  SYS_STATUS; anything else is unsupported. Messages addressed to another system or component
+  than 1/1 (or 0, the broadcast) are ignored;
 - the PARAM protocol over the robot's parameters: `L{k}_ALGO` (0 gq, 1 greedy_gq, 2 td),
   `L{k}_REWARD` (sensor index), `L{k}_GAMMA`, `L{k}_LAMBDA`, `L{k}_ALPHA_TH`, `L{k}_ALPHA_W`,
   `L{k}_TRACE` (0 accumulating, 1 replacing), `TELEM_PERIOD`, `SAFETY_MS`. PARAM_VALUE always
@@ -46,6 +51,8 @@ LEARNER_PARAMS = {
 }
 GLOBAL_PARAMS = {"TELEM_PERIOD": "telemetry_period", "SAFETY_MS": "safety_timeout"}
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
+# The bridge's MAVLink address: system 1, component 1 (the autopilot's).
+SYSTEM_ID, COMPONENT_ID = 1, 1
 
 
 def param_names(learners: int) -> list[tuple[str, params.Name]]:
@@ -69,16 +76,46 @@ def as_float(name: params.Name, value: Any) -> float:
 
 
 def as_text(name: params.Name, value: float) -> str:
-    """PARAM_SET's float as the text params.new_parameter checks."""
+    """PARAM_SET's float as the text params.new_parameter checks. A choice (`ALGO`, `TRACE`,
+    `REWARD`) or a count (`TELEM_PERIOD`, `SAFETY_MS`) must be a whole number: 0.4 is no
+    algorithm, and rounding it would change the learner (a new experiment) unasked."""
+    integral = name.field in ("algorithm", "trace", "reward_sensor") or name.kind in (
+        "telemetry_period",
+        "safety_timeout",
+    )
+    if integral and value != math.floor(value):
+        raise CritterError(f"{name}: {value:g} is not a whole number")
     if name.field in ("algorithm", "trace"):
         choices = list(params.ALGORITHMS if name.field == "algorithm" else params.TRACES)
-        i = round(value)
+        i = int(value)
         if not 0 <= i < len(choices):
             raise CritterError(f"{name}: {value:g} is not one of 0..{len(choices) - 1}")
         return choices[i]
-    if name.kind in ("telemetry_period", "safety_timeout") or name.field == "reward_sensor":
-        return str(round(value))
+    if integral:
+        return str(int(value))
     return repr(float(np.float32(value)))
+
+
+# STATUSTEXT's text field: 50 bytes a chunk (MAVLink 2 joins chunks that share an id).
+STATUSTEXT_BYTES = 50
+
+
+def text_chunks(message: str) -> list[bytes]:
+    """`message` as STATUSTEXT chunks of at most 50 bytes of UTF-8, cut between characters; a
+    text that fills its last chunk gets an empty one after it, because a receiver takes a chunk
+    shorter than 50 bytes as the end."""
+    chunks: list[bytes] = []
+    current = b""
+    for ch in message:
+        b = ch.encode()
+        if len(current) + len(b) > STATUSTEXT_BYTES:
+            chunks.append(current)
+            current = b""
+        current += b
+    chunks.append(current)
+    if len(chunks) > 1 and len(chunks[-1]) == STATUSTEXT_BYTES:
+        chunks.append(b"")
+    return chunks
 
 
 def parse_datagram(parser: Any, data: bytes) -> list[Any]:
@@ -102,7 +139,9 @@ class Bridge:
         self.mavutil = mavutil
         self.robot = robot
         self.allow_param_set = allow_param_set
-        self.conn = mavutil.mavlink_connection(out, source_system=1, source_component=1)
+        self.conn = mavutil.mavlink_connection(
+            out, source_system=SYSTEM_ID, source_component=COMPONENT_ID
+        )
         # Connected to --out, the UDP socket gets datagrams from that address only (the kernel
         # drops the rest), so the sender of a PARAM_SET is the --out host; unconnected, it
         # heard any host.
@@ -113,14 +152,22 @@ class Bridge:
         self.by_id = {n: (i, name) for i, (n, name) in enumerate(self.names)}
         self.experiment = read_experiment(robot)
         self.faults = 0
+        self.text_id = 0
         self.t0 = time.monotonic()
 
     def ms(self) -> int:
         return int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
 
     def text(self, severity: int, message: str) -> None:
-        # STATUSTEXT holds 50 bytes.
-        self.mav.statustext_send(severity, message.encode()[:50])
+        """A STATUSTEXT; one longer than 50 bytes goes in chunks under one id (MAVLink 2's
+        `id` and `chunk_seq`), so that the end of a refusal, which names the fix, is not cut."""
+        chunks = text_chunks(message)
+        if len(chunks) == 1:
+            self.mav.statustext_send(severity, chunks[0])
+            return
+        self.text_id = self.text_id % 0xFFFF + 1
+        for seq, chunk in enumerate(chunks):
+            self.mav.statustext_send(severity, chunk, self.text_id, seq)
 
     def send_param(self, index: int) -> None:
         short, name = self.names[index]
@@ -133,10 +180,8 @@ class Bridge:
             index,
         )
 
-    def identity(self) -> None:
-        """The firmware's build identity from the session's HelloAck: AUTOPILOT_VERSION
-        (flight_sw_version = major.minor.patch as MAVLink packs it, uid = configuration hash)
-        and a STATUSTEXT saying the same."""
+    def autopilot_version(self) -> None:
+        """AUTOPILOT_VERSION from the session's HelloAck (`identity`)."""
         ml = self.mavutil.mavlink
         ack = self.robot.hello_ack
         v = ack.firmware_version
@@ -148,22 +193,40 @@ class Bridge:
             ml.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT | ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2,
             packed, 0, 0, 0, custom, [0] * 8, [0] * 8, 0, 0, ack.config_hash,
         )  # fmt: skip
+
+    def identity(self) -> None:
+        """The firmware's build identity from the session's HelloAck: AUTOPILOT_VERSION
+        (flight_sw_version = major.minor.patch as MAVLink packs it, uid = configuration hash)
+        and a STATUSTEXT saying the same."""
+        ml = self.mavutil.mavlink
+        ack = self.robot.hello_ack
+        v = ack.firmware_version
+        self.autopilot_version()
         self.text(
             ml.MAV_SEVERITY_INFO,
             f"critter fw {v.major}.{v.minor}.{v.patch} config {ack.config_hash:#010x}",
         )
 
-    def telemetry(self) -> None:
+    def heartbeat(self, s: Any = None) -> None:
         ml = self.mavutil.mavlink
-        s = self.robot.status()
+        s = self.robot.status() if s is None else s
         severity_status = ml.MAV_STATE_CRITICAL if s.faults else ml.MAV_STATE_ACTIVE
         self.mav.heartbeat_send(
             ml.MAV_TYPE_GROUND_ROVER, ml.MAV_AUTOPILOT_GENERIC,
             ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(s.mode), severity_status,
         )  # fmt: skip
+
+    def sys_status(self, s: Any = None) -> None:
+        s = self.robot.status() if s is None else s
         self.mav.sys_status_send(
             0, 0, 0, 0, 0, -1, -1, 0, self.robot.stats.crc_errors, s.faults, 0, 0, 0
         )
+
+    def telemetry(self) -> None:
+        ml = self.mavutil.mavlink
+        s = self.robot.status()
+        self.heartbeat(s)
+        self.sys_status(s)
         for bit in Fault:
             if (s.faults ^ self.faults) & bit:
                 raised = bool(s.faults & bit)
@@ -184,8 +247,43 @@ class Bridge:
                 r = min(max((drop.sensors[sensor] - lo) / (hi - lo), 0.0), 1.0)
                 self.mav.named_value_float_send(self.ms(), f"L{k}_REW".encode(), r)
 
+    def addressed_here(self, msg: Any) -> bool:
+        """A message with a target is this bridge's only when it names this system (1) and
+        component (1), or broadcasts (0): with several vehicles on one ground-station network,
+        a PARAM_SET meant for another must not change this robot."""
+        system = getattr(msg, "target_system", 0)
+        component = getattr(msg, "target_component", 0)
+        return system in (0, SYSTEM_ID) and component in (0, COMPONENT_ID)
+
+    def command(self, msg: Any) -> None:
+        """COMMAND_LONG and COMMAND_INT: every command addressed here gets its COMMAND_ACK
+        (a ground station waits for one, and retries, then times out, without it). Supported:
+        MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, and MAV_CMD_REQUEST_MESSAGE for
+        AUTOPILOT_VERSION, HEARTBEAT and SYS_STATUS; anything else is MAV_RESULT_UNSUPPORTED."""
+        ml = self.mavutil.mavlink
+        cmd = int(msg.command)
+        answer = None
+        if cmd == ml.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            answer = self.identity
+        elif cmd == ml.MAV_CMD_REQUEST_MESSAGE:
+            wanted = msg.param1
+            answer = {
+                float(ml.MAVLINK_MSG_ID_AUTOPILOT_VERSION): self.autopilot_version,
+                float(ml.MAVLINK_MSG_ID_HEARTBEAT): self.heartbeat,
+                float(ml.MAVLINK_MSG_ID_SYS_STATUS): self.sys_status,
+            }.get(wanted)
+        result = ml.MAV_RESULT_UNSUPPORTED if answer is None else ml.MAV_RESULT_ACCEPTED
+        self.mav.command_ack_send(
+            cmd, result, 0, 0, getattr(msg, "get_srcSystem", lambda: 0)(),
+            getattr(msg, "get_srcComponent", lambda: 0)(),
+        )  # fmt: skip
+        if answer is not None:
+            answer()
+
     def handle(self, msg: Any) -> None:
         kind = msg.get_type()
+        if not self.addressed_here(msg):
+            return
         if kind == "PARAM_REQUEST_LIST":
             for i in range(len(self.names)):
                 self.send_param(i)
@@ -198,11 +296,8 @@ class Bridge:
                 self.send_param(self.by_id[pid][0])
         elif kind == "PARAM_SET":
             self.param_set(msg)
-        elif kind == "COMMAND_LONG" and int(msg.command) in (
-            self.mavutil.mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-            self.mavutil.mavlink.MAV_CMD_REQUEST_MESSAGE,
-        ):
-            self.identity()
+        elif kind in ("COMMAND_LONG", "COMMAND_INT"):
+            self.command(msg)
 
     def param_set(self, msg: Any) -> None:
         ml = self.mavutil.mavlink
