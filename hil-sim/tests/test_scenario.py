@@ -198,3 +198,30 @@ def test_files_that_are_no_scenario_and_too_many_entries_are_refused(tmp_path):
         many.write_text(lab + "\n" + entry * (MAX_ENTRIES + 1))
         with pytest.raises(ScenarioError, match=rf"'{field}'.*at most {MAX_ENTRIES}"):
             load_scenario(many)
+
+
+def test_a_builtin_name_is_the_builtin_whatever_the_working_directory_holds(tmp_path, monkeypatch):
+    """A demo's OUT named after its scenario (`OUT=dock-south`) is a directory `dock-south`
+    in the working directory: the simulator started there read it as the scenario file and
+    failed. The bare name is the built-in; `./name` is the file."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "dock-south").mkdir()
+    (tmp_path / "lab").write_text("not toml [")
+    assert load_scenario("dock-south").name == "dock-south"
+    assert load_scenario("lab").name == "lab"
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario("./lab")
+    with pytest.raises(ScenarioError, match="not a regular file"):
+        load_scenario("./dock-south")
+
+
+def test_a_misspelling_hint_names_only_a_key_that_looks_like_the_missing_one():
+    lab = _lab_text()
+    with pytest.raises(ScenarioError, match=r"'pen': is required but missing \(is 'pne' a"):
+        parse_scenario(lab.replace("[pen]", "[pne]"))
+    # A missing table with no look-alike gets no hint (it named 'dock', a table read later).
+    without = lab[: lab.index("[pen]")] + lab[lab.index("[start]") :]
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario(without)
+    assert "field 'pen': is required but missing" in str(e.value)
+    assert "misspelling" not in str(e.value), e.value

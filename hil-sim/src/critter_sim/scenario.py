@@ -6,6 +6,7 @@ raises :class:`ScenarioError` naming the field, so a typo never turns into a sil
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -204,9 +205,12 @@ class _Table:
         if key not in self.data:
             if default is _REQUIRED:
                 message = "is required but missing"
+                # Only a key that looks like it: the first unread key named a valid table
+                # read later ('dock' for a missing 'pen').
                 strays = sorted(set(self.data) - self.used - {key})
-                if strays:
-                    message += f" (is {strays[0]!r} a misspelling of it?)"
+                close = difflib.get_close_matches(key, strays, n=1, cutoff=0.6)
+                if close:
+                    message += f" (is {close[0]!r} a misspelling of it?)"
                 raise ScenarioError(self.source, self._where(key), message)
             return default
         return self.data[key]
@@ -404,32 +408,38 @@ def builtin_names() -> list[str]:
 
 def load_scenario(name_or_path: str | Path = "lab") -> Scenario:
     """Load a built-in scenario by name (``lab``) or a TOML file by path."""
+    return parse_scenario(scenario_text(name_or_path), str(name_or_path))
+
+
+def scenario_text(name_or_path: str | Path = "lab") -> str:
+    """The TOML text of a built-in scenario or of a scenario file (what `load_scenario`
+    parses). A built-in's bare name (``lab``, no directory and no ``.toml``) is the built-in
+    even where a file or directory of that name is in the working directory (a demo's OUT
+    named after its scenario, say); ``./lab`` names such a file."""
     text_source = str(name_or_path)
     path = Path(name_or_path)
+    if isinstance(name_or_path, str) and text_source in builtin_names():
+        return (resources.files("critter_sim") / "scenarios" / f"{text_source}.toml").read_text()
     if path.suffix != ".toml" and not path.exists():
-        if text_source not in builtin_names():
+        raise ScenarioError(
+            text_source,
+            None,
+            f"no such file, and not a built-in scenario ({', '.join(builtin_names())})",
+        )
+    try:
+        if path.exists() and not path.is_file():
+            raise ScenarioError(text_source, None, "is not a regular file: give a .toml file")
+        with path.open("rb") as f:
+            raw = f.read(MAX_FILE_BYTES + 1)
+        if len(raw) > MAX_FILE_BYTES:
             raise ScenarioError(
-                text_source,
-                None,
-                f"no such file, and not a built-in scenario ({', '.join(builtin_names())})",
+                text_source, None, f"is over {MAX_FILE_BYTES >> 20} MiB: not a scenario file"
             )
-        text = (resources.files("critter_sim") / "scenarios" / f"{text_source}.toml").read_text()
-    else:
-        try:
-            if path.exists() and not path.is_file():
-                raise ScenarioError(text_source, None, "is not a regular file: give a .toml file")
-            with path.open("rb") as f:
-                raw = f.read(MAX_FILE_BYTES + 1)
-            if len(raw) > MAX_FILE_BYTES:
-                raise ScenarioError(
-                    text_source, None, f"is over {MAX_FILE_BYTES >> 20} MiB: not a scenario file"
-                )
-            text = raw.decode("utf-8-sig")  # (a byte-order mark is taken, and dropped)
-        except OSError as e:
-            raise ScenarioError(text_source, None, f"cannot read it: {e.strerror}") from None
-        except UnicodeDecodeError:
-            raise ScenarioError(text_source, None, "is not UTF-8 text") from None
-    return parse_scenario(text, text_source)
+        return raw.decode("utf-8-sig")  # (a byte-order mark is taken, and dropped)
+    except OSError as e:
+        raise ScenarioError(text_source, None, f"cannot read it: {e.strerror}") from None
+    except UnicodeDecodeError:
+        raise ScenarioError(text_source, None, "is not UTF-8 text") from None
 
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
