@@ -255,3 +255,44 @@ def test_a_new_run_in_an_earlier_runs_out_replaces_only_the_demos_own_files(tmp_
     assert (out / "results.json").exists() and (out / "runs").exists()
     Demo(Config.quick_config(out=out))._clear_earlier_run()
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
+def test_a_resume_in_another_world_is_refused_and_the_run_keeps_the_world_it_read(
+    tmp_path, monkeypatch
+):
+    """`--resume` compared the scenario by the string given: a file edited since (north
+    turned) was taken, and the same file by another path refused. It compares the text now,
+    by the hash results.json records, and every reader of a finished run takes the world
+    saved in its OUT."""
+    import hashlib
+
+    from critter.demo.pipeline import SCENARIO_FILE, Demo
+    from critter_sim.scenario import scenario_text
+
+    monkeypatch.chdir(tmp_path)
+    world = tmp_path / "world.toml"
+    world.write_text(scenario_text("lab"))
+    prev = tmp_path / "prev"
+    first = Config.quick_config(scenario=str(world), out=prev)
+    first.check()
+    assert first.scenario_sha256 == hashlib.sha256(world.read_bytes()).hexdigest()
+    demo = Demo(first)
+    prev.mkdir()
+    demo._save_scenario()
+    assert (prev / SCENARIO_FILE).read_text() == world.read_text()
+    assert demo.scenario == str((prev / SCENARIO_FILE).resolve())
+    results = {"config": first.to_json(), "learning": {"decisions": 2000}, "ranges": [],
+               "facts": {"bit_exact": {"identical": True}}}  # fmt: skip
+    (prev / "results.json").write_text(json.dumps(results))
+    for name in ("robot.npz", "log.parquet", "ranges.toml"):
+        (prev / name).write_bytes(b"")
+    # The same file by a relative path is the same world.
+    Config.quick_config(scenario="world.toml", resume=str(prev), out=tmp_path / "a").check()
+    # An edited file is another world, refused with the saved one named.
+    world.write_text(world.read_text().replace("north_deg = 90", "north_deg = 270"))
+    with pytest.raises(CritterError, match=r"not the world the resumed run learned in .*"
+                       r"give --scenario .*prev/scenario\.toml"):  # fmt: skip
+        Config.quick_config(scenario=str(world), resume=str(prev), out=tmp_path / "b").check()
+    Config.quick_config(
+        scenario=str(prev / SCENARIO_FILE), resume=str(prev), out=tmp_path / "c"
+    ).check()

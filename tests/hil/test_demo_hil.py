@@ -74,6 +74,12 @@ def test_make_demo_quick_runs_every_phase_and_the_replay_is_bit_exact(quick_run)
         assert pair["idle"] is True
     # Each set of trials' run directory is in OUT, not in the working directory.
     assert sum("-trial" in d.name for d in (out / "runs").iterdir()) == 8
+    # The world the run read is kept in OUT, under the hash results.json records.
+    import hashlib
+
+    saved = (out / "scenario.toml").read_bytes()
+    assert hashlib.sha256(saved).hexdigest() == results["config"]["scenario_sha256"]
+    assert b'name = "lab"' in saved
 
 
 def test_every_evaluation_reward_is_recomputed_from_its_step_log_records(quick_run):

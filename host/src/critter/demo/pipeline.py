@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import hashlib
 import json
 import shutil
 import signal
@@ -77,6 +78,9 @@ class Config:
     # A previous run's directory whose learning (ranges, robot.npz, log.parquet) to evaluate
     # again: the replay and the trials run anew, calibration and learning do not.
     resume: Path | None = None
+    # The SHA-256 of the scenario's TOML text (`check` sets it): results.json keeps it, and a
+    # resume compares it.
+    scenario_sha256: str = ""
 
     @classmethod
     def quick_config(cls, **kw) -> Config:
@@ -103,12 +107,14 @@ class Config:
         for name in ("steps", "orientations", "trials", "pairs", "decisions"):
             if getattr(self, name) < 1:
                 raise CritterError(f"--{name} must be at least 1")
-        from critter_sim.scenario import ScenarioError, load_scenario
+        from critter_sim.scenario import ScenarioError, parse_scenario, scenario_text
 
         try:
-            load_scenario(self.scenario)
+            text = scenario_text(self.scenario)
+            parse_scenario(text, self.scenario)
         except ScenarioError as e:
             raise CritterError(f"{e}; built-in scenarios: `critter-sim render --help`") from None
+        self.scenario_sha256 = hashlib.sha256(text.encode()).hexdigest()
         if self.resume is not None:
             self.resumed()
 
@@ -135,7 +141,18 @@ class Config:
         ):
             raise CritterError(f"{src} holds no finished, bit-exact learning run to resume")
         c = prev["config"]
-        for key in ("seed", "scenario", "board", "decisions"):
+        # The world is compared by its text where the run recorded it (a file edited since,
+        # or the same file by another path, is told apart), else by the name given.
+        recorded = c.get("scenario_sha256")
+        if recorded and self.scenario_sha256 and recorded != self.scenario_sha256:
+            raise CritterError(
+                f"--scenario {self.scenario} is not the world the resumed run learned in (its "
+                f"text differs from the one saved in {src / SCENARIO_FILE}): give --scenario "
+                f"{src / SCENARIO_FILE}"
+            )
+        keys = ("seed", "board", "decisions") if recorded else ("seed", "scenario", "board",
+                                                                "decisions")  # fmt: skip
+        for key in keys:
             if c.get(key) != getattr(self, key):
                 raise CritterError(
                     f"--{key} {getattr(self, key)} differs from the resumed run's {c.get(key)}: "
@@ -152,6 +169,8 @@ class Config:
         d = asdict(self)
         d["out"] = str(self.out)
         d["resume"] = None if self.resume is None else str(self.resume)
+        if not d["scenario_sha256"]:
+            del d["scenario_sha256"]  # not checked yet (`check` sets it)
         return d
 
 
@@ -159,7 +178,12 @@ class Config:
 EARLIER_RUN_FILES = (
     "results.json", "report.md", "report.html", "fig53.png", "fig54.png", "aliasing.png",
     "reference.png", "robot.npz", "log.parquet", "ranges.toml", "replay*.npz", "logs", "runs",
+    "scenario.toml",
 )  # fmt: skip
+# The scenario's text as the run read it at its start, in OUT: every simulator, the oracle, the
+# report and `critter reference` read the world from it, so that a scenario file edited or
+# removed later changes nothing of the run.
+SCENARIO_FILE = "scenario.toml"
 
 
 def _oracle_worker_init() -> None:
@@ -278,6 +302,7 @@ class Demo:
         self.out.mkdir(parents=True, exist_ok=True)
         self._clear_earlier_run()
         self.logs.mkdir(parents=True, exist_ok=True)
+        self._save_scenario()
         try:
             if self.cfg.resume is not None:
                 self.phase("resume", self.resume_learning)
@@ -338,6 +363,30 @@ class Demo:
                 else:
                     path.unlink()
 
+    @property
+    def scenario(self) -> str:
+        """The world every process of the run reads: the scenario saved in OUT (saved here
+        if the run has not saved it yet)."""
+        path = self.out / SCENARIO_FILE
+        if not path.is_file():
+            self.out.mkdir(parents=True, exist_ok=True)
+            self._save_scenario()
+        return str(path.resolve())
+
+    def _save_scenario(self) -> None:
+        from critter_sim.scenario import scenario_text
+
+        path = self.out / SCENARIO_FILE
+        if (
+            path.is_file()
+            and self.cfg.resume is not None
+            and (Path(self.cfg.resume).resolve() == self.out.resolve())
+        ):
+            saved = hashlib.sha256(path.read_bytes()).hexdigest()
+            if saved == self.cfg.scenario_sha256:
+                return
+        path.write_text(scenario_text(self.cfg.scenario), encoding="utf-8")
+
     def _collect_partial(self) -> None:
         if hasattr(self, "trial_results") and not self.results["learners"]:
             self._collect()
@@ -351,7 +400,7 @@ class Demo:
         seed = self.cfg.seed if index == 0 else self.cfg.seed * 1000 + 100 + index
         # The learning pair's world waits at HOLD_TICK for the calibration (Pair.hold).
         park = HOLD_TICK if index == 0 and self.cfg.resume is None else None
-        pair = Pair(index, self.cfg.board, self.cfg.scenario, seed, self.logs, park_at=park)
+        pair = Pair(index, self.cfg.board, self.scenario, seed, self.logs, park_at=park)
         with self.lock:
             self.pairs.append(pair)
         pair.start()
@@ -589,7 +638,7 @@ class Demo:
             for t in range(cfg.trials):
                 f = pool.submit(
                     yardsticks.oracle_run,
-                    cfg.scenario,
+                    self.scenario,
                     spec.reward_sensor,
                     cfg.seed * 1000 + t,
                     cfg.steps,
@@ -632,7 +681,7 @@ class Demo:
 
     def _trial_set(self, pair: Pair, c: int, k: int) -> None:
         cfg = self.cfg
-        start = _scenario_start(cfg.scenario)
+        start = _scenario_start(self.scenario)
         with pair.connect() as robot:
             robot.stop_to_idle()
             offset = robot.list_logs().logs[0].end
@@ -715,7 +764,7 @@ class Demo:
 
     def _random_job(self, pair: Pair) -> None:
         cfg = self.cfg
-        start = _scenario_start(cfg.scenario)
+        start = _scenario_start(self.scenario)
         pair.control(op="set_pose", x=start.x, y=start.y)
         with pair.connect() as robot:
             robot.stop_to_idle()
@@ -855,11 +904,11 @@ class Demo:
         learners = self.results["learners"]
         if not learners or self.results["ranges"] is None:
             return
-        start = _scenario_start(self.cfg.scenario)
+        start = _scenario_start(self.scenario)
         ranges = [tuple(r) for r in self.results["ranges"]]
         try:
             ceilings = feature_ceiling(
-                self.cfg.scenario, self.cfg.seed, ranges, [lr["sensor"] for lr in learners],
+                self.scenario, self.cfg.seed, ranges, [lr["sensor"] for lr in learners],
                 start.x, start.y,
             )  # fmt: skip
         except (CritterError, ValueError) as e:

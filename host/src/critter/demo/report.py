@@ -188,7 +188,9 @@ def figure_5_4(results: dict, path: Path) -> bool:
 
     from critter_sim.scenario import load_scenario
 
-    sc = load_scenario(results["config"]["scenario"])
+    # The world the run read, saved beside the figure (older runs: the scenario as named).
+    saved = path.parent / "scenario.toml"
+    sc = load_scenario(saved if saved.is_file() else results["config"]["scenario"])
     by_name = {lr["reward_sensor"]: lr for lr in results["learners"]}
     chosen = [by_name[n] for n in PATH_SENSORS if n in by_name] or results["learners"][:4]
     chosen = [lr for lr in chosen if lr["checkpoints"]]

@@ -494,6 +494,8 @@ def register(app) -> None:
             if log.is_dir():
                 demo = _demo_run(log)
                 log, robot = log / "log.parquet", robot or log / "robot.npz"
+                saved = log.parent / "scenario.toml"  # the world the run read, if saved
+                scenario = scenario or (str(saved) if saved.is_file() else None)
                 scenario = scenario or demo["config"]["scenario"]
                 demo_steps = demo["config"].get("steps")
                 # a QUICK demo's sizes unless told otherwise (`make demo QUICK=1 REFERENCE=1`)
