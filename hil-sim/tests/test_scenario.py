@@ -225,3 +225,16 @@ def test_a_misspelling_hint_names_only_a_key_that_looks_like_the_missing_one():
         parse_scenario(without)
     assert "field 'pen': is required but missing" in str(e.value)
     assert "misspelling" not in str(e.value), e.value
+
+
+def test_a_heat_source_behind_a_wall_is_refused():
+    """The thermal sensors model no wall between them and a source: a heater 0.4 m behind the
+    west wall read 29.6 °C facing it (20.5 °C elsewhere), seen through the wall. Heat sources
+    must be inside the pen, as lamps are."""
+    lab = _lab_text()
+    for x, y in (("-0.4", "1.0"), ("1.0", "2.7"), ("3.5", "1.0")):
+        with pytest.raises(ScenarioError) as e:
+            parse_scenario(lab + f"\n[[heat]]\nx = {x}\ny = {y}\ntemperature_c = 60.0\n")
+        assert e.value.field_path in ("heat[2].x", "heat[2].y"), str(e.value)
+    inside = parse_scenario(lab + "\n[[heat]]\nx = 1.0\ny = 1.0\ntemperature_c = 60.0\n")
+    assert len(inside.heat) == 3

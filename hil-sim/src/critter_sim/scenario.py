@@ -363,10 +363,13 @@ def scenario_from_data(source: str, data: dict[str, Any]) -> Scenario:
 
     heat = []
     for h in top.tables("heat"):
+        # Inside the pen, as a lamp: the thermal sensors see no wall between them and a
+        # source, so one behind a wall would be seen through it.
+        hx, hy = inside(h, 0.0)
         heat.append(
             HeatSource(
-                h.number("x", lo=-MAX_PEN_M, hi=MAX_PEN_M),
-                h.number("y", lo=-MAX_PEN_M, hi=MAX_PEN_M),
+                hx,
+                hy,
                 h.number("temperature_c", lo=-40.0, hi=400.0),
                 h.number("radius", 0.15, positive=True, hi=MAX_PEN_M),
             )
