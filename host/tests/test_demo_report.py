@@ -100,6 +100,19 @@ def test_a_partial_report_says_so_and_where_it_stopped(tmp_path):
     assert "No learner was evaluated before the run stopped." in md and "0 of 1" not in md
 
 
+def test_outside_text_in_the_report_is_shown_not_run(tmp_path):
+    """A scenario path (or a failure's reason) with HTML in it went into report.html as
+    markup, and a `|` split its table cell."""
+    r = _results(partial=True)
+    r["config"]["scenario"] = "/tmp/<img src=x onerror=alert(1)>|x.toml"
+    r["failed"] = {"phase": "trials", "reason": "<script>alert(2)</script>"}
+    paths = report.write(r, tmp_path)
+    html = paths["html"].read_text()
+    assert "<img src=x" not in html and "<script" not in html, html
+    assert "&lt;img src=x onerror=alert(1)&gt;|x.toml" in html
+    assert "&lt;script&gt;" in html
+
+
 @pytest.mark.parametrize(
     ("kw", "fragment"),
     [

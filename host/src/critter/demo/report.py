@@ -348,6 +348,11 @@ def _fmt(s: dict | None) -> str:
     return f"{s['mean']:.3f} [{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}]"
 
 
+def _cell(text: str) -> str:
+    """Outside text in a table cell: a `|` would end the cell."""
+    return str(text).replace("|", "\\|")
+
+
 def markdown(results: dict, figures: dict[str, bool]) -> str:
     c, f = results["config"], results["facts"]
     lines = []
@@ -469,7 +474,7 @@ def markdown(results: dict, figures: dict[str, bool]) -> str:
         ("seed", c["seed"]),
         ("commit", f"`{f['commit']}`"),
         ("board", c["board"]),
-        ("scenario", c["scenario"]),
+        ("scenario", _cell(c["scenario"])),
         ("wall time, whole run", f"{f.get('wall_s', 0):.1f} s"),
     ]
     rf = f.get("resumed_from")
@@ -571,7 +576,9 @@ def write(results: dict, out: Path) -> dict[str, Path]:
     (out / "report.md").write_text(md)
     from markdown_it import MarkdownIt
 
-    body = MarkdownIt("commonmark").enable("table").render(md)
+    # Raw HTML off: text from outside (a scenario's path, a failure's reason) is shown, not
+    # run, and the report writes none of its own.
+    body = MarkdownIt("commonmark", {"html": False}).enable("table").render(md)
     html = (
         "<!doctype html><html><head><meta charset='utf-8'><title>critter demo report</title>"
         "<style>body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}"
