@@ -122,13 +122,14 @@ QUICK    ?=
 PAIRS    ?=
 REFERENCE ?=
 OUT      ?= demo-out
-DEMO_ARGS := --seed $(SEED) --scenario $(SCENARIO) --board $(BOARD) --out $(OUT) \
-             $(if $(QUICK),--quick) $(if $(PAIRS),--pairs $(PAIRS))
+# Quoted for the shell: a SCENARIO or OUT path may hold spaces.
+DEMO_ARGS := --seed '$(SEED)' --scenario '$(SCENARIO)' --board '$(BOARD)' --out '$(OUT)' \
+             $(if $(QUICK),--quick) $(if $(PAIRS),--pairs '$(PAIRS)')
 demo: setup
 	@case "$(BOARD)" in native) $(MAKE) -s firmware-native ;; qemu) $(MAKE) -s firmware-qemu ;; \
 	  *) echo "error: BOARD=$(BOARD): use native or qemu" >&2; exit 2 ;; esac
 	$(VENV)/bin/critter demo $(DEMO_ARGS)
-	$(if $(REFERENCE),$(VENV)/bin/critter reference $(OUT))
+	$(if $(REFERENCE),$(VENV)/bin/critter reference '$(OUT)')
 
 lint: setup
 	cargo fmt --all --check
