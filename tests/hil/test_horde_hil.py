@@ -213,6 +213,62 @@ def test_a_prediction_demon_cannot_be_evaluated(session) -> None:
     assert out["results"][0]["evaluations"][0]["avg_return"] is not None
 
 
+def test_the_mavlink_bridge_shows_a_horde(session) -> None:
+    """`critter mavlink` on a horde firmware ended at its first telemetry (it read a reward
+    sensor per thesis learner, and a horde has none). It shows every demon's |δ| and each
+    control demon's reward (1 − the reading for a minimizing one), and its parameter table is
+    the robot-wide parameters: the demons are set by `bank set`."""
+    import os
+    import socket
+    import subprocess
+    import sys
+    import time
+
+    from pymavlink import mavutil
+
+    cli, _work = session
+    if cli("status", "--once", "--json")["learners"] != 200:  # run alone: the boot horde
+        cli("bank", "set", str(HORDE), "--json")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    critter = str(Path(sys.executable).parent / "critter")
+    bridge = subprocess.Popen(
+        [critter, "mavlink", "--out", f"udp:127.0.0.1:{port}", "--period", "0.3",
+         "--seconds", "60"],
+        env={**os.environ, **cli.env}, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=30) is not None
+        values: dict[str, float] = {}
+        deadline = time.monotonic() + 20
+        want = {"L0_REW", "L60_REW", "L150_DELTA", "L199_DELTA"}
+        while not want <= set(values) and time.monotonic() < deadline:
+            m = gcs.recv_match(type="NAMED_VALUE_FLOAT", blocking=True, timeout=1)
+            if m is not None:
+                values[m.name] = m.value
+        assert want <= set(values), (sorted(values), bridge.poll())
+        assert not any(n.startswith("L150_REW") for n in values)  # a prediction demon
+        assert 0.0 <= values["L60_REW"] <= 1.0
+        gcs.mav.param_request_list_send(1, 1)
+        names = set()
+        deadline = time.monotonic() + 10
+        while len(names) < 2 and time.monotonic() < deadline:
+            m = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=1)
+            if m is not None:
+                names.add(m.param_id)
+                assert m.param_count == 2, m
+        assert names == {"TELEM_PERIOD", "SAFETY_MS"}, names
+        gcs.mav.param_request_read_send(1, 1, b"L150_GAMMA", -1)
+        time.sleep(1.0)
+        assert bridge.poll() is None, bridge.communicate()
+    finally:
+        bridge.terminate()
+        bridge.wait(timeout=10)
+        gcs.close()
+
+
 def test_the_qemu_horde_image_learns_what_its_log_replays(qemu_horde_image, harness, tmp_path):
     """The same on the emulated Cortex-M4F: the 200 demons in PSRAM, learned on board."""
     proc, host_port, bus_port = harness.start_qemu(qemu_horde_image)

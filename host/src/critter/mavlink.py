@@ -148,12 +148,25 @@ class Bridge:
         self.conn.port.connect(self.conn.destination_addr)
         self.mav = self.conn.mav
         self.learners = robot.status().learners
-        self.names = param_names(self.learners)
-        self.by_id = {n: (i, name) for i, (n, name) in enumerate(self.names)}
         self.experiment = read_experiment(robot)
+        self.rewards = self.reward_sensors()
+        # A horde's demons are configured by `critter bank set` (a horde file), not parameter
+        # by parameter: its table holds the robot-wide parameters only.
+        self.names = param_names(0 if self.experiment.horde else self.learners)
+        self.by_id = {n: (i, name) for i, (n, name) in enumerate(self.names)}
         self.faults = 0
         self.text_id = 0
         self.t0 = time.monotonic()
+
+    def reward_sensors(self) -> dict[int, tuple[int, bool]]:
+        """Per learner or control demon k, its reward sensor and whether it minimizes (its
+        reward is then 1 − the normalized reading); a horde's prediction demons have none."""
+        if self.experiment.horde:
+            from critter.horde import horde_from_json
+
+            horde = horde_from_json(self.experiment.horde)
+            return {k: (c.sensor, c.goal == "minimize") for k, c in enumerate(horde.control)}
+        return {k: (lr.reward_sensor, False) for k, lr in enumerate(self.experiment.learners)}
 
     def ms(self) -> int:
         return int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
@@ -241,10 +254,11 @@ class Bridge:
             self.mav.named_value_float_send(
                 self.ms(), f"L{k}_DELTA".encode(), ls.recent_abs_delta_q16 / 65536.0
             )
-            if drop is not None:
-                sensor = self.experiment.learners[k].reward_sensor
+            if drop is not None and k in self.rewards:
+                sensor, minimize = self.rewards[k]
                 lo, hi = self.experiment.range_of(sensor)
                 r = min(max((drop.sensors[sensor] - lo) / (hi - lo), 0.0), 1.0)
+                r = 1.0 - r if minimize else r
                 self.mav.named_value_float_send(self.ms(), f"L{k}_REW".encode(), r)
 
     def addressed_here(self, msg: Any) -> bool:
@@ -323,6 +337,7 @@ class Bridge:
                     params.new_parameter(name, as_text(name, msg.param_value), current)
                 )
                 self.experiment = read_experiment(self.robot)
+                self.rewards = self.reward_sensors()
             except CritterError as e:
                 self.text(ml.MAV_SEVERITY_WARNING, f"{pid} refused: {e}")
         self.send_param(index)
