@@ -560,3 +560,27 @@ def test_a_moving_command_answers_a_hangup_unless_nohup_ignores_it() -> None:
     finally:
         for s, h in saved.items():
             signal.signal(s, h)
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["--out", "udp:127.0.0.1:99999"], "a port of 1..65535"),
+        (["--out", "udp:127.0.0.1:-5"], "a port of 1..65535"),
+        (["--out", "udp:127.0.0.1:abc"], "a port of 1..65535"),
+        (["--out", "udp:127.0.0.1:0"], "a port of 1..65535"),
+        (["--out", "udp::14550"], "a host, and a port"),
+        (["--out", "udp:999.1.1.1:14550"], "does not resolve"),
+        (["--period", "inf"], "--period inf: give a finite number"),
+        (["--seconds", "0"], "positive, finite number of seconds"),
+        (["--seconds", "nan"], "positive, finite number of seconds"),
+        (["--seconds", "-1"], "positive, finite number of seconds"),
+    ],
+)
+def test_mavlink_arguments_are_checked_before_the_robot_link(args, fragment) -> None:
+    """A port out of range ended the bridge as "a critter bug" and a host that does not resolve
+    as "a file"; an infinite period sent one HEARTBEAT and then none; --seconds 0 or nan ended
+    at once without a word. Each is one line now, before the link opens (the link here leads
+    nowhere, so a check after it would name the link instead)."""
+    refused(run("mavlink", *args, "--link", "tcp://127.0.0.1:1", "--key", "/nonexistent"),
+            fragment)  # fmt: skip

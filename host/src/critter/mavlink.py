@@ -377,6 +377,23 @@ class Bridge:
             self.robot.pump(0.02)
 
 
+def check_out(out: str) -> None:
+    """--out as udp:HOST:PORT with a port of 1..65535 and a host that resolves, before the
+    robot link opens (a bad port ended the bridge as "a critter bug", a bad host as "a file")."""
+    import socket
+
+    usage = f"--out {out!r}: give udp:HOST:PORT, e.g. udp:127.0.0.1:14550"
+    if not out.startswith("udp:") or out.count(":") != 2:
+        raise CritterError(usage)
+    host, port_text = out.removeprefix("udp:").split(":")
+    if not host or not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+        raise CritterError(f"{usage} (a host, and a port of 1..65535)")
+    try:
+        socket.getaddrinfo(host, int(port_text), type=socket.SOCK_DGRAM)
+    except (OSError, UnicodeError) as e:
+        raise CritterError(f"--out {out!r}: the host {host!r} does not resolve ({e})") from None
+
+
 def register(app: typer.Typer) -> None:
     @app.command()
     @command
@@ -397,8 +414,14 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """A MAVLink 2 bridge: HEARTBEAT, SYS_STATUS, NAMED_VALUE_FLOAT per learner, STATUSTEXT
         and the PARAM protocol onto the robot's parameters."""
-        if not out.startswith("udp:") or out.count(":") != 2:
-            raise CritterError(f"--out {out!r}: give udp:HOST:PORT, e.g. udp:127.0.0.1:14550")
+        check_out(out)
+        if not math.isfinite(period):
+            raise CritterError(f"--period {period}: give a finite number of seconds")
+        if seconds is not None and not (math.isfinite(seconds) and seconds > 0):
+            raise CritterError(
+                f"--seconds {seconds}: give a positive, finite number of seconds (or leave it "
+                "out to run until Ctrl-C)"
+            )
         with connect(link, key, baud) as robot:
             bridge = Bridge(robot, "udpout:" + out.removeprefix("udp:"), allow_param_set)
             try:
