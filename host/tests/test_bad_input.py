@@ -584,3 +584,18 @@ def test_mavlink_arguments_are_checked_before_the_robot_link(args, fragment) -> 
     nowhere, so a check after it would name the link instead)."""
     refused(run("mavlink", *args, "--link", "tcp://127.0.0.1:1", "--key", "/nonexistent"),
             fragment)  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["status", "--period", "inf"], ("'--period'", "3600")),
+        (["status", "--period", "1e400"], ("'--period'", "3600")),
+        (["trial", "--learner", "1", "--steps", "99999999999"], ("'--steps'", "4294967295")),
+    ],
+)
+def test_bounds_a_command_would_have_broken_on_are_usage_errors(args, fragment) -> None:
+    """`status --period inf` drew one refresh and ended in an OverflowError (time_t), and
+    `trial --steps` past u32 reached the wire encoder after the progress bar had started."""
+    result = run(*args, "--link", "tcp://127.0.0.1:1")
+    assert result.exit_code == 2 and all(f in result.output for f in fragment), result.output

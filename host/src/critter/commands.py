@@ -183,7 +183,9 @@ def register(app: typer.Typer) -> None:
     @command
     def status(
         once: Annotated[bool, typer.Option(help="One read, then exit.")] = False,
-        period: Annotated[float, typer.Option(help="Seconds between refreshes.", min=0.05)] = 0.5,
+        period: Annotated[
+            float, typer.Option(help="Seconds between refreshes.", min=0.05, max=3600)
+        ] = 0.5,
         link: LinkOption = None,
         key: KeyOption = None,
         baud: BaudOption = None,

@@ -399,7 +399,8 @@ def register(app: typer.Typer) -> None:
             typer.Option(help="Learner index or its reward sensor (MagX); repeat for several."),
         ],
         steps: Annotated[
-            int, typer.Option(help="Decisions per evaluation (250 = 25 s).", min=1)
+            int,
+            typer.Option(help="Decisions per evaluation (250 = 25 s).", min=1, max=2**32 - 1),
         ] = 250,
         orientations: Annotated[int, typer.Option(help="Start headings per trial.", min=1)] = 3,
         trials: Annotated[int, typer.Option(help="Trials (groups of orientations).", min=1)] = 10,
