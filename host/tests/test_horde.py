@@ -422,3 +422,26 @@ def test_the_hosts_trace_check_is_the_firmwares() -> None:
     assert prediction_trace_steps(f32(0.99), f32(0.91), "replacing") == 108
     assert prediction_trace_steps(1.0, 1.0, "replacing") is None
     assert prediction_trace_steps(0.8, 0.0, "accumulating") == 2
+
+
+def test_demons_read_while_learning_are_ordered_by_delta_not_by_read_order() -> None:
+    """Every demon updates on every decision, so while the robot learns their step counts
+    differ only by when each row was read: sorting by steps listed the demons in reverse read
+    order. Counts within the read's skew tie, and the smallest recent |δ| leads."""
+    from critter.bank_cli import group_demons, read_skew
+
+    deltas = [0.5, 0.1, 0.3, 0.2, 0.4]
+    rows = [
+        {"learner": k, "group": "g", "steps": 32_000 + 40 * k, "recent_abs_delta": d}
+        for k, d in enumerate(deltas)
+    ]
+    skew = read_skew(1_000, 1_000 + 10 * 160)
+    assert skew == 161
+    order = [m["learner"] for m in group_demons(rows, skew)[0]["members"]]
+    assert order == [1, 3, 2, 4, 0]
+    # Without the skew (the robot Idle, counts exact) most updates lead, as before.
+    assert [m["learner"] for m in group_demons(rows)[0]["members"]] == [4, 3, 2, 1, 0]
+    # A demon behind by more than the skew stays behind.
+    rows[1]["steps"] = 31_000
+    order = [m["learner"] for m in group_demons(rows, skew)[0]["members"]]
+    assert order[-1] == 1 and order[:4] == [3, 2, 4, 0]

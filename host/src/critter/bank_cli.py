@@ -40,15 +40,24 @@ def demon_names(horde: Horde) -> list[dict]:
     return out
 
 
-def group_demons(rows: list[dict]) -> list[dict]:
+def group_demons(rows: list[dict], skew: int = 0) -> list[dict]:
     """Rows with a "group" key, grouped in first-seen order, each group sorted by progress:
-    most updates first, then the smallest recent |δ| (a demon that has settled)."""
+    most updates first, then the smallest recent |δ| (a demon that has settled). Rows read
+    while the robot learns were read `skew` decisions apart at most (`read_skew`): step counts
+    within `skew` of the group's most count as equal, so that the order is not merely the
+    order the rows were read in."""
     groups: dict[str, list[dict]] = {}
     for r in rows:
         groups.setdefault(r["group"], []).append(r)
     out = []
     for name, members in groups.items():
-        members = sorted(members, key=lambda r: (-r["steps"], r["recent_abs_delta"], r["learner"]))
+        most = max(r["steps"] for r in members)
+
+        def progress(r: dict, most: int = most) -> tuple:
+            steps = most if most - r["steps"] <= skew else r["steps"]
+            return (-steps, r["recent_abs_delta"], r["learner"])
+
+        members = sorted(members, key=progress)
         deltas = sorted(r["recent_abs_delta"] for r in members)
         steps = sorted(r["steps"] for r in members)
         out.append(
@@ -69,12 +78,22 @@ def horde_status(robot: Robot, horde: Horde) -> dict:
     from critter.commands import learner_rows
 
     names = demon_names(horde)
-    rows = [d | r for d, r in zip(names, learner_rows(robot, len(names)), strict=True)]
+    before = robot.status().tick
+    learned = learner_rows(robot, len(names))
+    rows = [d | r for d, r in zip(names, learned, strict=True)]
     return {
         "control": len(horde.control),
         "prediction": len(horde.prediction),
-        "groups": group_demons(rows),
+        "groups": group_demons(rows, read_skew(before, robot.status().tick)),
     }
+
+
+def read_skew(tick_before: int, tick_after: int) -> int:
+    """The most decisions a learning robot can have made while rows were read between two
+    status ticks (10 ticks a decision), plus the one in flight."""
+    from critter.commands import TICKS_PER_DECISION
+
+    return max(0, tick_after - tick_before) // TICKS_PER_DECISION + 1
 
 
 def print_horde_status(rec: dict, limit: int) -> None:

@@ -79,11 +79,12 @@ def learner_rows(robot: Robot, count: int) -> list[dict]:
 def status_record(robot: Robot, horde=None) -> dict:
     """The status record; with the robot's `horde` (critter.horde.read_robot_horde) each
     learner is named as its demon and the demons are grouped, sorted by progress."""
-    from critter.bank_cli import demon_names, group_demons
+    from critter.bank_cli import demon_names, group_demons, read_skew
 
     s = robot.status()
     names = demon_names(horde) if horde is not None else []
     learners = learner_rows(robot, s.learners)
+    skew = read_skew(s.tick, robot.status().tick) if horde is not None else 0
     for entry, d in zip(learners, names, strict=False):
         entry.update(name=d["name"], group=d["group"])
     extra = {}
@@ -94,7 +95,7 @@ def status_record(robot: Robot, horde=None) -> dict:
             "groups": [
                 {k: v for k, v in g.items() if k != "members"}
                 | {"order": [m["learner"] for m in g["members"]]}
-                for g in group_demons(learners)
+                for g in group_demons(learners, skew)
             ],
         }
     return extra | {
