@@ -445,3 +445,57 @@ def test_demons_read_while_learning_are_ordered_by_delta_not_by_read_order() -> 
     rows[1]["steps"] = 31_000
     order = [m["learner"] for m in group_demons(rows, skew)[0]["members"]]
     assert order[-1] == 1 and order[:4] == [3, 2, 4, 0]
+
+
+class HordeRobot:
+    """The calls `set_robot_horde` makes of a horde firmware, with a Ctrl-C arriving as the
+    `interrupt_at`-th demon is sent."""
+
+    def __init__(self, horde, interrupt_at: int | None = None):
+        self.shape = (len(horde.control), len(horde.prediction))
+        self.demons = list(hordes.to_wire(horde))
+        self.interrupt_at, self.sent = interrupt_at, 0
+
+    def optional_parameter(self, pid):
+        from types import SimpleNamespace
+
+        if type(pid).__name__ == "HordeCapacity":
+            return SimpleNamespace(control=92, prediction=108)
+        return SimpleNamespace(control=self.shape[0], prediction=self.shape[1])
+
+    def get_parameter(self, pid):
+        from types import SimpleNamespace
+
+        return SimpleNamespace(config=self.demons[pid.demon])
+
+    def set_parameter(self, p):
+        if type(p).__name__ == "HordeShape":
+            # a new shape: the firmware's slots hold what they held (or nothing yet)
+            n = p.control + p.prediction
+            self.shape = (p.control, p.prediction)
+            self.demons = (self.demons + [self.demons[0]] * n)[:n]
+            return
+        self.sent += 1
+        if self.sent == self.interrupt_at:
+            raise KeyboardInterrupt
+        self.demons[p.demon] = p.config
+
+    def keepalive(self):
+        pass
+
+
+def test_ctrl_c_while_a_horde_is_sent_puts_the_previous_one_back() -> None:
+    """Ctrl-C in the middle of `bank set` left the robot a horde of new and old demons that
+    no file describes (and duplicates a file would refuse). The previous horde goes back, and
+    the interruption says so."""
+    before = hordes.read_horde(EXAMPLE)
+    small = hordes.parse_horde(
+        {"format": hordes.HORDE_FORMAT, "version": hordes.HORDE_VERSION,
+         "prediction": [{"sensors": ["MagX", "IrDistance2"], "gamma": 0.5}]}
+    )  # fmt: skip
+    robot = HordeRobot(small, interrupt_at=40)
+    with pytest.raises(hordes.HordeInterrupted, match="previous horde is back"):
+        hordes.set_robot_horde(robot, before)
+    assert hordes.read_robot_horde(robot) == small
+    # Uninterrupted, the new horde is what the robot holds.
+    assert hordes.set_robot_horde(HordeRobot(small), before) == before

@@ -11,10 +11,20 @@ from typing import Annotated
 import typer
 
 from critter import logs as logfiles
-from critter.cli_common import BaudOption, JsonOption, KeyOption, LinkOption, command, connect, emit
+from critter.cli_common import (
+    EXIT_INTERRUPTED,
+    BaudOption,
+    JsonOption,
+    KeyOption,
+    LinkOption,
+    command,
+    connect,
+    emit,
+)
 from critter.errors import CritterError
 from critter.horde import (
     Horde,
+    HordeInterrupted,
     horde_from_json,
     horde_toml,
     read_horde,
@@ -220,7 +230,11 @@ def register(app: typer.Typer) -> None:
                 raise CritterError(
                     f"the robot is {mode.name}: run `critter idle`, then set the bank"
                 )
-            held = set_robot_horde(robot, horde)
+            try:
+                held = set_robot_horde(robot, horde)
+            except HordeInterrupted as e:
+                typer.echo(str(e), err=True)
+                raise typer.Exit(EXIT_INTERRUPTED) from None
         # The configuration hash a new session's Hello reports (this session's is the old one).
         with connect(link, key, baud) as robot:
             rec = {

@@ -50,8 +50,11 @@ Prediction demons take the seeds after the control demons'.
 
 from __future__ import annotations
 
+import contextlib
 import difflib
 import math
+import signal
+import threading
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -548,6 +551,23 @@ def set_robot_horde(robot, horde: Horde, progress=None) -> Horde:
     names = [d.name for d in (*horde.control, *horde.prediction)]
     try:
         send_horde(robot, n_c, n_p, wire, progress)
+    except KeyboardInterrupt:
+        # Half sent, the robot's horde matches no file (its first demons new, the rest old
+        # or defaults): the previous one goes back, with Ctrl-C held off until it is.
+        if before is None:
+            raise
+        try:
+            with _ctrl_c_held():
+                send_horde(robot, len(before.control), len(before.prediction), to_wire(before))
+        except CritterError as e:
+            raise HordeError(
+                f"interrupted while the horde was sent, and its previous horde could not be put "
+                f"back ({e}): the robot's horde is half set; set the bank again"
+            ) from None
+        raise HordeInterrupted(
+            "interrupted while the horde was sent: the robot's previous horde is back (a new "
+            "experiment: its weights are zero); set the bank again"
+        ) from None
     except CritterError as e:
         # The robot checks each demon as it comes (a prediction whose trace would outgrow its
         # slot, say): put its previous horde back, so that a refused file changes no demon.
@@ -566,6 +586,23 @@ def set_robot_horde(robot, horde: Horde, progress=None) -> Horde:
             "run `critter bank set` again"
         )
     return held
+
+
+class HordeInterrupted(KeyboardInterrupt):
+    """Ctrl-C while a horde was sent; the robot's previous horde was put back."""
+
+
+@contextlib.contextmanager
+def _ctrl_c_held():
+    """SIGINT held back (on the main thread) until the block ends, then taken."""
+    main = threading.current_thread() is threading.main_thread()
+    if main:
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        if main:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 def send_horde(robot, n_control: int, n_prediction: int, wire, progress=None) -> None:
