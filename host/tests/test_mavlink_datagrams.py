@@ -66,3 +66,24 @@ def test_a_choice_or_a_count_from_param_set_must_be_whole() -> None:
     with pytest.raises(CritterError, match=r"not one of 0\.\.2"):
         as_text(algo, 3.0)
     assert as_text(params.Name("safety_timeout"), 250.0) == "250"
+
+
+def test_sys_status_packs_counters_past_their_field() -> None:
+    """errors_comm is a uint16: 65,536 CRC errors on a noisy link ended the bridge, packing
+    failed. It stops at 65,535; the battery, not measured, is UINT16_MAX."""
+    import io
+    from types import SimpleNamespace
+
+    from critter.mavlink import Bridge
+
+    out = io.BytesIO()
+    mav = ML.MAVLink(SimpleNamespace(write=out.write), srcSystem=1, srcComponent=1)
+    fake = SimpleNamespace(
+        mav=mav,
+        robot=SimpleNamespace(stats=SimpleNamespace(crc_errors=70_000)),
+    )
+    Bridge.sys_status(fake, SimpleNamespace(faults=0b101))
+    (msg,) = parse_datagram(ML.MAVLink, out.getvalue())
+    assert msg.get_type() == "SYS_STATUS"
+    assert msg.errors_comm == 65_535 and msg.errors_count1 == 0b101
+    assert msg.voltage_battery == 65_535

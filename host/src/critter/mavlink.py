@@ -37,7 +37,7 @@ from critter.cli_common import BaudOption, KeyOption, LinkOption, command, conne
 from critter.errors import CritterError
 from critter.experiment import read_experiment
 from critter.robot import Robot
-from critter_protocol.messages import Fault
+from critter_protocol.messages import Fault, ModeKind
 
 os.environ.setdefault("MAVLINK20", "1")
 LEARNER_PARAMS = {
@@ -51,6 +51,7 @@ LEARNER_PARAMS = {
 }
 GLOBAL_PARAMS = {"TELEM_PERIOD": "telemetry_period", "SAFETY_MS": "safety_timeout"}
 LOOPBACK = ("127.0.0.1", "::1", "localhost")
+UINT16_MAX = 0xFFFF
 # The bridge's MAVLink address: system 1, component 1 (the autopilot's).
 SYSTEM_ID, COMPONENT_ID = 1, 1
 
@@ -150,6 +151,7 @@ class Bridge:
         self.learners = robot.status().learners
         self.experiment = read_experiment(robot)
         self.rewards = self.reward_sensors()
+        self.epoch = self.log_epoch()
         # A horde's demons are configured by `critter bank set` (a horde file), not parameter
         # by parameter: its table holds the robot-wide parameters only.
         self.names = param_names(0 if self.experiment.horde else self.learners)
@@ -167,6 +169,24 @@ class Bridge:
             horde = horde_from_json(self.experiment.horde)
             return {k: (c.sensor, c.goal == "minimize") for k, c in enumerate(horde.control)}
         return {k: (lr.reward_sensor, False) for k, lr in enumerate(self.experiment.learners)}
+
+    def log_epoch(self) -> int | None:
+        """The step log's epoch: a new experiment (a parameter, a calibration, a horde) starts
+        a new one."""
+        info = next((i for i in self.robot.list_logs().logs if i.log == 0), None)
+        return None if info is None else info.epoch
+
+    def follow_experiment(self) -> None:
+        """A new experiment since the last look (another client's `params set`, `calibrate`
+        or `bank set`): its ranges and reward sensors are read again, so that `L{k}_REW` is
+        not normalized by the old ranges, and a STATUSTEXT says so."""
+        epoch = self.log_epoch()
+        if epoch == self.epoch:
+            return
+        self.epoch = epoch
+        self.experiment = read_experiment(self.robot)
+        self.rewards = self.reward_sensors()
+        self.text(self.mavutil.mavlink.MAV_SEVERITY_INFO, f"new experiment: log epoch {epoch}")
 
     def ms(self) -> int:
         return int((time.monotonic() - self.t0) * 1000) & 0xFFFFFFFF
@@ -223,7 +243,16 @@ class Bridge:
     def heartbeat(self, s: Any = None) -> None:
         ml = self.mavutil.mavlink
         s = self.robot.status() if s is None else s
-        severity_status = ml.MAV_STATE_CRITICAL if s.faults else ml.MAV_STATE_ACTIVE
+        # Critical while a fault is raised; active while the robot drives its wheels (it
+        # learns, calibrates or is evaluated); standby when Idle or Stopped.
+        moving = ModeKind(s.mode) in (ModeKind.Learning, ModeKind.Calibrating, ModeKind.Evaluating)
+        severity_status = (
+            ml.MAV_STATE_CRITICAL
+            if s.faults
+            else ml.MAV_STATE_ACTIVE
+            if moving
+            else ml.MAV_STATE_STANDBY
+        )
         self.mav.heartbeat_send(
             ml.MAV_TYPE_GROUND_ROVER, ml.MAV_AUTOPILOT_GENERIC,
             ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, int(s.mode), severity_status,
@@ -231,9 +260,12 @@ class Bridge:
 
     def sys_status(self, s: Any = None) -> None:
         s = self.robot.status() if s is None else s
+        # voltage_battery UINT16_MAX: not measured; errors_comm is a uint16, so it stops at
+        # its top (a long run on a noisy link passed it, and packing failed).
         self.mav.sys_status_send(
-            0, 0, 0, 0, 0, -1, -1, 0, self.robot.stats.crc_errors, s.faults, 0, 0, 0
-        )
+            0, 0, 0, 0, UINT16_MAX, -1, -1, 0, min(self.robot.stats.crc_errors, UINT16_MAX),
+            s.faults & UINT16_MAX, 0, 0, 0,
+        )  # fmt: skip
 
     def telemetry(self) -> None:
         ml = self.mavutil.mavlink
@@ -361,6 +393,8 @@ class Bridge:
             if now >= next_telemetry:
                 next_telemetry = now + period
                 if beats % IDENTITY_EVERY == 0:
+                    if beats:
+                        self.follow_experiment()
                     self.identity()
                 beats += 1
                 self.telemetry()
