@@ -201,6 +201,13 @@ def test_set_learn_pull_and_every_demon_replays_bit_exact(session) -> None:
     assert len(rep["prediction"]) == 108 and len(rep["control"]) == 92
     assert (work / "report" / "curves.png").is_file()
 
+    # The robot learns on: the log pulled before is not its whole run, and `bank check` says
+    # so, where it reported every demon's weights as differing.
+    cli("learn", "--decisions", "20", "--timeout", "120", "--json")
+    short = cli("bank", "check", str(log), code=2).stderr
+    assert f"holds {DECISIONS} learned decisions" in short and "pull it again" in short, short
+    assert short.strip().splitlines()[-1].startswith("error: "), short
+
 
 def test_a_prediction_demon_cannot_be_evaluated(session) -> None:
     cli, _work = session

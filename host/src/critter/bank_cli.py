@@ -190,6 +190,17 @@ def check_log(robot: Robot, log_file: Path, quiet: bool = False) -> dict:
             )
             if (first + j) % 32 == 31:
                 robot.keepalive()
+    behind = [d for d in demons if d["robot_steps"] != d["replay_steps"]]
+    if behind:
+        # Not a mismatch of the weights: the log and the robot stand at different steps (a
+        # log pulled, or mirrored, before the robot learned on).
+        d = behind[0]
+        raise CritterError(
+            f"{log_file} holds {d['replay_steps']} learned decisions and the robot's demon "
+            f"{d['demon']} has {d['robot_steps']} steps ({len(behind)} of {len(demons)} demons "
+            "differ so): the log is not the robot's whole run; pull it again (`critter logs "
+            "pull`) and check that"
+        )
     names = demon_names(horde)
     for d in demons:
         d["name"] = names[d["demon"]]["name"]
