@@ -129,6 +129,11 @@ def test_tables_expand_in_order_with_defaults() -> None:
         ('format = "critter-bank"\nversion = 1\n', HordeFormatError, 'format = "critter-horde"'),
         ('format = "critter-horde"\nversion = 2\n', HordeFormatError, "version-2 horde file"),
         ('format = "critter-horde"\n', HordeFormatError, "write version = 1"),
+        ('format = "critter-horde"\nversion = "1"\n', HordeFormatError,
+         "version must be the integer 1 (not '1')"),
+        ('format = "critter-horde"\nversion = 1.0\n', HordeFormatError, "integer 1 (not 1.0)"),
+        (HEAD + '[[control]]\nsensor = ["MagX"]\ngoal = "maximize"\n', BadValueError,
+         "sensor takes one sensor, not the list ['MagX']: write sensors = ['MagX']"),
         (HEAD + "[[control]\n", HordeFormatError, "not valid TOML"),
         (HEAD + "learner = 1\n", UnknownKeyError, "unknown keys ['learner']"),
         (HEAD, MissingKeyError, "has no demons"),
@@ -150,7 +155,8 @@ def test_tables_expand_in_order_with_defaults() -> None:
         (HEAD + '[[control]]\nsensor = "MagX"\nsensors = ["MagY"]\ngoal = "maximize"\n',
          BadValueError, "both sensor and sensors"),
         (HEAD + '[[control]]\nsensors = ["MagX", "Light0", "MagX"]\ngoal = "maximize"\n',
-         DuplicateDemonError, "same demon as"),
+         DuplicateDemonError, "table 0's demon 2 (maximize MagX) is the same demon as "
+         "[[control]] table 0's demon 0 (maximize MagX)"),
         (HEAD + '[[control]]\nsensors = "all"\ngoal = "minimize"\n'
          '[[control]]\nsensor = "Thermal3"\ngoal = "minimize"\n',
          DuplicateDemonError, "table 1 (minimize Thermal3) is the same demon as"),
@@ -499,3 +505,17 @@ def test_ctrl_c_while_a_horde_is_sent_puts_the_previous_one_back() -> None:
     assert hordes.read_robot_horde(robot) == small
     # Uninterrupted, the new horde is what the robot holds.
     assert hordes.set_robot_horde(HordeRobot(small), before) == before
+
+
+def test_the_trace_refusal_offers_the_replacing_trace_only_to_an_accumulating_one() -> None:
+    """A replacing-trace prediction that outgrows its slot was told to use a replacing trace,
+    which it had: only a lower γ or λ helps it."""
+    robot_horde = hordes.read_horde(EXAMPLE)
+    for trace, offered in (("replacing", False), ("accumulating", True)):
+        big = hordes.parse_horde(
+            {"format": hordes.HORDE_FORMAT, "version": hordes.HORDE_VERSION,
+             "prediction": [{"sensor": "MagX", "gamma": 0.99, "lambda": 1.0, "trace": trace}]}
+        )  # fmt: skip
+        with pytest.raises(CritterError, match="lower its γ or λ") as e:
+            hordes.set_robot_horde(HordeRobot(robot_horde), big)
+        assert ('give it trace = "replacing"' in str(e.value)) is offered, e.value

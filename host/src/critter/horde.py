@@ -194,6 +194,12 @@ def parse_horde(doc: dict, where: str = "the horde file") -> Horde:
             f"version = {HORDE_VERSION}"
         )
     version = doc.get("version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        given = "it has none" if version is None else f"not {version!r}"
+        raise HordeFormatError(
+            f"{where}: version must be the integer {HORDE_VERSION} ({given}): write "
+            f"version = {HORDE_VERSION}"
+        )
     if version != HORDE_VERSION:
         raise HordeFormatError(
             f"{where} is a version-{version} horde file; this critter reads version "
@@ -216,12 +222,16 @@ def parse_horde(doc: dict, where: str = "the horde file") -> Horde:
         for i, t in enumerate(tables):
             place = f"{where}: [[{kind}]] table {i}"
             demons = _control(t, place) if kind == "control" else _prediction(t, place)
-            for d in demons:
-                label = f"{place} ({d.name})"
+            for j, d in enumerate(demons):
+                # a table of several sensors (or time scales) names the demon's place in it
+                table = f"[[{kind}]] table {i}"
+                label = (
+                    f"{table}'s demon {j} ({d.name})" if len(demons) > 1 else f"{table} ({d.name})"
+                )
                 if d in seen:
                     raise DuplicateDemonError(
-                        f"{label} is the same demon as {seen[d]}: remove one, or give it other "
-                        "settings"
+                        f"{where}: {label} is the same demon as {seen[d]}: remove one, or give it "
+                        "other settings"
                     )
                 seen[d] = label
             (control if kind == "control" else prediction).extend(demons)  # type: ignore[arg-type]
@@ -244,6 +254,11 @@ def _keys(t: dict, allowed: set[str], place: str) -> None:
 def _sensor(value: object, place: str) -> int:
     if int_in(value, 0, SENSOR_COUNT - 1):
         return value
+    if isinstance(value, list):
+        raise BadValueError(
+            f"{place}: sensor takes one sensor, not the list {value!r}: write sensors = "
+            f"{value!r} for a demon each"
+        )
     if isinstance(value, str) and value in SENSOR_NAMES:
         return SENSOR_NAMES.index(value)
     same_letters = [n for n in SENSOR_NAMES if n.lower() == str(value).lower()]
@@ -544,7 +559,8 @@ def set_robot_horde(robot, horde: Horde, progress=None) -> Horde:
                 f"prediction {p.name} (λ={p.lam:.3g}, {p.trace} trace) would keep more trace "
                 f"entries alive than a prediction slot's {PREDICTION_TRACE_CAPACITY} "
                 f"({PREDICTION_ACTIVE} features a step): lower its γ or λ (γ = 0.99 with "
-                'λ = 0.9 fills a slot), or give it trace = "replacing"'
+                "λ = 0.9 fills a slot)"
+                + ("" if p.trace == "replacing" else ', or give it trace = "replacing"')
             )
     before = read_robot_horde(robot)
     wire = to_wire(horde)
