@@ -218,6 +218,14 @@ def test_a_prediction_demon_cannot_be_evaluated(session) -> None:
               "20", "--orient", "sim", "--sim-control", SIM["control"], "--json")  # fmt: skip
     assert out["results"][0]["reward_sensor"].startswith("minimize ")
     assert out["results"][0]["evaluations"][0]["avg_return"] is not None
+    # A control demon by the name `bank show` prints: MagX alone is its maximizing demon.
+    out = cli("trial", "--learner", "minimize MagX", "--trials", "1", "--orientations", "1",
+              "--steps", "10", "--orient", "sim", "--sim-control", SIM["control"],
+              "--json")  # fmt: skip
+    assert [r["reward_sensor"] for r in out["results"]] == ["minimize MagX"]
+    for bad, says in (("-1", "learners 0..199"), ("sideways MagX", "control demon's name")):
+        refused = cli("trial", "--learner", bad, "--orient", "manual", code=2).stderr
+        assert says in refused and refused.count("\n") == 1, refused
 
 
 def test_the_mavlink_bridge_shows_a_horde(session) -> None:

@@ -396,7 +396,10 @@ def register(app: typer.Typer) -> None:
     def trial(
         learner: Annotated[
             list[str],
-            typer.Option(help="Learner index or its reward sensor (MagX); repeat for several."),
+            typer.Option(
+                help="Learner index, its reward sensor (MagX: the learners that maximize it) or "
+                "a control demon's name (maximize MagX, minimize MagX); repeat for several."
+            ),
         ],
         steps: Annotated[
             int,
@@ -482,18 +485,33 @@ def register(app: typer.Typer) -> None:
                 targets = evaluated_learners(read_experiment(robot))
                 picked = []
                 for name in learner:
-                    if name.isdigit():
-                        if int(name) >= n:
+                    if name.strip().lstrip("+-").isdigit():
+                        if not name.strip().isdigit() or int(name) >= n:
                             raise CritterError(
                                 f"--learner {name}: the robot has learners 0..{n - 1}"
                             )
                         picked.append(int(name))
                     else:
-                        s = sensor_of(name)
-                        ks = [k for k, t in enumerate(targets)
-                              if t is not None and t.sensor == s and not t.minimize]  # fmt: skip
+                        # A sensor (its maximizing learners), or a demon's name as `critter
+                        # bank show` prints it: "maximize MagX", "minimize MagX".
+                        goal, _, sensor = name.strip().rpartition(" ")
+                        if goal not in ("", "maximize", "minimize"):
+                            raise CritterError(
+                                f"--learner {name!r}: give an index, a sensor (MagX) or a "
+                                "control demon's name (maximize MagX, minimize MagX)"
+                            )
+                        minimize = goal == "minimize"
+                        s = sensor_of(sensor)
+                        ks = [
+                            k
+                            for k, t in enumerate(targets)
+                            if t is not None and t.sensor == s and t.minimize == minimize
+                        ]
                         if not ks:
-                            raise CritterError(f"--learner {name}: no learner maximizes {name}")
+                            raise CritterError(
+                                f"--learner {name}: no learner "
+                                f"{'minimizes' if minimize else 'maximizes'} {sensor}"
+                            )
                         picked += ks
                 for k in picked:
                     if targets[k] is None:
