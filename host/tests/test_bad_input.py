@@ -599,3 +599,14 @@ def test_bounds_a_command_would_have_broken_on_are_usage_errors(args, fragment) 
     `trial --steps` past u32 reached the wire encoder after the progress bar had started."""
     result = run(*args, "--link", "tcp://127.0.0.1:1")
     assert result.exit_code == 2 and all(f in result.output for f in fragment), result.output
+
+
+@pytest.mark.skipif(not Path("/dev/null").exists(), reason="needs /dev/null")
+def test_a_log_that_is_no_regular_file_and_a_horde_file_name_are_named() -> None:
+    """`bank check /dev/null` said the file did not exist; `bank show --toml` took any name
+    and failed only after the robot's horde was read."""
+    refused(run("bank", "check", "/dev/null", "--link", "tcp://127.0.0.1:1"),
+            "/dev/null is not a regular file")  # fmt: skip
+    refused(run("replay", "/dev/null"), "/dev/null is not a regular file")
+    refused(run("bank", "show", "--toml", "horde.txt", "--link", "tcp://127.0.0.1:1"),
+            "--toml horde.txt: give a file name ending in .toml")  # fmt: skip

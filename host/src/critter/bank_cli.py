@@ -17,6 +17,7 @@ from critter.cli_common import (
     JsonOption,
     KeyOption,
     LinkOption,
+    check_output,
     command,
     connect,
     emit,
@@ -278,6 +279,7 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         """The robot's horde: demons grouped (control by goal, predictions by time scale),
         sorted by progress (most updates, then the smallest recent |δ|)."""
+        check_output(toml_out, "--toml", (".toml",))
         with connect(link, key, baud) as robot:
             horde = read_robot_horde(robot)
             if horde is None:
@@ -290,7 +292,13 @@ def register(app: typer.Typer) -> None:
             rec["capacity"] = [cap.control, cap.prediction]
             rec["config_hash"] = robot.config_hash
         if toml_out is not None:
-            toml_out.write_text(horde_toml(horde), encoding="utf-8")
+            try:
+                toml_out.write_text(horde_toml(horde), encoding="utf-8")
+            except OSError as e:
+                raise CritterError(
+                    f"--toml {toml_out} cannot be written ({e.strerror or e}): choose a path "
+                    "you can write"
+                ) from None
             rec["toml"] = str(toml_out)
         emit(as_json, rec, lambda: print_horde_status(rec, 10_000 if show_all else 5))
 

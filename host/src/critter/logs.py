@@ -320,6 +320,9 @@ def read(path: str | Path):
     path = Path(path)
     if path.is_dir():
         raise CritterError(f"{path} is a directory: give a log file (critter logs pull makes one)")
+    if path.exists() and not path.is_file():
+        raise CritterError(f"{path} is not a regular file: give a log file (critter logs pull "
+                           "makes one)")  # fmt: skip
     if not path.is_file():
         raise CritterError(f"log file {path} does not exist: `critter logs pull {path}` makes it")
     try:
