@@ -119,7 +119,8 @@ def test_outside_text_in_the_report_is_shown_not_run(tmp_path):
         ({"board": "arduino"}, "native or qemu"),
         ({"decisions": 100, "checkpoints": [0, 50]}, "must include the last"),
         ({"decisions": 100, "checkpoints": [0, 200]}, "from 0 to --decisions"),
-        ({"scenario": "no-such-pen"}, "scenario"),
+        ({"scenario": "no-such-pen"}, r"not a built-in scenario \(dock-south, lab,"),
+        ({"scenario": "/no/such/pen.toml"}, r"\(built-in scenarios: dock-south, lab,"),
     ],
 )
 def test_bad_sizes_are_refused_before_anything_starts(kw, fragment):

@@ -107,13 +107,20 @@ class Config:
         for name in ("steps", "orientations", "trials", "pairs", "decisions"):
             if getattr(self, name) < 1:
                 raise CritterError(f"--{name} must be at least 1")
-        from critter_sim.scenario import ScenarioError, parse_scenario, scenario_text
+        from critter_sim.scenario import (
+            ScenarioError,
+            builtin_names,
+            parse_scenario,
+            scenario_text,
+        )
 
         try:
             text = scenario_text(self.scenario)
             parse_scenario(text, self.scenario)
         except ScenarioError as e:
-            raise CritterError(f"{e}; built-in scenarios: `critter-sim render --help`") from None
+            builtins = ", ".join(builtin_names())
+            hint = "" if builtins in str(e) else f" (built-in scenarios: {builtins})"
+            raise CritterError(f"{e}{hint}") from None
         self.scenario_sha256 = hashlib.sha256(text.encode()).hexdigest()
         if self.resume is not None:
             self.resumed()
