@@ -101,3 +101,54 @@ def test_oracle_takes_given_ranges_and_start_headings():
     assert result.ranges == ranges[sensor_index("MagX")]
     with pytest.raises(ValueError, match="all 46 sensors"):
         oracle_evaluation("lab", "MagX", ranges=ranges[:3])
+
+
+CORNER = """
+name = "corner"
+seed = 3
+[pen]
+width = 6.0
+height = 5.0
+[start]
+x = 0.2
+y = 0.2
+heading_deg = 200
+[dock]
+x = 0.08
+y = 2.5
+facing_deg = 0
+[magnetic]
+north_deg = 217
+[window]
+wall = "east"
+start = 1.0
+end = 4.0
+[noise]
+scale = 0
+"""
+
+
+def test_on_a_flat_maximum_the_oracle_rests_where_it_is_or_at_the_plateaus_middle():
+    """In a corner IR distance 0 saturates over a wide range of headings. The oracle turned
+    to the first heading of that plateau (its edge), from a start already on it, and lost
+    reward to the turn and to the edge; a learned policy then beat it."""
+    from critter_sim.scenario import parse_scenario
+
+    sim = Simulator(parse_scenario(CORNER, "corner.toml"), seed=0)
+    k = sensor_index("IrDistance0")
+    policy = OraclePolicy(k, list(calibrate(sim)))
+    raw = [sim.expected_at(0.2, 0.2, 2.0 * math.pi * i / 360)[k] for i in range(360)]
+    best = max(raw)
+    at_max = [v >= best - 1e-9 * abs(best) for v in raw]
+    # Two plateaus, facing either wall of the corner, with a dip facing into the corner.
+    assert all(at_max[144:217]) and all(at_max[234:307]) and not any(at_max[217:234])
+    assert not at_max[143] and not at_max[307]
+    # On a plateau already: rest where it is.
+    sim.set_pose(0.2, 0.2, 200.0)
+    policy.plan(sim)
+    assert policy.mode == "rest" and math.degrees(policy.target) == pytest.approx(200.0)
+    # Off them: the middle of the nearer of the two (equally wide), not the first heading.
+    for start, middle in ((104.0, 180.0), (340.0, 270.0)):
+        sim.set_pose(0.2, 0.2, start)
+        policy.plan(sim)
+        assert math.degrees(policy.target) == pytest.approx(middle, abs=0.6), start

@@ -102,13 +102,12 @@ class OraclePolicy:
         b = sim.body
         # Sweep the raw expected value: normalizing is monotonic but clips, and a clipped
         # plateau would hide where the maximum is.
-        best, best_raw = 0.0, -math.inf
-        for i in range(self.headings):
-            th = 2.0 * math.pi * i / self.headings
-            v = sim.expected_at(b.x, b.y, th)[self.sensor]
-            if v > best_raw:
-                best, best_raw = th, v
-        self.target = best
+        raw = [
+            sim.expected_at(b.x, b.y, 2.0 * math.pi * i / self.headings)[self.sensor]
+            for i in range(self.headings)
+        ]
+        best_raw = max(raw)
+        self.target = self._rest_target(raw, best_raw, b.theta, sim)
         self.values = {"rest": self.reward(best_raw)}
         for mode, action in (("spin-left", SPIN_LEFT), ("spin-right", SPIN_RIGHT)):
             probe = _body_copy(b)
@@ -120,6 +119,38 @@ class OraclePolicy:
                     count += 1
             self.values[mode] = total / count
         self.mode = max(self.values, key=self.values.get)
+
+    def _rest_target(self, raw: list[float], best: float, theta: float, sim: Simulator) -> float:
+        """Where to rest: the heading of the sweep's maximum. Where the maximum is a plateau
+        (a sensor that saturates over a range of headings), the robot stays put if it is on it
+        already, and otherwise turns to the middle of the widest run of it, not to its first
+        heading: at an edge, noise and the stop's overshoot take it off the maximum."""
+        tol = 1e-9 * max(1.0, abs(best))
+        if sim.expected_at(sim.body.x, sim.body.y, theta)[self.sensor] >= best - tol:
+            return theta % (2.0 * math.pi)
+        on = [v >= best - tol for v in raw]
+        n = len(on)
+        step = 2.0 * math.pi / n
+        if all(on):
+            return theta % (2.0 * math.pi)
+        # Circular runs of headings at the maximum, from just after a heading off it.
+        first_off = on.index(False)
+        runs, start = [], None
+        for j in range(1, n + 1):
+            i = (first_off + j) % n
+            if on[i] and start is None:
+                start = j
+            elif not on[i] and start is not None:
+                runs.append((start, j - start))
+                start = None
+        widest = max(length for _, length in runs)
+
+        def centre(run: tuple[int, int]) -> float:
+            begin, length = run
+            return ((first_off + begin) + (length - 1) / 2.0) * step % (2.0 * math.pi)
+
+        candidates = [centre(r) for r in runs if r[1] == widest]
+        return min(candidates, key=lambda c: abs(_wrap(c - theta)))
 
     @staticmethod
     def _advance(body: Body, tick: int, action: int) -> None:
