@@ -250,3 +250,27 @@ def test_lstdq_lambda_solves_the_sampled_gq_equation():
         total += e * delta
     np.testing.assert_allclose(total, lspi.RIDGE * theta, atol=1e-7)
     assert np.abs(theta).max() > 1.0  # a real solution, not the zero vector
+
+
+def test_reference_trials_start_from_the_demos_headings_when_scored_by_its_levels():
+    """`critter reference OUT` scored its trials against the demo's random and oracle levels,
+    measured from the demo's seeded start headings, but ran them from the scenario's start
+    heading: on a start far from it the scores came out at −84. The trials take the demo's
+    headings now."""
+    from types import SimpleNamespace
+
+    from critter.studies.logstudy import evaluate_bank
+    from critter_protocol.sensors import SENSOR_NAMES
+    from critter_sim.scenario import load_scenario
+
+    magx = SENSOR_NAMES.index("MagX")
+    experiment = SimpleNamespace(
+        learners=[SimpleNamespace(reward_sensor=magx)], range_of=lambda s: (-400, 400)
+    )
+    resting = SimpleNamespace(greedy_action_at=lambda k, reading, last: 0)  # STOP
+    start = load_scenario("lab").start.heading_deg
+    default = evaluate_bank(resting, experiment, [0], "lab", 5, 1, 0)
+    same = evaluate_bank(resting, experiment, [0], "lab", 5, 1, 0, [start])
+    assert same[0, 0] == default[0, 0]
+    north, south = evaluate_bank(resting, experiment, [0], "lab", 5, 2, 0, [90.0, 270.0])[0]
+    assert north > 0.9 and south < 0.1, (north, south)

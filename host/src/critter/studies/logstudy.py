@@ -93,10 +93,19 @@ def with_point(experiment, point: dict[str, float]):
 
 
 def evaluate_bank(
-    bank, experiment, learners: list[int], scenario: str, steps: int, orientations: int, seed: int
+    bank,
+    experiment,
+    learners: list[int],
+    scenario: str,
+    steps: int,
+    orientations: int,
+    seed: int,
+    headings_deg: list[float] | None = None,
 ) -> np.ndarray:
     """Average normalized reward [learner, start] of each learner's greedy policy in the
-    simulator (§5.2.8), learning off; the bank's state is left as it is."""
+    simulator (§5.2.8), learning off; the bank's state is left as it is. The starts are
+    `headings_deg` (a demo's, so that its yardsticks apply), else the scenario's start heading
+    and multiples of 360/orientations degrees from it."""
     from critter_sim.oracle import TICKS_PER_DECISION, normalized, wheel_commands
     from critter_sim.scenario import load_scenario
     from critter_sim.simulator import Simulator
@@ -108,7 +117,12 @@ def evaluate_bank(
         lo, hi = experiment.range_of(sensor)
         sim = Simulator(sc, seed)
         for j in range(orientations):
-            sim.set_pose(sc.start.x, sc.start.y, sc.start.heading_deg + 360.0 * j / orientations)
+            heading = (
+                headings_deg[j % len(headings_deg)]
+                if headings_deg
+                else sc.start.heading_deg + 360.0 * j / orientations
+            )
+            sim.set_pose(sc.start.x, sc.start.y, heading)
             reading = sim.reading()
             last, total = 0, 0.0
             for _ in range(steps):

@@ -221,6 +221,7 @@ def reference(
     seeds: tuple[int, ...] = (0, 1, 2),
     lam: float | None = None,
     progress=None,
+    headings_deg: list[float] | None = None,
 ) -> dict:
     """LSPI on the log, each learner's reference policy evaluated in the simulator by the
     offline trial protocol (`logstudy.evaluate_bank`: learning off, `steps` decisions from each
@@ -269,7 +270,9 @@ def reference(
         pol = LinearPolicies(experiment, thetas)
         runs = []
         for i, s in enumerate(seeds):
-            runs.append(evaluate_bank(pol, experiment, ks, scenario, steps, orientations, s))
+            runs.append(
+                evaluate_bank(pol, experiment, ks, scenario, steps, orientations, s, headings_deg)
+            )
             if progress is not None:
                 progress(name, i + 1, len(seeds))
         rewards[name] = np.concatenate(runs, axis=1)  # [learner, evaluation]
@@ -296,7 +299,12 @@ def reference(
         "log": str(log),
         "scenario": scenario,
         "transitions": len(tr.a),
-        "protocol": {"steps": steps, "orientations": orientations, "seeds": list(seeds)},
+        "protocol": {
+            "steps": steps,
+            "orientations": orientations,
+            "seeds": list(seeds),
+            "headings_deg": None if not headings_deg else list(headings_deg[:orientations]),
+        },
         "ridge": RIDGE,
         "rows": rows,
     }
@@ -534,8 +542,14 @@ def register(app) -> None:
                         tasks[name] = bar.add_task(label, total=total)
                     bar.update(tasks[name], completed=done)
 
-                # The demo's own yardsticks unless --levels names others.
+                # The demo's own yardsticks unless --levels names others, and then its start
+                # headings: its oracle and random levels were measured from those.
                 level = str(levels) if levels else demo
+                heads = None
+                if demo is not None and not levels:
+                    demo_heads = demo.get("headings_deg") or []
+                    if len(demo_heads) >= orientations:
+                        heads = [float(h) for h in demo_heads]
                 result = reference(
                     str(log),
                     scenario,
@@ -546,6 +560,7 @@ def register(app) -> None:
                     seeds=tuple(range(seeds)),
                     lam=lam,
                     progress=progress,
+                    headings_deg=heads,
                 )
             if plot_path is not None:
                 result["plot"] = plot(result, plot_path)
