@@ -238,3 +238,16 @@ def test_a_heat_source_behind_a_wall_is_refused():
         assert e.value.field_path in ("heat[2].x", "heat[2].y"), str(e.value)
     inside = parse_scenario(lab + "\n[[heat]]\nx = 1.0\ny = 1.0\ntemperature_c = 60.0\n")
     assert len(inside.heat) == 3
+
+
+def test_a_dock_facing_the_wall_it_stands_at_is_refused():
+    """A dock turned to face its own wall was taken, and its beacon, shining at the wall,
+    still reached the pen at 30%."""
+    lab = _lab_text()
+    assert "facing_deg = 270" in lab  # on the north wall, facing south into the pen
+    with pytest.raises(ScenarioError) as e:
+        parse_scenario(lab.replace("facing_deg = 270", "facing_deg = 90", 1))
+    assert e.value.field_path == "dock.facing_deg" and "turn it to face the pen" in str(e.value)
+    # Along the wall, or out into the pen, it stands.
+    for facing in (0, 180, 250):
+        parse_scenario(lab.replace("facing_deg = 270", f"facing_deg = {facing}", 1))

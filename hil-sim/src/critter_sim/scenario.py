@@ -182,6 +182,10 @@ NOISE_GROUPS = (
 )
 
 
+# Room in front of the dock's face that must lie inside the pen (m): the robot's size, so that
+# the beacon looks into the pen, not at a wall.
+DOCK_CLEARANCE = 0.2
+
 # Entries of each [[...]] array (heat sources, lamps, magnetic disturbances): each costs every
 # tick, so thousands would slow the simulator below real time without saying why.
 MAX_ENTRIES = 64
@@ -323,6 +327,19 @@ def scenario_from_data(source: str, data: dict[str, Any]) -> Scenario:
     )
     b.done()
     t.done()
+    # The beacon must look into the pen: a dock turned to face the wall it stands at lit the
+    # wall, and its light still reached the pen.
+    ahead = dock.depth / 2 + DOCK_CLEARANCE
+    fx = dock.x + ahead * math.cos(math.radians(dock.facing_deg))
+    fy = dock.y + ahead * math.sin(math.radians(dock.facing_deg))
+    if not (0.0 < fx < pen.width and 0.0 < fy < pen.height):
+        raise ScenarioError(
+            source,
+            "dock.facing_deg",
+            f"the dock at ({dock.x:g}, {dock.y:g}) faces {dock.facing_deg:g}° into the wall "
+            f"(its beacon must look into the pen: {DOCK_CLEARANCE:g} m in front of it is "
+            "outside): turn it to face the pen",
+        )
     if dock.box().push_out(start.x, start.y, BODY_RADIUS) is not None:
         raise ScenarioError(
             source,
