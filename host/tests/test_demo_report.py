@@ -82,6 +82,20 @@ def test_score_is_learned_minus_random_over_oracle_minus_random(tmp_path):
     assert "<table>" in paths["html"].read_text()
 
 
+def test_no_score_where_the_oracle_is_no_better_than_random(tmp_path):
+    """With oracle and random level (a sensor nothing moves here), (learned − random) /
+    (oracle − random) divided noise by noise: scores of 16 came out, and counted at the bar."""
+    r = _results()
+    lr = r["learners"][0]
+    lr["oracle"]["avg_reward"] = {"mean": 0.405, "ci95": [0.39, 0.42]}
+    report.analyse(r)
+    assert lr["oracle_beats_random"] is False and lr["score"] is None
+    assert r["summary"]["learners_at_bar"] == 0
+    jsonschema.validate(r, json.loads(SCHEMA.read_text()))
+    md = report.write(r, tmp_path)["md"].read_text()
+    assert "n/a (oracle ≈ random)" in md
+
+
 def test_a_partial_report_says_so_and_where_it_stopped(tmp_path):
     r = _results(partial=True)
     md = report.write(r, tmp_path)["md"].read_text()

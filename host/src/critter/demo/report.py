@@ -91,7 +91,11 @@ def analyse(results: dict) -> None:
         learned = final["avg_reward"]
         o, r = lr["oracle"]["avg_reward"], lr["random"]["avg_reward"]
         score = None
-        if learned and o and r and o["mean"] - r["mean"] > 1e-9:
+        # A score needs an oracle told apart from random (the lower end of its 95% interval
+        # above the random mean, the test a learner's "beats random" takes): with the two
+        # level (a sensor nothing moves), its divisor is noise, and scores of 16 or −84 came.
+        lr["oracle_beats_random"] = None if not (o and r) else o["ci95"][0] > r["mean"]
+        if learned and o and r and lr["oracle_beats_random"] and o["mean"] - r["mean"] > 1e-9:
             score = (learned["mean"] - r["mean"]) / (o["mean"] - r["mean"])
         lr["score"] = score
         lr["oracle_minus_random"] = None if not (o and r) else o["mean"] - r["mean"]
@@ -404,7 +408,8 @@ def markdown(results: dict, figures: dict[str, bool]) -> str:
         row.append(_fmt(o["avg_reward"]) + (f" ({o['mode']})" if o.get("mode") else ""))
         row.append(_fmt(lr["random"]["avg_reward"]))
         sc = lr.get("score")
-        row.append("n/a" if sc is None else f"**{sc:.2f}**")
+        no_gap = lr.get("oracle_beats_random") is False
+        row.append("n/a (oracle ≈ random)" if no_gap else "n/a" if sc is None else f"**{sc:.2f}**")
         br = lr.get("beats_random")
         row.append("n/a" if br is None else "yes" if br else "no")
         counts = lr.get("verdict_counts") or {}
@@ -419,7 +424,9 @@ def markdown(results: dict, figures: dict[str, bool]) -> str:
     lines += [
         "",
         "Cells: mean average normalized reward [95% CI: " + f["ci_method"] + "]. Score: "
-        "(learned − random) / (oracle − random) at the last checkpoint. Oracle: the simulator's "
+        "(learned − random) / (oracle − random) at the last checkpoint, where the oracle beats "
+        "random (the lower end of its interval above the random mean; n/a otherwise: no policy "
+        "can be told from random on that sensor here). Oracle: the simulator's "
         "best of resting at the swept best heading or spinning either way (its mode in "
         "brackets), run by the simulator with the learning run's ranges, same scenario and "
         "start headings. Random: the firmware's own behaviour policy (§5.2.2), rewards from its "
