@@ -505,6 +505,22 @@ def test_ctrl_c_while_a_horde_is_sent_puts_the_previous_one_back() -> None:
     assert hordes.read_robot_horde(robot) == small
     # Uninterrupted, the new horde is what the robot holds.
     assert hordes.set_robot_horde(HordeRobot(small), before) == before
+    # A second Ctrl-C while the previous horde goes back (to this process, as a terminal sends
+    # it) waits until it is back: the restore is not cut in its turn.
+    import os
+    import signal
+
+    class Impatient(HordeRobot):
+        def set_parameter(self, p):
+            super().set_parameter(p)
+            if self.sent == 45:
+                os.kill(os.getpid(), signal.SIGINT)
+
+    robot = Impatient(small, interrupt_at=40)
+    with pytest.raises(hordes.HordeInterrupted, match="previous horde is back"):
+        hordes.set_robot_horde(robot, before)
+    assert hordes.read_robot_horde(robot) == small
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_the_trace_refusal_offers_the_replacing_trace_only_to_an_accumulating_one() -> None:

@@ -589,7 +589,14 @@ def set_robot_horde(robot, horde: Horde, progress=None) -> Horde:
         # slot, say): put its previous horde back, so that a refused file changes no demon.
         k = getattr(e, "demon", None)
         if before is not None:
-            send_horde(robot, len(before.control), len(before.prediction), to_wire(before))
+            with _ctrl_c_held() as pressed:
+                send_horde(robot, len(before.control), len(before.prediction), to_wire(before))
+            if pressed:
+                raise HordeInterrupted(
+                    f"interrupted; the robot had refused "
+                    f"{'demon ' + str(k) if k is not None else 'the horde'} ({e}): its previous "
+                    "horde is back (a new experiment: its weights are zero)"
+                ) from None
         which = f"demon {k} ({names[k]})" if k is not None else "the horde"
         raise HordeError(
             f"the robot refused {which}: {e}; its previous horde is back (a new experiment: "
@@ -610,15 +617,20 @@ class HordeInterrupted(KeyboardInterrupt):
 
 @contextlib.contextmanager
 def _ctrl_c_held():
-    """SIGINT held back (on the main thread) until the block ends, then taken."""
-    main = threading.current_thread() is threading.main_thread()
-    if main:
-        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    """Ctrl-C held off until the block ends: SIGINT's handler only records a press (yielded,
+    a list that is not empty once one came), then the old handler is back. A signal mask
+    would not do: the kernel hands a terminal's SIGINT to any thread that does not block it
+    (numpy's BLAS threads), and Python then raises in the main thread all the same. Only the
+    main thread may set handlers; elsewhere the block runs as it is."""
+    pressed: list[int] = []
+    if threading.current_thread() is not threading.main_thread():
+        yield pressed
+        return
+    old = signal.signal(signal.SIGINT, lambda signum, frame: pressed.append(signum))
     try:
-        yield
+        yield pressed
     finally:
-        if main:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.signal(signal.SIGINT, old)
 
 
 def send_horde(robot, n_control: int, n_prediction: int, wire, progress=None) -> None:
