@@ -324,3 +324,14 @@ def test_a_resume_in_another_world_is_refused_and_the_run_keeps_the_world_it_rea
     Config.quick_config(
         scenario=str(prev / SCENARIO_FILE), resume=str(prev), out=tmp_path / "c"
     ).check()
+    # A new run into that OUT from its own saved world: the earlier run's files go first,
+    # scenario.toml among them, and the world is written back from the text read at the check
+    # (it was read again after the removal, and the run ended as "a critter bug").
+    saved = (prev / SCENARIO_FILE).read_text()
+    again = Config.quick_config(scenario=str(prev / SCENARIO_FILE), out=prev)
+    again.check()
+    rerun = Demo(again)
+    rerun._clear_earlier_run()
+    assert not (prev / SCENARIO_FILE).exists()
+    rerun._save_scenario()
+    assert (prev / SCENARIO_FILE).read_text() == saved

@@ -122,6 +122,9 @@ class Config:
             hint = "" if builtins in str(e) else f" (built-in scenarios: {builtins})"
             raise CritterError(f"{e}{hint}") from None
         self.scenario_sha256 = hashlib.sha256(text.encode()).hexdigest()
+        # The text itself, for the run to save: a file given from OUT (a run's own
+        # scenario.toml) is among what a new run there removes first.
+        self._scenario_text = text
         if self.resume is not None:
             self.resumed()
 
@@ -384,15 +387,12 @@ class Demo:
         from critter_sim.scenario import scenario_text
 
         path = self.out / SCENARIO_FILE
-        if (
-            path.is_file()
-            and self.cfg.resume is not None
-            and (Path(self.cfg.resume).resolve() == self.out.resolve())
-        ):
-            saved = hashlib.sha256(path.read_bytes()).hexdigest()
-            if saved == self.cfg.scenario_sha256:
-                return
-        path.write_text(scenario_text(self.cfg.scenario), encoding="utf-8")
+        text = getattr(self.cfg, "_scenario_text", None)
+        if text is None:  # a Config not checked (tests that drive phases themselves)
+            text = scenario_text(self.cfg.scenario)
+        if path.is_file() and path.read_text(encoding="utf-8") == text:
+            return
+        path.write_text(text, encoding="utf-8")
 
     def _collect_partial(self) -> None:
         if hasattr(self, "trial_results") and not self.results["learners"]:
