@@ -531,20 +531,6 @@ def test_mavlink_bridge_is_seen_by_a_ground_station_and_sets_parameters(session)
         assert hb is not None and hb.system_status == ml.MAV_STATE_STANDBY, hb
         sys_status = gcs.recv_match(type="SYS_STATUS", blocking=True, timeout=10)
         assert sys_status is not None and sys_status.voltage_battery == 0xFFFF, sys_status
-        # A new experiment (a learner's λ changed, then back) is followed: its ranges and
-        # reward sensors read again, and a STATUSTEXT says so.
-        gcs.mav.param_request_read_send(1, 1, b"L2_LAMBDA", -1)
-        lam = param("L2_LAMBDA").param_value
-        for value in (0.25, lam):
-            gcs.mav.param_set_send(1, 1, b"L2_LAMBDA", value, ml.MAV_PARAM_TYPE_REAL32)
-            assert param("L2_LAMBDA").param_value == pytest.approx(value, abs=1e-6)
-        news = None
-        deadline = time.monotonic() + 15
-        while news is None and time.monotonic() < deadline:
-            m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=1)
-            if m is not None and m.text.startswith("new experiment: log epoch"):
-                news = m.text
-        assert news is not None, "no STATUSTEXT for the new experiment"
         assert bridge.poll() is None, bridge.communicate()
     finally:
         bridge.terminate()

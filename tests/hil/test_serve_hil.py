@@ -307,6 +307,51 @@ def test_a_parameter_set_through_serve_is_seen_in_the_next_clients_hash(served) 
     assert changed != before and after == before
 
 
+def test_the_mavlink_bridge_follows_another_clients_new_experiment(served) -> None:
+    """A bridge started before another client's `params set` (or calibrate) kept the old
+    ranges and said nothing. It reads the new experiment and says so in a STATUSTEXT; its
+    own PARAM_SET is not announced as another's."""
+    import socket
+
+    from pymavlink import mavutil
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    env = {**served.env, "CRITTER_LINK": "", "CRITTER_KEY": ""}
+    bridge = subprocess.Popen(
+        [CRITTER, "mavlink", "--out", f"udp:127.0.0.1:{port}", "--period", "0.2",
+         "--seconds", "90", "--allow-param-set"],
+        env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+
+    def news(timeout: float) -> str | None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            m = gcs.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)
+            if m is not None and m.text.startswith("new experiment"):
+                return m.text
+        return None
+
+    lam = cli(served, "params", "get", "learner.1.lambda", "--json")["parameters"]
+    try:
+        assert gcs.recv_match(type="HEARTBEAT", blocking=True, timeout=30) is not None
+        cli(served, "params", "set", "learner.1.lambda=0.3", "--json")
+        assert news(15) is not None, bridge.poll()
+        # its own write: no announcement
+        ml = mavutil.mavlink
+        value = lam["learner.1.lambda"]
+        gcs.mav.param_set_send(1, 1, b"L1_LAMBDA", value, ml.MAV_PARAM_TYPE_REAL32)
+        assert news(5) is None
+        assert bridge.poll() is None, bridge.communicate()
+    finally:
+        bridge.terminate()
+        bridge.wait(timeout=10)
+        gcs.close()
+    assert cli(served, "params", "get", "learner.1.lambda", "--json")["parameters"] == lam
+
+
 def test_serve_ends_on_sigterm_with_its_files_listed(served) -> None:
     served.serve.send_signal(signal.SIGTERM)
     out, err = served.serve.communicate(timeout=60)

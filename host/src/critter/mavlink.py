@@ -176,16 +176,21 @@ class Bridge:
         info = next((i for i in self.robot.list_logs().logs if i.log == 0), None)
         return None if info is None else info.epoch
 
-    def follow_experiment(self) -> None:
+    def follow_experiment(self, learners: int | None = None) -> None:
         """A new experiment since the last look (another client's `params set`, `calibrate`
-        or `bank set`): its ranges and reward sensors are read again, so that `L{k}_REW` is
-        not normalized by the old ranges, and a STATUSTEXT says so."""
+        or `bank set`): its ranges, reward sensors and learners (a horde's size) are read
+        again, so that `L{k}_REW` is not normalized by the old ranges and no learner is asked
+        for that the robot no longer has, and a STATUSTEXT says so. `learners`, the count a
+        Status gave, forces the look when it differs from the bridge's."""
         epoch = self.log_epoch()
-        if epoch == self.epoch:
+        if epoch == self.epoch and (learners is None or learners == self.learners):
             return
         self.epoch = epoch
+        self.learners = self.robot.status().learners
         self.experiment = read_experiment(self.robot)
         self.rewards = self.reward_sensors()
+        self.names = param_names(0 if self.experiment.horde else self.learners)
+        self.by_id = {n: (i, name) for i, (n, name) in enumerate(self.names)}
         self.text(self.mavutil.mavlink.MAV_SEVERITY_INFO, f"new experiment: log epoch {epoch}")
 
     def ms(self) -> int:
@@ -270,6 +275,8 @@ class Bridge:
     def telemetry(self) -> None:
         ml = self.mavutil.mavlink
         s = self.robot.status()
+        if s.learners != self.learners:  # another horde set meanwhile
+            self.follow_experiment(s.learners)
         self.heartbeat(s)
         self.sys_status(s)
         for bit in Fault:
@@ -370,6 +377,7 @@ class Bridge:
                 )
                 self.experiment = read_experiment(self.robot)
                 self.rewards = self.reward_sensors()
+                self.epoch = self.log_epoch()  # its own change: no "new experiment" later
             except CritterError as e:
                 self.text(ml.MAV_SEVERITY_WARNING, f"{pid} refused: {e}")
         self.send_param(index)
@@ -420,7 +428,8 @@ def check_out(out: str) -> None:
     if not out.startswith("udp:") or out.count(":") != 2:
         raise CritterError(usage)
     host, port_text = out.removeprefix("udp:").split(":")
-    if not host or not port_text.isdigit() or not 1 <= int(port_text) <= 65535:
+    digits = port_text.isascii() and port_text.isdecimal()
+    if not host or not digits or not 1 <= int(port_text) <= 65535:
         raise CritterError(f"{usage} (a host, and a port of 1..65535)")
     try:
         socket.getaddrinfo(host, int(port_text), type=socket.SOCK_DGRAM)

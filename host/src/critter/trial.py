@@ -485,8 +485,9 @@ def register(app: typer.Typer) -> None:
                 targets = evaluated_learners(read_experiment(robot))
                 picked = []
                 for name in learner:
-                    if name.strip().lstrip("+-").isdigit():
-                        if not name.strip().isdigit() or int(name) >= n:
+                    number = name.strip().lstrip("+-")
+                    if number.isascii() and number.isdecimal():
+                        if not name.strip().isdecimal() or int(name) >= n:
                             raise CritterError(
                                 f"--learner {name}: the robot has learners 0..{n - 1}"
                             )
