@@ -431,6 +431,7 @@ def test_calibration_that_times_out_or_stands_still_leaves_the_robot_idle() -> N
         run_calibration(deaf, 30.0, quiet=True, stall=0.3)
     refused(run("calibrate", "--stall", "inf", "--link", "tcp://127.0.0.1:1"),
             "finite number of seconds")  # fmt: skip
+    refused(run("calibrate", "--timeout", "0", "--link", "tcp://127.0.0.1:1"), "above 0")
 
 
 def test_an_error_before_any_work_prints_only_itself(tmp_path: Path, log: Path) -> None:

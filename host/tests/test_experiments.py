@@ -235,7 +235,16 @@ def test_experiment_outputs_are_checked_before_any_work(tmp_path):
     blocker.write_text("x")
     cache = tmp_path / "cache"
     for args, message in (
-        (["chapter4", "--report", str(tmp_path / "rep.xyz")], "ending in .md"),
+        (
+            [
+                "chapter4",
+                "--report",
+                str(tmp_path / "rep.xyz"),
+                "--out-dir",
+                str(tmp_path / "figs-a"),
+            ],
+            "ending in .md",
+        ),
         (["chapter6", "--report", str(blocker / "r.md")], "a-file is a file: give a directory"),
         (["chapter6", "--report", str(blocker / "sub" / "r.md")], "cannot be made or written"),
         (["chapter4", "--out-dir", str(blocker)], "is a file: give a directory"),
@@ -245,6 +254,7 @@ def test_experiment_outputs_are_checked_before_any_work(tmp_path):
         assert result.exit_code == 2, (args, result.output)
         assert message in result.output, (args, result.output)
         assert not cache.exists(), args  # no task ran
+        assert not (tmp_path / "figs-a").exists(), args  # nor a figures directory made
     # A report in a directory that does not exist yet is made, as before.
     result = cli.invoke(
         app,

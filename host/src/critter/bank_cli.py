@@ -89,13 +89,17 @@ def horde_status(robot: Robot, horde: Horde) -> dict:
     from critter.commands import learner_rows
 
     names = demon_names(horde)
-    before = robot.status().tick
+    before = robot.status()
     learned = learner_rows(robot, len(names))
+    after = robot.status()
     rows = [d | r for d, r in zip(names, learned, strict=True)]
+    # Counts read while the robot learns were read apart; Idle, they are exact.
+    learning = ModeKind.Learning in (before.mode, after.mode)
+    skew = read_skew(before.tick, after.tick) if learning else 0
     return {
         "control": len(horde.control),
         "prediction": len(horde.prediction),
-        "groups": group_demons(rows, read_skew(before, robot.status().tick)),
+        "groups": group_demons(rows, skew),
     }
 
 

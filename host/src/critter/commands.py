@@ -84,7 +84,9 @@ def status_record(robot: Robot, horde=None) -> dict:
     s = robot.status()
     names = demon_names(horde) if horde is not None else []
     learners = learner_rows(robot, s.learners)
-    skew = read_skew(s.tick, robot.status().tick) if horde is not None else 0
+    after = robot.status()
+    learning = ModeKind.Learning in (s.mode, after.mode)
+    skew = read_skew(s.tick, after.tick) if horde is not None and learning else 0
     for entry, d in zip(learners, names, strict=False):
         entry.update(name=d["name"], group=d["group"])
     extra = {}
@@ -391,6 +393,8 @@ def register(app: typer.Typer) -> None:
             )
         if not math.isfinite(stall) or not math.isfinite(timeout):
             raise CritterError("--timeout and --stall take a finite number of seconds")
+        if timeout <= 0:
+            raise CritterError(f"--timeout {timeout:g}: give the seconds to wait, above 0")
         uploaded = read_ranges(upload) if upload is not None else None
         out = Path("ranges.toml") if out is None else out
         if uploaded is None:

@@ -178,9 +178,9 @@ def _check_outputs(out_dir: Path, report: Path) -> None:
     """Before any work: the figures' directory and the report's are made (with their parents)
     and writable, and the report is a Markdown file, so that a long run is not lost at its
     end."""
-    make_output_dir(out_dir, "--out-dir")
     if report.suffix.lower() != ".md":
         raise CritterError(f"--report {report}: give a Markdown file name ending in .md")
+    make_output_dir(out_dir, "--out-dir")
     make_output_dir(report.parent if str(report.parent) else Path("."), "--report's directory")
     check_output(report, "--report", (".md",))
 
