@@ -165,6 +165,7 @@ def check_log(robot: Robot, log_file: Path, quiet: bool = False) -> dict:
             f"the robot's is {robot.config_hash:#010x}): pull the robot's log again"
         )
     horde = horde_from_json(experiment.horde)
+    check_steps(robot, log_file, records)
     with progress_bar(quiet) as bar:
         task = bar.add_task(f"replaying {len(horde)} demons", total=len(records))
         run = horde_replay.replay_horde(
@@ -195,17 +196,6 @@ def check_log(robot: Robot, log_file: Path, quiet: bool = False) -> dict:
             )
             if (first + j) % 32 == 31:
                 robot.keepalive()
-    behind = [d for d in demons if d["robot_steps"] != d["replay_steps"]]
-    if behind:
-        # Not a mismatch of the weights: the log and the robot stand at different steps (a
-        # log pulled, or mirrored, before the robot learned on).
-        d = behind[0]
-        raise CritterError(
-            f"{log_file} holds {d['replay_steps']} learned decisions and the robot's demon "
-            f"{d['demon']} has {d['robot_steps']} steps ({len(behind)} of {len(demons)} demons "
-            "differ so): the log is not the robot's whole run; pull it again (`critter logs "
-            "pull`) and check that"
-        )
     names = demon_names(horde)
     for d in demons:
         d["name"] = names[d["demon"]]["name"]
@@ -219,6 +209,35 @@ def check_log(robot: Robot, log_file: Path, quiet: bool = False) -> dict:
         "all_identical": same == len(demons),
         "differ": [d for d in demons if not d["identical"]],
     }
+
+
+def check_steps(robot: Robot, log_file: Path, records) -> None:
+    """Before the replay (minutes for a large horde): the log's learned decisions against the
+    robot's step count, and a robot that learns still. A log and a robot at different steps
+    is no mismatch of the weights: say which, and what to do."""
+    from critter.replay import decisions
+
+    s = robot.status()
+    if ModeKind(s.mode) in (ModeKind.Learning, ModeKind.Calibrating, ModeKind.Evaluating):
+        raise CritterError(
+            f"the robot is {ModeKind(s.mode).name}: its demons move on while the log is "
+            "replayed; wait for its run to end (or `critter idle`), pull the log again, then "
+            "check"
+        )
+    learned = sum(1 for d in decisions(records) if not d.start)
+    steps = robot.learner_status(0).steps if s.learners else learned
+    if steps > learned:
+        raise CritterError(
+            f"{log_file} holds {learned} learned decisions and the robot's demons {steps} "
+            "steps: the log stops short of the robot's run (pulled before it learned on); pull "
+            "it again (`critter logs pull`) and check that"
+        )
+    if steps < learned:
+        raise CritterError(
+            f"{log_file} holds {learned} learned decisions and the robot's demons only "
+            f"{steps} steps: the robot began a new experiment since the log was pulled (its "
+            "horde set again?); pull its log again (`critter logs pull`) and check that"
+        )
 
 
 def register(app: typer.Typer) -> None:
