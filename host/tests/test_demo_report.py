@@ -96,6 +96,26 @@ def test_no_score_where_the_oracle_is_no_better_than_random(tmp_path):
     assert "n/a (oracle ≈ random)" in md
 
 
+def test_heading_errors_are_measured_against_the_oracles_target_from_each_start():
+    """On a plateau of its maximum the oracle rests where it starts, so its target differs
+    from start to start; every evaluation was measured against the last start's target."""
+    import copy
+
+    r = _results()
+    r["headings_deg"] = [10.0, 130.0]
+    lr = r["learners"][0]
+    first = lr["checkpoints"][-1]["evaluations"][0]
+    second = copy.deepcopy(first)
+    first.update(heading_deg=10.0, final_heading_deg=12.0)
+    second.update(heading_deg=130.0, final_heading_deg=128.0)
+    lr["checkpoints"][-1]["evaluations"] = [first, second]
+    lr["oracle"].update(target_heading_deg=130.0, target_headings_deg=[10.0, 130.0])
+    report.analyse(r)
+    assert [e["heading_error_deg"] for e in (first, second)] == pytest.approx([2.0, 2.0])
+    assert lr["heading_error_deg"] == pytest.approx(2.0)
+    jsonschema.validate(r, json.loads(SCHEMA.read_text()))
+
+
 def test_a_partial_report_says_so_and_where_it_stopped(tmp_path):
     r = _results(partial=True)
     md = report.write(r, tmp_path)["md"].read_text()

@@ -122,9 +122,10 @@ class OraclePolicy:
 
     def _rest_target(self, raw: list[float], best: float, theta: float, sim: Simulator) -> float:
         """Where to rest: the heading of the sweep's maximum. Where the maximum is a plateau
-        (a sensor that saturates over a range of headings), the robot stays put if it is on it
-        already, and otherwise turns to the middle of the widest run of it, not to its first
-        heading: at an edge, noise and the stop's overshoot take it off the maximum."""
+        (a sensor that saturates over a range of headings), a robot on it already stays (any
+        turn costs reward on the way), and one off it turns to the middle of the widest run of
+        it (the nearest of equal runs), not to the run's first heading, where the stop's
+        overshoot and noise take it off the maximum again."""
         tol = 1e-9 * max(1.0, abs(best))
         if sim.expected_at(sim.body.x, sim.body.y, theta)[self.sensor] >= best - tol:
             return theta % (2.0 * math.pi)
@@ -221,6 +222,9 @@ class OracleResult:
     per_start: list[float]
     start_headings_deg: list[float]
     ranges: tuple[int, int]
+    # The resting heading chosen from each start (on a plateau of the maximum it depends on
+    # the start); `target_heading_deg` is the last of them.
+    target_headings_deg: list[float] = field(default_factory=list)
 
 
 def oracle_evaluation(scenario: Scenario | str = "lab", sensor: str | int = "MagX",
@@ -245,7 +249,7 @@ def oracle_evaluation(scenario: Scenario | str = "lab", sensor: str | int = "Mag
         raise ValueError(f"ranges must give (min, max) for all {SENSOR_COUNT} sensors")
     policy = OraclePolicy(k, list(ranges))
     actor = RandomBehaviour(sim.seed) if baseline else policy
-    per_start, headings = [], []
+    per_start, headings, targets = [], [], []
     s = sc.start
     if start_headings_deg is None:
         start_headings_deg = [s.heading_deg + 360.0 * i / starts for i in range(starts)]
@@ -253,6 +257,7 @@ def oracle_evaluation(scenario: Scenario | str = "lab", sensor: str | int = "Mag
         headings.append(heading)
         sim.set_pose(s.x, s.y, heading)
         policy.plan(sim)
+        targets.append(math.degrees(policy.target))
         total = 0.0
         for _ in range(steps):
             cmd = wheel_commands(actor.act(sim))
@@ -271,4 +276,5 @@ def oracle_evaluation(scenario: Scenario | str = "lab", sensor: str | int = "Mag
         per_start=per_start,
         start_headings_deg=headings,
         ranges=ranges[k],
+        target_headings_deg=targets,
     )

@@ -827,6 +827,10 @@ class Demo:
                     "oracle": {
                         "mode": mine[0]["mode"] if mine else None,
                         "target_heading_deg": mine[0]["target_heading_deg"] if mine else None,
+                        # per start heading (the run's headings_deg, in order)
+                        "target_headings_deg": (
+                            mine[0].get("target_headings_deg") if mine else None
+                        ),
                         "evaluations": oracle_evals,
                         "avg_reward": summary(oracle_evals),
                     },

@@ -102,12 +102,23 @@ def analyse(results: dict) -> None:
         lr["beats_random"] = None if not (learned and r) else learned["ci95"][0] > r["mean"]
         per = []
         errors = []
+        # The oracle's resting heading from each start heading (on a plateau of its maximum
+        # it rests where it starts on it); older results have one target for all.
+        targets = dict(
+            zip(
+                (round(h, 3) for h in results.get("headings_deg") or []),
+                lr["oracle"].get("target_headings_deg") or [],
+                strict=False,
+            )
+        )
         for e in final["evaluations"]:
             v = verdict(e.get("records", {}).get("action", []))
             e["verdict"] = v
             per.append(v["verdict"])
             # Only where the oracle rests (a spinning oracle's heading is where it stopped).
-            target = lr["oracle"].get("target_heading_deg")
+            target = targets.get(round(e.get("heading_deg", math.nan), 3))
+            if target is None:
+                target = lr["oracle"].get("target_heading_deg")
             resting = lr["oracle"].get("mode") == "rest"
             if resting and target is not None and e.get("final_heading_deg") is not None:
                 err = abs(_wrap_deg(e["final_heading_deg"] - target))

@@ -45,6 +45,7 @@ def oracle_run(
         "sensor": sensor,
         "mode": r.mode,
         "target_heading_deg": r.target_heading_deg,
+        "target_headings_deg": list(r.target_headings_deg),
         "per_start": list(r.per_start),
         "start_headings_deg": list(r.start_headings_deg),
     }
