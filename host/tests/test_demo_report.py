@@ -239,7 +239,8 @@ def test_the_fixed_point_reference_joins_the_results_and_the_report(tmp_path):
         "robot": {"avg_reward": 0.79, "evaluations": [0.79], "score": 0.78},
     }  # fmt: skip
     result = {"transitions": 1234, "ridge": lspi.RIDGE, "rows": [row],
-              "protocol": {"steps": 250, "orientations": 3, "seeds": [0, 1, 2]}}  # fmt: skip
+              "protocol": {"steps": 250, "orientations": 3, "seeds": [0, 1, 2],
+                           "headings_deg": [10.0, 130.0, 250.0]}}  # fmt: skip
     paths = lspi.attach_to_demo(tmp_path, results, result)
     saved = json.loads((tmp_path / "results.json").read_text())
     jsonschema.validate(saved, json.loads(SCHEMA.read_text()))
@@ -248,6 +249,7 @@ def test_the_fixed_point_reference_joins_the_results_and_the_report(tmp_path):
     md = paths["md"].read_text()
     assert "## The exact fixed point on this run's features and data" in md
     assert "| 0 | MagX | 0.80 | 0.78 | 0.90 | 7 (policies cycle) |" in md
+    assert "from 3 headings (the run's start headings: 10°, 130°, 250°)" in md
     assert "reaches the bar of 0.8 for **1 of 1** (MagX)" in md
 
 

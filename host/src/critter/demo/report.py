@@ -323,7 +323,15 @@ def _reference_section(results: dict) -> list[str]:
         "γ and λ, ρ cut to 0 off the greedy action as on the robot) on the "
         f"{ref.get('transitions', 0):,} logged transitions, coded by the robot's tile coder; "
         "its greedy policy and the robot's weights are evaluated alike in the simulator "
-        f"({pr.get('steps', '?')} decisions from {pr.get('orientations', '?')} headings, "
+        f"({pr.get('steps', '?')} decisions from {pr.get('orientations', '?')} headings"
+        + (
+            " (the run's start headings: "
+            + ", ".join(f"{h:.0f}°" for h in pr["headings_deg"])
+            + ")"
+            if pr.get("headings_deg")
+            else ""
+        )
+        + ", "
         f"simulator seeds {pr.get('seeds', '?')}, learning off) and scored against this run's "
         "random and oracle levels. A learner below the bar whose fixed point reaches it was "
         "held back by its course (step sizes, a finite run); one whose fixed point also falls "
