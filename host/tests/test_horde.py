@@ -517,10 +517,11 @@ def test_ctrl_c_while_a_horde_is_sent_puts_the_previous_one_back() -> None:
                 os.kill(os.getpid(), signal.SIGINT)
 
     robot = Impatient(small, interrupt_at=40)
+    handler = signal.getsignal(signal.SIGINT)
     with pytest.raises(hordes.HordeInterrupted, match="previous horde is back"):
         hordes.set_robot_horde(robot, before)
     assert hordes.read_robot_horde(robot) == small
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is handler  # put back
 
 
 def test_the_trace_refusal_offers_the_replacing_trace_only_to_an_accumulating_one() -> None:
