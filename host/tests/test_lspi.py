@@ -274,3 +274,32 @@ def test_reference_trials_start_from_the_demos_headings_when_scored_by_its_level
     assert same[0, 0] == default[0, 0]
     north, south = evaluate_bank(resting, experiment, [0], "lab", 5, 2, 0, [90.0, 270.0])[0]
     assert north > 0.9 and south < 0.1, (north, south)
+
+
+def test_reference_scored_by_given_levels_starts_from_their_runs_headings(short_run, monkeypatch):
+    """`--levels OUT/results.json` on a log path scored against that run's levels but
+    trialled from the scenario's heading; the run's start headings come with its levels."""
+    from critter.studies import logstudy
+
+    log, _, _, experiment, _ = short_run
+    seen = []
+
+    def evaluate(bank, exp, ks, scenario, steps, orientations, seed, headings_deg=None):
+        seen.append(headings_deg)
+        return np.full((len(ks), orientations), 0.5)
+
+    monkeypatch.setattr(logstudy, "evaluate_bank", evaluate)
+    levels = {
+        "learners": [
+            {"learner": k, "random": {"avg_reward": {"mean": 0.1}},
+             "oracle": {"avg_reward": {"mean": 0.9}}}
+            for k in range(len(experiment.learners))
+        ],
+        "headings_deg": [10.0, 130.0, 250.0],
+    }  # fmt: skip
+    out = lspi.reference(str(log), "lab", levels=levels, steps=5, orientations=3, seeds=(0,))
+    assert seen == [[10.0, 130.0, 250.0]]
+    assert out["protocol"]["headings_deg"] == [10.0, 130.0, 250.0]
+    seen.clear()
+    lspi.reference(str(log), "lab", steps=5, orientations=3, seeds=(0,))
+    assert seen == [None]

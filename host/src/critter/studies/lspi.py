@@ -248,11 +248,19 @@ def reference(
             )
         robot_weights = w.theta_f64()
     if isinstance(levels, str):
-        level = _levels(levels, experiment)
+        data = _levels_file(levels)
+        level = levels_of(data, experiment, str(levels))
     elif levels is not None:  # a demo's results, already read
+        data = levels
         level = levels_of(levels, experiment, "the demo's results.json")
     else:
-        level = None
+        data, level = None, None
+    # Scored against a demo's levels, the trials start from the demo's start headings: its
+    # oracle and random levels were measured from those.
+    if headings_deg is None and isinstance(data, dict):
+        demo_heads = data.get("headings_deg")
+        if isinstance(demo_heads, list) and len(demo_heads) >= orientations:
+            headings_deg = [float(h) for h in demo_heads]
     fits: dict[int, LspiResult] = {}
     for k in ks:
         spec = experiment.learners[k]
@@ -310,8 +318,8 @@ def reference(
     }
 
 
-def _levels(path: str, experiment) -> dict[int, tuple[float, float]]:
-    """(random, oracle) mean rewards per learner from a demo's results.json."""
+def _levels_file(path: str) -> dict:
+    """A demo's results.json, read for its levels (and its start headings)."""
     try:
         data = json.loads(Path(path).read_text(encoding="utf-8"))
     except (OSError, ValueError) as e:
@@ -319,7 +327,7 @@ def _levels(path: str, experiment) -> dict[int, tuple[float, float]]:
             f"--levels {path}: not a demo results.json ({e!r}); give OUT/results.json of "
             "`make demo`"
         ) from None
-    return levels_of(data, experiment, str(path))
+    return data
 
 
 def levels_of(data: dict, experiment, name: str) -> dict[int, tuple[float, float]]:
@@ -542,14 +550,9 @@ def register(app) -> None:
                         tasks[name] = bar.add_task(label, total=total)
                     bar.update(tasks[name], completed=done)
 
-                # The demo's own yardsticks unless --levels names others, and then its start
-                # headings: its oracle and random levels were measured from those.
+                # The demo's own yardsticks unless --levels names others (the trials then
+                # start from their run's start headings: `reference`).
                 level = str(levels) if levels else demo
-                heads = None
-                if demo is not None and not levels:
-                    demo_heads = demo.get("headings_deg") or []
-                    if len(demo_heads) >= orientations:
-                        heads = [float(h) for h in demo_heads]
                 result = reference(
                     str(log),
                     scenario,
@@ -560,7 +563,6 @@ def register(app) -> None:
                     seeds=tuple(range(seeds)),
                     lam=lam,
                     progress=progress,
-                    headings_deg=heads,
                 )
             if plot_path is not None:
                 result["plot"] = plot(result, plot_path)
