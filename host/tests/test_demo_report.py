@@ -114,6 +114,12 @@ def test_heading_errors_are_measured_against_the_oracles_target_from_each_start(
     assert [e["heading_error_deg"] for e in (first, second)] == pytest.approx([2.0, 2.0])
     assert lr["heading_error_deg"] == pytest.approx(2.0)
     jsonschema.validate(r, json.loads(SCHEMA.read_text()))
+    # The figures draw each start's target (they drew the last start's alone).
+    assert report.oracle_targets(lr) == [10.0, 130.0]
+    lr["oracle"]["target_headings_deg"] = [90.0, 90.0]
+    assert report.oracle_targets(lr) == [90.0]
+    del lr["oracle"]["target_headings_deg"]
+    assert report.oracle_targets(lr) == [130.0]
 
 
 def test_a_partial_report_says_so_and_where_it_stopped(tmp_path):

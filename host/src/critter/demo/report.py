@@ -232,12 +232,12 @@ def figure_5_4(results: dict, path: Path) -> bool:
             ax.annotate("", (nose_x[-1], nose_y[-1]), (p[-1, 1], p[-1, 2]),
                         arrowprops=dict(arrowstyle="->", color=col, lw=2))  # fmt: skip
             any_path = True
-        t = lr["oracle"].get("target_heading_deg")
-        if t is not None and lr["oracle"].get("mode") == "rest":
-            g = math.radians(t)
-            ax.plot([sc.start.x, sc.start.x + 0.35 * math.cos(g)],
-                    [sc.start.y, sc.start.y + 0.35 * math.sin(g)], "k--", lw=1,
-                    label="oracle heading")  # fmt: skip
+        if lr["oracle"].get("mode") == "rest":
+            for n, t in enumerate(oracle_targets(lr)):
+                g = math.radians(t)
+                ax.plot([sc.start.x, sc.start.x + 0.35 * math.cos(g)],
+                        [sc.start.y, sc.start.y + 0.35 * math.sin(g)], "k--", lw=1,
+                        label="oracle heading" if n == 0 else None)  # fmt: skip
         ax.add_patch(
             matplotlib.patches.Rectangle(
                 (0, 0), sc.pen.width, sc.pen.height, fill=False, edgecolor="#333", lw=2
@@ -282,9 +282,10 @@ def figure_aliasing(results: dict, path: Path) -> bool:
                 label="value of its feature cells")  # fmt: skip
         ax.axhline(fc["cell_best"], color="#e67e22", ls="--", lw=0.8, label="best cell")
         ax.axhline(fc["mean"], color="#c0392b", ls=":", lw=0.8, label="mean over headings")
-        t = lr["oracle"].get("target_heading_deg")
-        if t is not None and lr["oracle"].get("mode") == "rest":
-            ax.axvline(t % 360.0, color="#2b8a3e", ls="--", lw=0.8, label="oracle heading")
+        if lr["oracle"].get("mode") == "rest":
+            for n, t in enumerate(oracle_targets(lr)):
+                ax.axvline(t % 360.0, color="#2b8a3e", ls="--", lw=0.8,
+                           label="oracle heading" if n == 0 else None)  # fmt: skip
         sc = fc.get("score")
         ax.set_title(
             f"{lr['reward_sensor']}" + ("" if sc is None else f"  (ceiling {sc:.2f})"),
@@ -369,6 +370,16 @@ def _fmt(s: dict | None) -> str:
     if not s:
         return "n/a"
     return f"{s['mean']:.3f} [{s['ci95'][0]:.3f}, {s['ci95'][1]:.3f}]"
+
+
+def oracle_targets(lr: dict) -> list[float]:
+    """The oracle's resting headings for a learner: one per start heading where they differ (a
+    plateau of its maximum), else its one target; none if it records none."""
+    per_start = lr["oracle"].get("target_headings_deg") or []
+    if per_start:
+        return sorted({round(t % 360.0, 1) for t in per_start})
+    t = lr["oracle"].get("target_heading_deg")
+    return [] if t is None else [t]
 
 
 def _cell(text: str) -> str:
