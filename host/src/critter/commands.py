@@ -370,7 +370,7 @@ def register(app: typer.Typer) -> None:
             typer.Option(help="Send these saved ranges instead of calibrating (saves none)."),
         ] = None,
         timeout: Annotated[
-            float, typer.Option(help="Seconds to wait for the routine.", min=0)
+            float, typer.Option(help="Seconds to wait for the routine (above 0).")
         ] = 120.0,
         stall: Annotated[
             float,
