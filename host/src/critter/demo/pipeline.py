@@ -35,6 +35,7 @@ from critter.commands import (
 )
 from critter.demo import yardsticks
 from critter.demo.procs import ROOT, Pair
+from critter.demo.report import SCENARIO_FILE
 from critter.errors import CritterError
 from critter.experiment import read_experiment
 from critter.steplog import Flag
@@ -188,12 +189,8 @@ class Config:
 EARLIER_RUN_FILES = (
     "results.json", "report.md", "report.html", "fig53.png", "fig54.png", "aliasing.png",
     "reference.png", "robot.npz", "log.parquet", "ranges.toml", "replay*.npz", "logs", "runs",
-    "scenario.toml",
+    SCENARIO_FILE,
 )  # fmt: skip
-# The scenario's text as the run read it at its start, in OUT: every simulator, the oracle, the
-# report and `critter reference` read the world from it, so that a scenario file edited or
-# removed later changes nothing of the run.
-SCENARIO_FILE = "scenario.toml"
 
 
 def _oracle_worker_init() -> None:

@@ -19,6 +19,10 @@ from pathlib import Path
 
 import numpy as np
 
+# The scenario's text as a demo run read it, in its OUT: the run's simulators, the oracle, the
+# figures and `critter reference OUT` read the world from it.
+SCENARIO_FILE = "scenario.toml"
+
 ACTIONS = ("STOP", "SPIN LEFT", "SPIN RIGHT")
 VERDICT_WINDOW = 50
 VERDICT_SHARE = 0.8
@@ -204,7 +208,7 @@ def figure_5_4(results: dict, path: Path) -> bool:
     from critter_sim.scenario import load_scenario
 
     # The world the run read, saved beside the figure (older runs: the scenario as named).
-    saved = path.parent / "scenario.toml"
+    saved = path.parent / SCENARIO_FILE
     sc = load_scenario(saved if saved.is_file() else results["config"]["scenario"])
     by_name = {lr["reward_sensor"]: lr for lr in results["learners"]}
     chosen = [by_name[n] for n in PATH_SENSORS if n in by_name] or results["learners"][:4]

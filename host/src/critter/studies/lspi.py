@@ -510,7 +510,9 @@ def register(app) -> None:
             if log.is_dir():
                 demo = _demo_run(log)
                 log, robot = log / "log.parquet", robot or log / "robot.npz"
-                saved = log.parent / "scenario.toml"  # the world the run read, if saved
+                from critter.demo.report import SCENARIO_FILE
+
+                saved = log.parent / SCENARIO_FILE  # the world the run read, if saved
                 scenario = scenario or (str(saved) if saved.is_file() else None)
                 scenario = scenario or demo["config"]["scenario"]
                 demo_steps = demo["config"].get("steps")
