@@ -86,21 +86,26 @@ def group_demons(rows: list[dict], skew: int = 0) -> list[dict]:
 def horde_status(robot: Robot, horde: Horde) -> dict:
     """The horde's demons grouped (control by goal, predictions by time scale and algorithm),
     each group sorted by progress (`group_demons`)."""
-    from critter.commands import learner_rows
-
     names = demon_names(horde)
-    before = robot.status()
-    learned = learner_rows(robot, len(names))
-    after = robot.status()
+    learned, skew = demon_rows(robot, len(names), robot.status())
     rows = [d | r for d, r in zip(names, learned, strict=True)]
-    # Counts read while the robot learns were read apart; Idle, they are exact.
-    learning = ModeKind.Learning in (before.mode, after.mode)
-    skew = read_skew(before.tick, after.tick) if learning else 0
     return {
         "control": len(horde.control),
         "prediction": len(horde.prediction),
         "groups": group_demons(rows, skew),
     }
+
+
+def demon_rows(robot: Robot, count: int, before) -> tuple[list[dict], int]:
+    """`learner_rows` of `count` demons read after the Status `before`, and the skew
+    `group_demons` takes for them: the decisions a learning robot can have made during the
+    read (`read_skew`), 0 when it did not learn (the counts are exact)."""
+    from critter.commands import learner_rows
+
+    rows = learner_rows(robot, count)
+    after = robot.status()
+    learning = ModeKind.Learning in (before.mode, after.mode)
+    return rows, read_skew(before.tick, after.tick) if learning else 0
 
 
 def read_skew(tick_before: int, tick_after: int) -> int:

@@ -79,14 +79,14 @@ def learner_rows(robot: Robot, count: int) -> list[dict]:
 def status_record(robot: Robot, horde=None) -> dict:
     """The status record; with the robot's `horde` (critter.horde.read_robot_horde) each
     learner is named as its demon and the demons are grouped, sorted by progress."""
-    from critter.bank_cli import demon_names, group_demons, read_skew
+    from critter.bank_cli import demon_names, demon_rows, group_demons
 
     s = robot.status()
     names = demon_names(horde) if horde is not None else []
-    learners = learner_rows(robot, s.learners)
-    after = robot.status()
-    learning = ModeKind.Learning in (s.mode, after.mode)
-    skew = read_skew(s.tick, after.tick) if horde is not None and learning else 0
+    if horde is not None:
+        learners, skew = demon_rows(robot, s.learners, s)
+    else:
+        learners = learner_rows(robot, s.learners)
     for entry, d in zip(learners, names, strict=False):
         entry.update(name=d["name"], group=d["group"])
     extra = {}
