@@ -148,14 +148,7 @@ class Bridge:
         # heard any host.
         self.conn.port.connect(self.conn.destination_addr)
         self.mav = self.conn.mav
-        self.learners = robot.status().learners
-        self.experiment = read_experiment(robot)
-        self.rewards = self.reward_sensors()
-        self.epoch = self.log_epoch()
-        # A horde's demons are configured by `critter bank set` (a horde file), not parameter
-        # by parameter: its table holds the robot-wide parameters only.
-        self.names = param_names(0 if self.experiment.horde else self.learners)
-        self.by_id = {n: (i, name) for i, (n, name) in enumerate(self.names)}
+        self.load_experiment()
         self.faults = 0
         self.text_id = 0
         self.t0 = time.monotonic()
@@ -176,6 +169,18 @@ class Bridge:
         info = next((i for i in self.robot.list_logs().logs if i.log == 0), None)
         return None if info is None else info.epoch
 
+    def load_experiment(self, epoch: int | None = None) -> None:
+        """The robot's experiment and what the bridge keeps of it: its learners, reward
+        sensors, the step log's `epoch` (read unless given) and the parameter table."""
+        self.learners = self.robot.status().learners
+        self.experiment = read_experiment(self.robot)
+        self.rewards = self.reward_sensors()
+        self.epoch = self.log_epoch() if epoch is None else epoch
+        # A horde's demons are configured by `critter bank set` (a horde file), not parameter
+        # by parameter: its table holds the robot-wide parameters only.
+        self.names = param_names(0 if self.experiment.horde else self.learners)
+        self.by_id = {n: (i, name) for i, (n, name) in enumerate(self.names)}
+
     def follow_experiment(self, learners: int | None = None) -> None:
         """A new experiment since the last look (another client's `params set`, `calibrate`
         or `bank set`): its ranges, reward sensors and learners (a horde's size) are read
@@ -185,12 +190,7 @@ class Bridge:
         epoch = self.log_epoch()
         if epoch == self.epoch and (learners is None or learners == self.learners):
             return
-        self.epoch = epoch
-        self.learners = self.robot.status().learners
-        self.experiment = read_experiment(self.robot)
-        self.rewards = self.reward_sensors()
-        self.names = param_names(0 if self.experiment.horde else self.learners)
-        self.by_id = {n: (i, name) for i, (n, name) in enumerate(self.names)}
+        self.load_experiment(epoch)
         self.text(self.mavutil.mavlink.MAV_SEVERITY_INFO, f"new experiment: log epoch {epoch}")
 
     def ms(self) -> int:
@@ -375,9 +375,7 @@ class Bridge:
                 self.robot.set_parameter(
                     params.new_parameter(name, as_text(name, msg.param_value), current)
                 )
-                self.experiment = read_experiment(self.robot)
-                self.rewards = self.reward_sensors()
-                self.epoch = self.log_epoch()  # its own change: no "new experiment" later
+                self.load_experiment()  # its own change: no "new experiment" later
             except CritterError as e:
                 self.text(ml.MAV_SEVERITY_WARNING, f"{pid} refused: {e}")
         self.send_param(index)
