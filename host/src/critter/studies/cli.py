@@ -182,7 +182,7 @@ def _check_outputs(out_dir: Path, report: Path) -> None:
         raise CritterError(f"--report {report}: give a Markdown file name ending in .md")
     make_output_dir(out_dir, "--out-dir")
     make_output_dir(report.parent if str(report.parent) else Path("."), "--report's directory")
-    check_output(report, "--report", (".md",))
+    check_output(report, "--report")  # (its suffix checked above, before any directory is made)
 
 
 def _reduced(sizes: dict[str, tuple[int, int]]) -> list[str]:
